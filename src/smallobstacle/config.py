@@ -1,0 +1,79 @@
+"""YAML configs: ``configs/paper.yaml`` (the paper's numbers) and ``configs/compact.yaml``.
+
+A config is a nested mapping with one section per part of the system:
+``postprocess`` (Sec. 3.3), ``planning`` (Sec. 3.4) and ``model`` (Sec. 3.1).
+``load_config`` accepts a bundled name (``"paper"``, ``"compact"``) or a path, and
+``postprocess_config`` / ``planning_config`` turn sections into typed dataclasses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from smallobstacle.frame import InputError
+
+CONFIG_DIR = Path(__file__).parent / "configs"
+DEFAULT_CONFIG = "compact"
+
+
+@dataclass(frozen=True)
+class PostprocessConfig:
+    """Morphology coefficients of Eq. 7: structuring element a_i = f(k_i * min(w, h))."""
+
+    k1: float = 1 / 80  # closing: the largest obstacle we may fill in
+    k2: float = 1 / 48  # erosion of road: groups obstacles closer than a2
+    k3: float = 1 / 64  # dilation of road: k3 < k2, so obstacles grow by the robot's size
+
+
+@dataclass(frozen=True)
+class PlanningConfig:
+    """Local destination (Eqs. 9-12) and APF (Eqs. 13-15) parameters."""
+
+    alpha: float = 1 / 24          # T = alpha * w, the road breadth the robot needs (Eq. 10)
+    destination: str = "reachable"  # "reachable" (default) or "paper" (Eq. 11 literally)
+    mu_r: float = 200.0            # repulsive scaling factor of Eq. 13
+    mu_a: float = 1.0              # attractive scaling factor of Eq. 14
+    step_px: float = 8.0           # APF step length on the image plane, pixels
+    max_iters: int = 400           # APF iteration bound
+    robot_width_m: float = 0.5     # robot width, for inflation on the ground plane
+    robot_width_px: int = 24       # robot width on the image plane when no camera model
+    rotate_deg: float = 15.0       # recovery rotation when blocked (Sec. 3.4.2)
+
+
+def load_config(name_or_path: str | Path = DEFAULT_CONFIG) -> dict:
+    """Load a config by bundled name or file path; raise :class:`InputError` if unreadable."""
+    p = Path(name_or_path)
+    if not p.suffix and not p.exists():
+        p = CONFIG_DIR / f"{name_or_path}.yaml"
+    try:
+        data = yaml.safe_load(p.read_text())
+    except FileNotFoundError:
+        names = sorted(q.stem for q in CONFIG_DIR.glob("*.yaml"))
+        raise InputError(f"{p}: no such config (bundled: {', '.join(names)})") from None
+    except (OSError, yaml.YAMLError) as e:
+        raise InputError(f"{p}: cannot read config: {e}".splitlines()[0]) from None
+    if not isinstance(data, dict):
+        raise InputError(f"{p}: a config must be a mapping of sections")
+    data.setdefault("name", p.stem)
+    return data
+
+
+def _section(cls, cfg: dict | None, key: str):
+    values = (cfg or {}).get(key) or {}
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(values) - known
+    if unknown:
+        raise InputError(f"config section {key!r}: unknown keys {sorted(unknown)}")
+    return cls(**values)
+
+
+def postprocess_config(cfg: dict | None = None) -> PostprocessConfig:
+    return _section(PostprocessConfig, cfg, "postprocess")
+
+
+def planning_config(cfg: dict | None = None) -> PlanningConfig:
+    return _section(PlanningConfig, cfg, "planning")

@@ -1,0 +1,69 @@
+"""Class lists and mappings (paper Sec. 4.1, "Training scheme").
+
+Stage 1 predicts *scene classes*; stage 2 predicts road / obstacle / others inside
+the road ROI. 255 is "ignore" everywhere (not counted by losses or mIoU).
+
+* Indoor (SUN RGB-D's 37 classes, merged like NYUDv2's structure classes): floor,
+  wall, window and ceiling are kept; classes adjacent to them at a similar depth are
+  merged into them (floor_mat → floor, blinds → window, as the paper says, and by
+  the same rule door/picture/whiteboard → wall, curtain → window); the rest are
+  furniture (large, not easily moved) or objects (small, easily carried).
+* Outdoor (Cityscapes): the dataset's own categories, flat … vehicle; void → ignore.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+IGNORE = 255
+
+# Stage 2 (Eq. 4): C = {road, obstacle, others}, and the dataset format's label/ PNGs.
+STAGE2_CLASSES: tuple[str, ...] = ("road", "obstacle", "others")
+ROAD, OBSTACLE, OTHERS = 0, 1, 2
+
+INDOOR_SCENE_CLASSES: tuple[str, ...] = ("floor", "wall", "window", "ceiling", "furniture",
+                                         "objects")
+INDOOR_ROAD_CLASSES: tuple[str, ...] = ("floor",)
+
+OUTDOOR_SCENE_CLASSES: tuple[str, ...] = ("flat", "construction", "object", "nature", "sky",
+                                          "human", "vehicle")
+OUTDOOR_ROAD_CLASSES: tuple[str, ...] = ("flat",)
+
+SCENE_CLASSES = {"indoor": INDOOR_SCENE_CLASSES, "outdoor": OUTDOOR_SCENE_CLASSES}
+ROAD_SCENE_CLASSES = {"indoor": INDOOR_ROAD_CLASSES, "outdoor": OUTDOOR_ROAD_CLASSES}
+
+# SUN RGB-D toolbox seg37list, label ids 1..37 (0 = unlabelled).
+SUNRGBD_37: tuple[str, ...] = (
+    "wall", "floor", "cabinet", "bed", "chair", "sofa", "table", "door", "window",
+    "bookshelf", "picture", "counter", "blinds", "desk", "shelves", "curtain", "dresser",
+    "pillow", "mirror", "floor_mat", "clothes", "ceiling", "books", "fridge", "tv", "paper",
+    "towel", "shower_curtain", "box", "whiteboard", "person", "night_stand", "toilet", "sink",
+    "lamp", "bathtub", "bag",
+)
+
+_SUNRGBD_TO_SCENE: dict[str, str] = {
+    "floor": "floor", "floor_mat": "floor",
+    "wall": "wall", "door": "wall", "picture": "wall", "whiteboard": "wall",
+    "window": "window", "blinds": "window", "curtain": "window",
+    "ceiling": "ceiling",
+    **{c: "furniture" for c in ("cabinet", "bed", "chair", "sofa", "table", "bookshelf",
+                                "counter", "desk", "shelves", "dresser", "fridge",
+                                "shower_curtain", "night_stand", "toilet", "sink",
+                                "bathtub")},
+    **{c: "objects" for c in ("pillow", "mirror", "clothes", "books", "tv", "paper", "towel",
+                              "box", "person", "lamp", "bag")},
+}
+
+
+def sunrgbd_to_scene_lut() -> np.ndarray:
+    """``(256,)`` uint8 lookup: SUN RGB-D label id (0 = unlabelled, 1..37) → indoor scene id."""
+    lut = np.full(256, IGNORE, np.uint8)
+    for i, name in enumerate(SUNRGBD_37, start=1):
+        lut[i] = INDOOR_SCENE_CLASSES.index(_SUNRGBD_TO_SCENE[name])
+    return lut
+
+
+def road_class_ids(scene_classes: tuple[str, ...] | list[str],
+                   road_classes: tuple[str, ...] | list[str]) -> list[int]:
+    """Indices of ``road_classes`` in ``scene_classes``; raises ValueError if one is absent."""
+    return [list(scene_classes).index(c) for c in road_classes]
