@@ -5,19 +5,25 @@ BIN := $(VENV)/bin
 
 .PHONY: demo test lint clean
 
-$(BIN)/smallobstacle: pyproject.toml
+$(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --upgrade pip >/dev/null
-	$(BIN)/pip install -e '.[dev]'
+	$(BIN)/pip install --quiet --upgrade pip
+
+$(VENV)/.installed: pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -e .
 	touch $@
 
-demo: $(BIN)/smallobstacle
+$(VENV)/.installed-dev: pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -e '.[dev]'
+	touch $@ $(VENV)/.installed
+
+demo: $(VENV)/.installed
 	$(BIN)/smallobstacle demo --out demo_out
 
-test: $(BIN)/smallobstacle
+test: $(VENV)/.installed-dev
 	$(BIN)/python -m pytest
 
-lint: $(BIN)/smallobstacle
+lint: $(VENV)/.installed-dev
 	$(BIN)/ruff check .
 
 clean:
