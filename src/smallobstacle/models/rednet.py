@@ -1,0 +1,398 @@
+"""RedNet-style RGB-D encoder–decoder (paper Sec. 3.1, Fig. 2 and Fig. 4).
+
+Reads top to bottom like the paper's figure:
+
+1. **Encoder**: two torchvision ResNet branches (global pooling and the fully connected
+   layer removed), one for RGB and one for depth (its first convolution takes 1 channel).
+   Every convolution is followed by batch normalisation and then ReLU (torchvision's
+   blocks). At each of the five scales the feature maps are fused, ``f_RGB ⊕ f_D``
+   (element-wise sum, :class:`SumFusion`), and the fused map continues down the RGB
+   branch while the depth branch continues on its own features.
+2. **Decoder**: a 1x1 "agant" layer (conv–BN–ReLU) squeezes the deepest fused feature;
+   four stages of transposed-convolution residual blocks each double the resolution and
+   add a 1x1-squeezed skip from the encoder (element-wise sum); a last stage of residual
+   blocks and a 2x2 transposed convolution give the full-resolution score map.
+3. **Side outputs**: a 1x1 convolution on each up-sampling stage's output (before its
+   skip is added) gives score maps at 1/16, 1/8, 1/4 and 1/2 of the input, used by the
+   pyramid loss of Eq. 2 (:func:`smallobstacle.training.losses.pyramid_loss`).
+
+Skip connections and Fig. 4: :meth:`RedNet.decode` takes the skip inputs either from the
+current frame's own fused features or, when ``skips`` is given, from those tensors
+instead (the previous frame's features propagated by the flow of Eq. 1). The skips are
+the fused features at every scale except the last encoder layer.
+
+Inputs whose sides are not multiples of 32 are zero-padded on the bottom and right
+(zero = ImageNet mean colour for normalised RGB and "no reading" for normalised depth)
+and the outputs are cropped back: the final map to ``(H, W)``, the side output at stride
+``s`` to ``(ceil(H / s), ceil(W / s))``.
+
+With ``encoder="resnet50", num_classes=37`` the module has exactly the public reference's
+81,970,233 parameters (JindongJiang/RedNet).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+import torchvision
+from torch import Tensor, nn
+
+from smallobstacle.frame import InputError
+
+log = logging.getLogger(__name__)
+
+ENCODERS = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
+OUTPUT_STRIDE = 32  # the encoder halves the resolution five times
+SIDE_STRIDES = (1, 2, 4, 8, 16)  # strides of the five training outputs, final first
+
+# RedNet's decoder: channels at the scales of encoder features 4, 3, 2, 1, 0 (1/32 .. 1/2)
+# and residual blocks per stage (four up-sampling stages, then the final stage).
+REDNET_DECODER_CHANNELS = (512, 256, 128, 64, 64)
+REDNET_DECODER_BLOCKS = (6, 4, 3, 3, 3)
+
+
+# ---------------------------------------------------------------------------- fusion
+class SumFusion(nn.Module):
+    """The paper's fusion ``f_RGB ⊕ f_D``: element-wise summation (Sec. 3.1)."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.channels = channels
+
+    def forward(self, rgb: Tensor, depth: Tensor) -> Tensor:
+        """``rgb``, ``depth``: ``(B, C, h, w)`` → fused ``(B, C, h, w)``."""
+        return rgb + depth
+
+
+# name -> class taking the number of channels; add a new fusion here, the encoder is unchanged
+FUSIONS: dict[str, type[nn.Module]] = {"sum": SumFusion}
+
+
+# --------------------------------------------------------------------------- encoder
+class ResNetBranch(nn.Module):
+    """A torchvision ResNet without pooling/fc, run one stage at a time.
+
+    Keeps torchvision's module names (``conv1``, ``bn1``, ``layer1`` … ``layer4``) so a
+    torchvision ImageNet state dict (minus ``fc.*``) loads as it is.
+
+    Stage ``i`` (0…4) maps its input to stride ``2 ** (i + 1)``: stage 0 is
+    conv1–BN–ReLU, stage 1 is max-pool + ``layer1``, stages 2–4 are ``layer2`` … ``layer4``.
+    """
+
+    def __init__(self, encoder: str, in_channels: int = 3) -> None:
+        super().__init__()
+        if encoder not in ENCODERS:
+            raise InputError(f"encoder {encoder!r}: expected one of {', '.join(ENCODERS)}")
+        net = getattr(torchvision.models, encoder)(weights=None)
+        if in_channels != 3:
+            net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3,
+                                  bias=False)
+            nn.init.kaiming_normal_(net.conv1.weight, mode="fan_out", nonlinearity="relu")
+        self.conv1, self.bn1, self.relu, self.maxpool = net.conv1, net.bn1, net.relu, net.maxpool
+        self.layer1, self.layer2, self.layer3, self.layer4 = (net.layer1, net.layer2,
+                                                              net.layer3, net.layer4)
+        expansion = type(net.layer1[0]).expansion
+        self.channels: tuple[int, ...] = (64, *(p * expansion for p in (64, 128, 256, 512)))
+
+    def stage(self, i: int, x: Tensor) -> Tensor:
+        """Run stage ``i`` (0…4) on ``x``; see the class docstring."""
+        if i == 0:
+            return self.relu(self.bn1(self.conv1(x)))
+        if i == 1:
+            return self.layer1(self.maxpool(x))
+        return (self.layer2, self.layer3, self.layer4)[i - 2](x)
+
+
+# --------------------------------------------------------------------------- decoder
+def _conv_bn_relu_1x1(cin: int, cout: int) -> nn.Sequential:
+    """RedNet's "agant" layer: 1x1 conv, BN, ReLU."""
+    return nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout),
+                         nn.ReLU(inplace=True))
+
+
+class TransposedResidualBlock(nn.Module):
+    """Residual block of the decoder: 3x3 conv–BN–ReLU, then a second conv–BN, plus shortcut.
+
+    With ``upsample=True`` the second conv is a 3x3 transposed convolution of stride 2
+    (output exactly twice the input size) and the shortcut a 2x2 transposed convolution
+    of stride 2 with BN; otherwise the second conv is a 3x3 conv and the shortcut the
+    identity (or a 1x1 conv with BN when the width changes).
+    """
+
+    def __init__(self, cin: int, cout: int, upsample: bool = False) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cin, 3, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(cin)
+        if upsample:
+            self.conv2 = nn.ConvTranspose2d(cin, cout, 3, stride=2, padding=1,
+                                            output_padding=1, bias=False)
+            self.shortcut = nn.Sequential(nn.ConvTranspose2d(cin, cout, 2, stride=2, bias=False),
+                                          nn.BatchNorm2d(cout))
+        else:
+            self.conv2 = nn.Conv2d(cin, cout, 3, padding=1, bias=False)
+            self.shortcut = (nn.Identity() if cin == cout else
+                             nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False),
+                                           nn.BatchNorm2d(cout)))
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.relu = nn.ReLU(inplace=True)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``(B, cin, h, w)`` → ``(B, cout, h, w)``, or ``(B, cout, 2h, 2w)`` if upsampling."""
+        y = self.relu(self.bn1(self.conv1(x)))
+        y = self.bn2(self.conv2(y))
+        return self.relu(y + self.shortcut(x))
+
+
+def _decoder_stage(cin: int, cout: int, blocks: int, upsample: bool) -> nn.Sequential:
+    """``blocks - 1`` width-keeping blocks, then one block that changes width (and size)."""
+    layers = [TransposedResidualBlock(cin, cin) for _ in range(blocks - 1)]
+    layers.append(TransposedResidualBlock(cin, cout, upsample=upsample))
+    return nn.Sequential(*layers)
+
+
+# ------------------------------------------------------------------------------ model
+def pad_to_multiple(x: Tensor, multiple: int = OUTPUT_STRIDE) -> Tensor:
+    """Zero-pad ``(B, C, H, W)`` on the bottom and right so ``H`` and ``W`` divide ``multiple``."""
+    h, w = x.shape[-2:]
+    ph, pw = (-h) % multiple, (-w) % multiple
+    if ph == 0 and pw == 0:
+        return x
+    return F.pad(x, (0, pw, 0, ph))
+
+
+def _check_inputs(rgb: Tensor, depth: Tensor) -> None:
+    if not (isinstance(rgb, Tensor) and isinstance(depth, Tensor)):
+        raise InputError("rednet: rgb and depth must be torch tensors")
+    if rgb.ndim != 4 or rgb.shape[1] != 3:
+        raise InputError(f"rednet: rgb must be (B, 3, H, W), got {tuple(rgb.shape)}")
+    if depth.ndim != 4 or depth.shape[1] != 1:
+        raise InputError(f"rednet: depth must be (B, 1, H, W), got {tuple(depth.shape)}")
+    if rgb.shape[0] != depth.shape[0] or rgb.shape[2:] != depth.shape[2:]:
+        raise InputError(f"rednet: rgb {tuple(rgb.shape)} and depth {tuple(depth.shape)} "
+                         "differ in batch or size")
+    if not (rgb.is_floating_point() and depth.is_floating_point()):
+        raise InputError(f"rednet: rgb and depth must be float, got {rgb.dtype}, {depth.dtype}")
+
+
+class RedNet(nn.Module):
+    """Two-branch RGB-D encoder, sum fusion at five scales, residual transposed-conv decoder.
+
+    Args:
+        encoder: torchvision ResNet name for both branches (``"resnet18"`` … ``"resnet152"``).
+        num_classes: number of score maps ``C``.
+        fusion: key of :data:`FUSIONS` (``"sum"``, the paper's ``⊕``).
+        decoder_channels: decoder widths at strides 32, 16, 8, 4, 2 (RedNet: 512 … 64).
+        decoder_blocks: residual blocks in the four up-sampling stages and the final stage.
+
+    Attributes:
+        channels: fused encoder channels at strides 2, 4, 8, 16, 32
+            (ResNet-50: 64, 256, 512, 1024, 2048; ResNet-18/34: 64, 64, 128, 256, 512).
+    """
+
+    def __init__(self, encoder: str = "resnet50", num_classes: int = 37, fusion: str = "sum",
+                 decoder_channels: Sequence[int] = REDNET_DECODER_CHANNELS,
+                 decoder_blocks: Sequence[int] = REDNET_DECODER_BLOCKS) -> None:
+        super().__init__()
+        if fusion not in FUSIONS:
+            raise InputError(f"fusion {fusion!r}: expected one of {', '.join(FUSIONS)}")
+        if num_classes < 1:
+            raise InputError(f"num_classes must be positive, got {num_classes}")
+        if len(decoder_channels) != 5 or len(decoder_blocks) != 5 or min(decoder_blocks) < 1:
+            raise InputError("decoder_channels and decoder_blocks need 5 entries (blocks >= 1)")
+        self.encoder_name, self.num_classes, self.fusion_name = encoder, num_classes, fusion
+        self.encoder_rgb = ResNetBranch(encoder, in_channels=3)
+        self.encoder_depth = ResNetBranch(encoder, in_channels=1)
+        self.channels = self.encoder_rgb.channels
+        self.fusions = nn.ModuleList(FUSIONS[fusion](c) for c in self.channels)
+
+        w4, w3, w2, w1, w0 = decoder_channels
+        # agant[i] squeezes fused feature i (stride 2 ** (i + 1)) to the decoder's width there
+        widths = (w0, w1, w2, w3, w4)
+        self.agant = nn.ModuleList(_conv_bn_relu_1x1(c, w)
+                                   for c, w in zip(self.channels, widths, strict=True))
+        # up[k] goes from stride 32 / 2**k to 16 / 2**k
+        self.up = nn.ModuleList(_decoder_stage(a, b, n, upsample=True) for a, b, n in
+                                zip((w4, w3, w2, w1), (w3, w2, w1, w0), decoder_blocks[:4],
+                                    strict=True))
+        # side[k] scores up[k]'s output: strides 16, 8, 4, 2
+        self.side = nn.ModuleList(nn.Conv2d(c, num_classes, 1) for c in (w3, w2, w1, w0))
+        self.final = _decoder_stage(w0, w0, decoder_blocks[4], upsample=False)
+        self.final_up = nn.ConvTranspose2d(w0, num_classes, 2, stride=2)
+        for m in (*self.agant.modules(), *self.up.modules(), *self.side.modules(),
+                  *self.final.modules()):
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+            elif isinstance(m, nn.BatchNorm2d):
+                nn.init.ones_(m.weight)
+                nn.init.zeros_(m.bias)
+
+    # -- encoder
+    def encode(self, rgb: Tensor, depth: Tensor) -> list[Tensor]:
+        """Fused encoder features of one frame.
+
+        Args:
+            rgb: ``(B, 3, H, W)`` float, ImageNet-normalised (:mod:`smallobstacle.preprocess`).
+            depth: ``(B, 1, H, W)`` float, normalised metres (0 = no reading).
+
+        Returns:
+            Five tensors ``f_RGB ⊕ f_D``, shallow to deep: feature ``i`` has shape
+            ``(B, channels[i], Hp / 2 ** (i + 1), Wp / 2 ** (i + 1))`` where ``(Hp, Wp)`` is
+            ``(H, W)`` zero-padded up to multiples of 32 (:func:`pad_to_multiple`).
+            The first four are the decoder's skip inputs (:meth:`skip_features`).
+        """
+        if not torch.jit.is_tracing():
+            _check_inputs(rgb, depth)
+        r, d = pad_to_multiple(rgb), pad_to_multiple(depth)
+        features = []
+        for i, fuse in enumerate(self.fusions):
+            d = self.encoder_depth.stage(i, d)  # the depth branch keeps its own features
+            r = fuse(self.encoder_rgb.stage(i, r), d)  # the fused map goes down the RGB branch
+            features.append(r)
+        return features
+
+    @staticmethod
+    def skip_features(features: Sequence[Tensor]) -> list[Tensor]:
+        """The decoder's skip inputs: fused features 0…3 (strides 2, 4, 8, 16), i.e. every
+        scale except the last encoder layer (Fig. 4). These are what the flow propagates."""
+        return list(features[:4])
+
+    # -- decoder
+    def decode(self, features: Sequence[Tensor], skips: Sequence[Tensor] | None = None,
+               size: tuple[int, int] | None = None,
+               side_outputs: bool | None = None) -> list[Tensor]:
+        """Score maps from fused features.
+
+        Args:
+            features: the five tensors of :meth:`encode` (only the last is used when
+                ``skips`` is given).
+            skips: four tensors shaped like ``skip_features(features)`` (strides 2, 4, 8, 16)
+                used as the skip inputs in place of the current frame's own (Fig. 4: the
+                previous frame's features propagated to the current frame). Each is squeezed
+                by its 1x1 agant layer and added element-wise to the decoder's map.
+            size: ``(H, W)`` of the unpadded input; when given, the outputs are cropped to
+                ``(ceil(H / s), ceil(W / s))`` for their stride ``s``.
+            side_outputs: also return the four side outputs (default: ``self.training``).
+
+        Returns:
+            ``[final]`` or ``[final, out_2, out_4, out_8, out_16]``: ``(B, C, H/s, W/s)``
+            float logits at strides 1, 2, 4, 8, 16.
+        """
+        side_outputs = self.training if side_outputs is None else side_outputs
+        skips = self.skip_features(features) if skips is None else list(skips)
+        if len(skips) != 4:
+            raise InputError(f"rednet.decode: expected 4 skip tensors, got {len(skips)}")
+        x = self.agant[4](features[4])
+        sides = []
+        for k, up in enumerate(self.up):  # strides 32 -> 16 -> 8 -> 4 -> 2
+            x = up(x)
+            if side_outputs:
+                sides.append(self.side[k](x))
+            x = x + self.agant[3 - k](skips[3 - k])
+        final = self.final_up(self.final(x))
+        outputs = [final, *reversed(sides)]
+        if size is not None:
+            h, w = size
+            outputs = [o[..., :-(-h // s), :-(-w // s)]  # ceil(h / s), ceil(w / s)
+                       for o, s in zip(outputs, SIDE_STRIDES, strict=False)]
+        return outputs
+
+    def forward(self, rgb: Tensor, depth: Tensor) -> Tensor | list[Tensor]:
+        """Segment one RGB-D batch.
+
+        Args:
+            rgb: ``(B, 3, H, W)`` float, ImageNet-normalised.
+            depth: ``(B, 1, H, W)`` float, normalised metres (0 = no reading).
+
+        Returns:
+            eval mode: ``(B, C, H, W)`` logits. Training mode: five logits
+            ``[(B, C, H, W), (B, C, ⌈H/2⌉, ⌈W/2⌉), … (B, C, ⌈H/16⌉, ⌈W/16⌉)]`` for Eq. 2.
+        """
+        outputs = self.decode(self.encode(rgb, depth), size=tuple(rgb.shape[-2:]))
+        return outputs if self.training else outputs[0]
+
+
+def rednet(encoder: str = "resnet50", num_classes: int = 37, fusion: str = "sum",
+           backbone_weights: str | Path | None = None,
+           decoder_channels: Sequence[int] = REDNET_DECODER_CHANNELS,
+           decoder_blocks: Sequence[int] = REDNET_DECODER_BLOCKS) -> RedNet:
+    """Build a :class:`RedNet`; ``backbone_weights`` initialises both branches from ImageNet.
+
+    ``backbone_weights``: ``None`` (from scratch), a torchvision weight file (``.pth`` or
+    ``.safetensors``), or ``"hub"`` (torchvision's file in the torch hub cache, if there;
+    otherwise from scratch with a one-line warning). See :func:`load_backbone_weights`.
+    """
+    model = RedNet(encoder, num_classes, fusion, decoder_channels, decoder_blocks)
+    if backbone_weights is not None:
+        load_backbone_weights(model, backbone_weights)
+    return model
+
+
+# ---------------------------------------------------------------- ImageNet initialisation
+def hub_weight_file(encoder: str) -> Path | None:
+    """The first of torchvision's ImageNet files for ``encoder`` present in the torch hub
+    cache (``torch.hub.get_dir()/checkpoints/<file name of the weights' url>``), or None."""
+    checkpoints = Path(torch.hub.get_dir()) / "checkpoints"
+    for weights in torchvision.models.get_model_weights(encoder):
+        path = checkpoints / Path(weights.url).name
+        if path.is_file():
+            return path
+    return None
+
+
+def _read_state_dict(path: Path) -> dict[str, Tensor]:
+    try:
+        if path.suffix == ".safetensors":
+            from safetensors.torch import load_file
+            return load_file(str(path))
+        state = torch.load(path, map_location="cpu", weights_only=True)  # no arbitrary pickle
+    except Exception as e:  # any unreadable file is the user's error
+        raise InputError(f"{path}: cannot read weights: {e}".splitlines()[0]) from None
+    if not isinstance(state, dict):
+        raise InputError(f"{path}: expected a state dict, got {type(state).__name__}")
+    return state
+
+
+def load_backbone_weights(model: RedNet, source: str | Path) -> bool:
+    """Initialise both encoder branches from a torchvision ImageNet state dict.
+
+    The RGB branch takes the weights as they are (``fc.*`` dropped); the depth branch takes
+    the same weights except ``conv1``, whose ``(64, 3, 7, 7)`` kernel is averaged over its
+    input channels to ``(64, 1, 7, 7)`` (as RedNet initialises its depth branch).
+
+    Args:
+        source: a ``.pth``/``.safetensors`` file, or ``"hub"`` for the torch hub cache.
+
+    Returns:
+        True if weights were loaded; False (with a one-line warning) when ``source="hub"``
+        and the cache has no file for this encoder.
+
+    Raises:
+        InputError: a named file is missing, unreadable or not this encoder's state dict.
+    """
+    if str(source) == "hub":
+        path = hub_weight_file(model.encoder_name)
+        if path is None:
+            log.warning("no ImageNet weights for %s in %s; training from scratch",
+                        model.encoder_name, Path(torch.hub.get_dir()) / "checkpoints")
+            return False
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise InputError(f"{path}: no such backbone weight file")
+    state = {k: v for k, v in _read_state_dict(path).items() if not k.startswith("fc.")}
+    depth_state = dict(state)
+    if "conv1.weight" in state:
+        depth_state["conv1.weight"] = state["conv1.weight"].mean(dim=1, keepdim=True)
+    try:
+        model.encoder_rgb.load_state_dict(state)
+        model.encoder_depth.load_state_dict(depth_state)
+    except RuntimeError as e:
+        detail = " ".join(str(e).split())[:200]
+        raise InputError(f"{path}: not a torchvision {model.encoder_name} state dict: "
+                         f"{detail}") from None
+    log.info("initialised %s branches from %s", model.encoder_name, path)
+    return True
