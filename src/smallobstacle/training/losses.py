@@ -1,0 +1,65 @@
+"""Pyramid supervision loss of stage one (paper Eq. 2).
+
+Each of the five score maps (final output and four side outputs) gets the pixel-mean
+cross-entropy of Eq. 2 against the ground truth downsampled to its size; the stage-one
+loss is their sum. Downsampling is nearest-neighbour on the label map
+(``F.interpolate(mode="nearest")``: output pixel ``i`` takes label ``floor(i * H / h)``),
+so labels are never blended and the ignore label survives. A map whose pixels are all
+``ignore_index`` adds 0 (``F.cross_entropy``'s mean would give NaN).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch.nn.functional as F
+from torch import Tensor
+
+from smallobstacle.frame import InputError
+from smallobstacle.labels import IGNORE
+
+
+def downsample_labels(target: Tensor, size: tuple[int, int]) -> Tensor:
+    """``(B, H, W)`` long labels → ``(B, h, w)`` long, nearest neighbour."""
+    if tuple(target.shape[-2:]) == tuple(size):
+        return target
+    return F.interpolate(target[:, None].float(), size=tuple(size), mode="nearest")[:, 0].long()
+
+
+def pyramid_loss(outputs: Sequence[Tensor] | Tensor, target: Tensor,
+                 ignore_index: int = IGNORE, weight: Tensor | None = None) -> Tensor:
+    """Sum over score maps of the cross-entropy of Eq. 2.
+
+    Args:
+        outputs: ``(B, C, h_k, w_k)`` float logits, e.g. the five training outputs of
+            :class:`~smallobstacle.models.rednet.RedNet`; a single tensor is one output.
+        target: ``(B, H, W)`` int64 class ids at full resolution (``ignore_index`` = ignore).
+        ignore_index: label excluded from the loss (and from ``N`` in Eq. 2).
+        weight: optional ``(C,)`` class weights for the cross-entropy.
+
+    Returns:
+        Scalar tensor: ``sum_k CE(outputs[k], downsample(target, (h_k, w_k)))``.
+    """
+    if isinstance(outputs, Tensor):
+        outputs = [outputs]
+    if target.ndim != 3 or target.dtype.is_floating_point:
+        raise InputError(f"pyramid_loss: target must be (B, H, W) integer, got "
+                         f"{tuple(target.shape)} {target.dtype}")
+    target = target.long()
+    total = None
+    for out in outputs:
+        if out.ndim != 4 or out.shape[0] != target.shape[0]:
+            raise InputError(f"pyramid_loss: output {tuple(out.shape)} does not match target "
+                             f"{tuple(target.shape)}")
+        labels = downsample_labels(target, tuple(out.shape[-2:]))
+        # mean over the counted pixels (weighted like F.cross_entropy's "mean"); an output
+        # with no counted pixel contributes 0 instead of NaN
+        loss_sum = F.cross_entropy(out, labels, weight=weight, ignore_index=ignore_index,
+                                   reduction="sum")
+        counted = labels[labels != ignore_index]
+        n = counted.new_tensor(counted.numel()) if weight is None else weight[counted].sum()
+        loss = loss_sum / n.to(loss_sum.dtype).clamp(min=1e-12)
+        total = loss if total is None else total + loss
+    if total is None:
+        raise InputError("pyramid_loss: no outputs")
+    return total
