@@ -11,11 +11,14 @@ structuring elements, in the paper's order:
    for the robot's size.
 
 Border rule: **the image continues beyond its border as its edge pixels**
-(OpenCV ``BORDER_REPLICATE``). A road touching the border therefore stays road
-up to the border (a zero border would erode a frame of obstacle along every edge),
-and an obstacle touching the border extends outwards, so no border handling can
-erase it (a road-valued border would let the closing fill it in). The border
-neither creates nor removes obstacles.
+(OpenCV ``BORDER_REPLICATE``, scipy ``mode="nearest"``). A road touching the
+border therefore stays road up to the border (a zero border would erode a frame
+of obstacle along every edge), and an obstacle touching the border continues
+outwards, as it may well do in the world: the closing fills it only if it is
+thinner than ``a1 // 2 + 1`` pixels along its border (an obstacle inside the image
+is filled when thinner than ``a1``). A road-valued border would instead let the
+closing fill every obstacle cut by the frame. So the border neither creates nor
+removes obstacles.
 """
 
 from __future__ import annotations
