@@ -1,4 +1,4 @@
-"""Sec. 3.4.1: the progressive scan (Eqs. 9-12), its reachable variant, and the literal reference."""
+"""Sec. 3.4.1: the progressive scan (Eqs. 9-12), the reachable variant, the literal reference."""
 
 import numpy as np
 import pytest
@@ -101,7 +101,7 @@ def test_intervals_and_breadth_match_the_pixel_walk():
     road = (rng.random((40, 57)) > 0.4).astype(np.uint8)
     for row in road:
         assert [tuple(iv) for iv in road_intervals(row)] == row_intervals_reference(row.tolist())
-    expected = [max((r - l + 1 for l, r in row_intervals_reference(row.tolist())), default=0)
+    expected = [max((b - a + 1 for a, b in row_intervals_reference(row.tolist())), default=0)
                 for row in road]
     np.testing.assert_array_equal(road_breadth(road), expected)
 
