@@ -13,3 +13,20 @@ planning:
   robot_width_m: 0.5
   robot_width_px: 24
   rotate_deg: 15.0
+# Network for 2 CPU cores: ResNet-18 both stages with a slim RedNet-style decoder at 320x240
+# (a 5 cm obstacle at 3 m is ~4 px wide there). Starting point; resized by measurement.
+model:
+  scene: indoor            # stage-1 classes: smallobstacle.labels.SCENE_CLASSES (6 indoor)
+  width: 320
+  height: 240
+  max_depth: 10.0          # metres mapped to 1.0 (smallobstacle.preprocess)
+  fusion: sum              # f_RGB + f_D, element-wise
+  backbone_weights: null   # ImageNet init: null, a torchvision .pth/.safetensors, or hub
+  stage1:
+    encoder: resnet18
+    decoder_channels: [128, 64, 64, 32, 32]   # widths at strides 32, 16, 8, 4, 2
+    decoder_blocks: [1, 1, 1, 1, 1]           # residual blocks per decoder stage
+  stage2:
+    encoder: resnet18
+    decoder_channels: [128, 64, 64, 32, 32]
+    decoder_blocks: [1, 1, 1, 1, 1]

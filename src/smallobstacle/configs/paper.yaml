@@ -13,3 +13,16 @@ planning:
   robot_width_m: 0.5
   robot_width_px: 24
   rotate_deg: 15.0
+# Network (Sec. 3.1, 4.1): ResNet-50 stage 1, ResNet-34 stage 2, original RedNet decoder,
+# 640x480 input. Typed by smallobstacle.models.config.model_config.
+model:
+  scene: indoor            # stage-1 classes: smallobstacle.labels.SCENE_CLASSES (6 indoor)
+  width: 640
+  height: 480
+  max_depth: 10.0          # metres mapped to 1.0 (smallobstacle.preprocess)
+  fusion: sum              # f_RGB + f_D, element-wise
+  backbone_weights: null   # ImageNet init: null, a torchvision .pth/.safetensors, or hub
+  stage1:
+    encoder: resnet50
+  stage2:
+    encoder: resnet34

@@ -1,0 +1,127 @@
+"""The ``model:`` section of a config (Sec. 3.1, 4.1), typed.
+
+```yaml
+model:
+  scene: indoor            # stage-1 classes: smallobstacle.labels.SCENE_CLASSES[scene]
+  width: 640               # network input, pixels (frames are resized to it)
+  height: 480
+  max_depth: 10.0          # metres mapped to 1.0 by smallobstacle.preprocess
+  fusion: sum              # f_RGB ⊕ f_D
+  backbone_weights: null   # ImageNet init: null, a torchvision .pth/.safetensors, or hub
+  stage1: {encoder: resnet50}   # optional decoder_channels (5), decoder_blocks (5)
+  stage2: {encoder: resnet34}
+  flow: {...}              # owned by smallobstacle.models.flow, kept here as a mapping
+```
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from smallobstacle.frame import InputError
+from smallobstacle.labels import SCENE_CLASSES, STAGE2_CLASSES
+from smallobstacle.models.rednet import (
+    ENCODERS,
+    FUSIONS,
+    REDNET_DECODER_BLOCKS,
+    REDNET_DECODER_CHANNELS,
+    RedNet,
+    rednet,
+)
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """One RedNet: its encoder and decoder shape (defaults: the original RedNet decoder)."""
+
+    encoder: str = "resnet50"
+    decoder_channels: tuple[int, ...] = REDNET_DECODER_CHANNELS
+    decoder_blocks: tuple[int, ...] = REDNET_DECODER_BLOCKS
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Both stages, the input resolution and the depth normalisation."""
+
+    scene: str = "indoor"
+    width: int = 640
+    height: int = 480
+    max_depth: float = 10.0
+    fusion: str = "sum"
+    backbone_weights: str | None = None
+    stage1: StageConfig = StageConfig("resnet50")
+    stage2: StageConfig = StageConfig("resnet34")
+    flow: dict = field(default_factory=dict)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """``(height, width)`` of the network input, as :func:`preprocess.to_tensors` takes."""
+        return self.height, self.width
+
+    @property
+    def scene_classes(self) -> tuple[str, ...]:
+        return SCENE_CLASSES[self.scene]
+
+    @property
+    def stage1_classes(self) -> int:
+        return len(self.scene_classes)
+
+    @property
+    def stage2_classes(self) -> int:
+        return len(STAGE2_CLASSES)
+
+    def build_stage(self, stage: int, backbone_weights: str | None = None) -> RedNet:
+        """A fresh :class:`RedNet` for stage 1 (scene classes) or 2 (road/obstacle/others).
+
+        ``backbone_weights`` overrides the config's (``None`` keeps the config's).
+        """
+        if stage not in (1, 2):
+            raise InputError(f"stage must be 1 or 2, got {stage}")
+        s = self.stage1 if stage == 1 else self.stage2
+        classes = self.stage1_classes if stage == 1 else self.stage2_classes
+        return rednet(s.encoder, classes, self.fusion,
+                      backbone_weights=backbone_weights or self.backbone_weights,
+                      decoder_channels=s.decoder_channels, decoder_blocks=s.decoder_blocks)
+
+
+def _fields(cls, values: dict, where: str) -> dict:
+    if not isinstance(values, dict):
+        raise InputError(f"config section {where!r}: expected a mapping")
+    unknown = set(values) - {f.name for f in dataclasses.fields(cls)}
+    if unknown:
+        raise InputError(f"config section {where!r}: unknown keys {sorted(unknown)}")
+    return dict(values)
+
+
+def _stage(values: dict, where: str) -> StageConfig:
+    v = _fields(StageConfig, values, where)
+    for key in ("decoder_channels", "decoder_blocks"):
+        if key in v:
+            v[key] = tuple(int(x) for x in v[key])
+            if len(v[key]) != 5:
+                raise InputError(f"config {where}.{key}: expected 5 numbers, got {len(v[key])}")
+    stage = StageConfig(**v)
+    if stage.encoder not in ENCODERS:
+        raise InputError(f"config {where}.encoder {stage.encoder!r}: expected one of "
+                         f"{', '.join(ENCODERS)}")
+    return stage
+
+
+def model_config(cfg: dict | None = None) -> ModelConfig:
+    """The typed ``model`` section of a loaded config (defaults: the paper's model)."""
+    v = _fields(ModelConfig, (cfg or {}).get("model") or {}, "model")
+    for key in ("stage1", "stage2"):
+        if key in v:
+            v[key] = _stage(v[key] or {}, f"model.{key}")
+    v["flow"] = dict(v.get("flow") or {})
+    m = ModelConfig(**v)
+    if m.scene not in SCENE_CLASSES:
+        raise InputError(f"config model.scene {m.scene!r}: expected one of "
+                         f"{', '.join(SCENE_CLASSES)}")
+    if m.fusion not in FUSIONS:
+        raise InputError(f"config model.fusion {m.fusion!r}: expected one of "
+                         f"{', '.join(FUSIONS)}")
+    if min(m.width, m.height) < 1 or not m.max_depth > 0:
+        raise InputError("config model: width, height and max_depth must be positive")
+    return m
