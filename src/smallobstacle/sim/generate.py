@@ -1,0 +1,336 @@
+"""The generation job: simulated sequences written in the ``smallobstacle-v1`` format.
+
+Benchmark splits
+----------------
+Fixed by name; ``smallobstacle generate --split NAME --out DIR`` writes one.
+
+=====================  ========  ======  =========  ======  ============  =====  ======
+split                  scenario  world   sequences  frames  frames total  seed   blur
+=====================  ========  ======  =========  ======  ============  =====  ======
+sim-indoor-train       indoor    train   40         30      1200          1101   no
+sim-indoor-test        indoor    test    10         30      300           1201   no
+sim-indoor-test-blur   indoor    test    10         30      300           1201   yes
+sim-outdoor-train      outdoor   train   40         30      1200          2101   no
+sim-outdoor-test       outdoor   test    10         30      300           2201   no
+sim-outdoor-test-blur  outdoor   test    10         30      300           2201   yes
+=====================  ========  ======  =========  ======  ============  =====  ======
+
+All at 640x480, 15 frames/s along a walk at 0.8 m/s, camera 1.2 m high pitched 15 deg
+down with shake (``sim.camera.CameraModel``). *world* is the ``split`` passed to
+``sim.World``: test worlds draw object meshes and floor/walkway textures that train
+worlds never use, so a test score measures generalisation. A ``-blur`` split has the
+same seed, hence the same worlds, trajectories and ground truth as its sharp twin; only
+its RGB and depth are the mean of sub-frame renders along the camera motion during the
+exposure (``World.render_blurred``, the last ``EXPOSURE`` of the frame interval).
+
+What a frame holds
+------------------
+``rgb``, ``depth`` (the sensor model's noisy depth), ``label``, ``scene``, ``instance``,
+``flow`` (current -> previous from true depth and poses, occluded pixels invalid),
+``path`` (``sim.routes.walking_route``: five annotators and their mean; no file when
+the frame has no local destination) and the sequence's ``poses.txt``. **Frame 0 of a
+sequence has no flow file** (there is no previous frame).
+
+Determinism and resuming
+------------------------
+Sequence ``s`` of a run with seed ``S`` builds its world from ``SeedSequence([S, s])``
+and its trajectory from ``SeedSequence([S, s, 1])``; frame ``k``'s route noise from
+``SeedSequence([S, s, k, 2])``. So every frame's bytes are a function of
+``(S, s, k)`` and the size: the same command writes identical bytes, and the number
+of worker processes does not matter.
+
+Rerunning the same command resumes. A sequence whose frames are all complete (the
+reader's rule, ``sources.smallobs``: rgb, depth and label present under final names)
+is skipped untouched. An incomplete one is regenerated from its first missing frame
+``k`` to its end (frame ``k - 1`` is rendered again, not written, for the flow of
+frame ``k``); stale temporary files are removed first. A different command on the same
+folder (another scenario, size, seed ...) is refused, as ``meta.json`` would disagree.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import queue as queue_lib
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from smallobstacle import __version__
+from smallobstacle.frame import InputError
+from smallobstacle.labels import ROAD_SCENE_CLASSES, SCENE_CLASSES
+from smallobstacle.sources.smallobs import (
+    FORMAT,
+    SmallObsWriter,
+    complete_frames,
+    remove_partials,
+)
+
+SCENARIOS = ("indoor", "outdoor")
+WORLD_SPLITS = ("train", "test")
+FPS = 15.0            # frame rate of the walk
+SPEED_M_S = 0.8       # walking speed
+EXPOSURE = 0.5        # blurred splits: exposure as a fraction of the frame interval
+BLUR_SUBFRAMES = 8    # renders averaged per blurred frame
+MIN_SIZE, MAX_SIZE = 32, 4096
+PARTS = ("render", "flow", "routes", "write")
+
+
+@dataclass(frozen=True)
+class Split:
+    scenario: str
+    world_split: str
+    sequences: int
+    frames: int
+    seed: int
+    blur: bool = False
+    width: int = 640
+    height: int = 480
+
+
+SPLITS: dict[str, Split] = {
+    "sim-indoor-train": Split("indoor", "train", 40, 30, 1101),
+    "sim-indoor-test": Split("indoor", "test", 10, 30, 1201),
+    "sim-indoor-test-blur": Split("indoor", "test", 10, 30, 1201, blur=True),
+    "sim-outdoor-train": Split("outdoor", "train", 40, 30, 2101),
+    "sim-outdoor-test": Split("outdoor", "test", 10, 30, 2201),
+    "sim-outdoor-test-blur": Split("outdoor", "test", 10, 30, 2201, blur=True),
+}
+
+
+@dataclass
+class GenerateResult:
+    """What :func:`generate` did: frame counts, wall time, and summed seconds per part."""
+
+    out: str
+    frames_written: int
+    frames_skipped: int
+    seconds: float
+    part_seconds: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def fps(self) -> float:
+        return self.frames_written / self.seconds if self.seconds > 0 else 0.0
+
+
+def sequence_name(index: int) -> str:
+    return f"seq{index:03d}"
+
+
+def check_args(scenario: str, sequences: int, frames: int, seed: int, world_split: str,
+               width: int, height: int, workers: int) -> None:
+    """Raise :class:`InputError` for an unknown scenario/world split or impossible sizes."""
+    if scenario not in SCENARIOS:
+        raise InputError(f"unknown scenario {scenario!r}; expected one of {SCENARIOS}")
+    if world_split not in WORLD_SPLITS:
+        raise InputError(f"unknown world split {world_split!r}; expected one of "
+                         f"{WORLD_SPLITS}")
+    for name, value in (("width", width), ("height", height)):
+        if not isinstance(value, int | np.integer) or not MIN_SIZE <= value <= MAX_SIZE:
+            raise InputError(f"{name} must be an integer in {MIN_SIZE}..{MAX_SIZE} pixels, "
+                             f"got {value!r}")
+    for name, value, hi in (("sequences", sequences, 1000), ("frames", frames, 100000),
+                            ("workers", workers, 256)):
+        if not isinstance(value, int | np.integer) or not 1 <= value <= hi:
+            raise InputError(f"{name} must be an integer in 1..{hi}, got {value!r}")
+    if not isinstance(seed, int | np.integer) or seed < 0:
+        raise InputError(f"seed must be a non-negative integer, got {seed!r}")
+
+
+def _meta(scenario: str, sequences: int, frames: int, seed: int, world_split: str, width: int,
+          height: int, blur: bool, split: str | None) -> dict:
+    from smallobstacle.sim.camera import CameraModel
+
+    camera = CameraModel(width=width, height=height)
+    return {
+        "width": width, "height": height, "intrinsics": camera.intrinsics.to_dict(),
+        "camera_height_m": camera.height_m, "camera_pitch_deg": camera.pitch_deg,
+        "scenario": scenario, "scene_classes": list(SCENE_CLASSES[scenario]),
+        "road_scene_classes": list(ROAD_SCENE_CLASSES[scenario]),
+        "sequences": [sequence_name(s) for s in range(sequences)],
+        "split": split, "world_split": world_split, "seed": seed, "blur": blur,
+        "frames_per_sequence": frames, "fps": FPS,
+        "generator": f"smallobstacle {__version__}",
+    }
+
+
+def _prepare_out(out: Path, meta: dict) -> None:
+    """Create ``out`` and its ``meta.json``, or check that an existing one matches."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".write-test.{mp.current_process().pid}.partial"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise InputError(f"{out}: cannot write the output folder: {e.strerror or e}") from None
+    meta_path = out / "meta.json"
+    wanted = {"format": FORMAT, **meta}
+    if meta_path.exists():
+        try:
+            have = json.loads(meta_path.read_text())
+        except (OSError, json.JSONDecodeError):
+            have = None
+        ignore = {"generator"}
+        if have is None or {k: v for k, v in have.items() if k not in ignore} != {
+                k: v for k, v in wanted.items() if k not in ignore}:
+            raise InputError(f"{meta_path}: holds a different dataset; choose another --out "
+                             "or delete it")
+        return
+    SmallObsWriter(out, meta).write_meta()
+
+
+@dataclass(frozen=True)
+class _SequenceJob:
+    out: str
+    scenario: str
+    world_split: str
+    seed: int
+    sequence: int
+    frames: int
+    start: int          # first frame to write
+    width: int
+    height: int
+    blur: bool
+
+
+def _seed(*keys: int) -> int:
+    return int(np.random.SeedSequence(list(keys)).generate_state(1)[0])
+
+
+def generate_sequence(job: _SequenceJob, progress=None) -> dict[str, float]:
+    """Render and write frames ``job.start ..`` of one sequence; return seconds per part.
+
+    ``progress``: optional callable ``(n_frames_done)`` called after each written frame.
+    """
+    from smallobstacle.sim import flow as sim_flow
+    from smallobstacle.sim.camera import CameraModel
+    from smallobstacle.sim.routes import walking_route
+    from smallobstacle.sim.world import World
+
+    parts = dict.fromkeys(PARTS, 0.0)
+    name = sequence_name(job.sequence)
+    writer = SmallObsWriter(job.out, {})
+    camera = CameraModel(width=job.width, height=job.height)
+    # frames + 1 poses: pose 0 is the pre-roll, the motion into frame 0 during exposure.
+    poses = camera.trajectory(job.frames + 1,
+                              np.random.default_rng(_seed(job.seed, job.sequence, 1)),
+                              speed=SPEED_M_S, fps=FPS)
+    writer.write_poses(name, np.arange(job.frames) / FPS, np.stack(poses[1:]))
+
+    with World(job.scenario, seed=_seed(job.seed, job.sequence), split=job.world_split,
+               camera=camera) as world:
+
+        def render(k: int):
+            if job.blur:
+                start = _interpolate(poses[k], poses[k + 1], 1.0 - EXPOSURE)
+                return world.render_blurred(start, poses[k + 1], n_sub=BLUR_SUBFRAMES)
+            return world.render(poses[k + 1])
+
+        previous = render(job.start - 1) if job.start > 0 else None
+        for k in range(job.start, job.frames):
+            t0 = time.perf_counter()
+            obs = render(k)
+            t1 = time.perf_counter()
+            flow = valid = None
+            if previous is not None:
+                flow, valid = sim_flow.flow_from_depth(obs.depth_true, obs.pose, previous.pose,
+                                                       obs.intrinsics,
+                                                       depth_prev_true=previous.depth_true)
+            t2 = time.perf_counter()
+            route = walking_route(obs.label, seed=_seed(job.seed, job.sequence, k, 2))
+            t3 = time.perf_counter()
+            writer.write_frame(name, k, obs.rgb, obs.depth, obs.label, scene=obs.scene,
+                               instance=obs.instance, flow=flow, flow_valid=valid, path=route)
+            t4 = time.perf_counter()
+            for part, dt in zip(PARTS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+                parts[part] += dt
+            previous = obs
+            if progress is not None:
+                progress(1)
+    return parts
+
+
+def _interpolate(pose_a: np.ndarray, pose_b: np.ndarray, t: float) -> np.ndarray:
+    from smallobstacle.sim.camera import interpolate_pose
+
+    return interpolate_pose(pose_a, pose_b, t)
+
+
+_QUEUE = None
+
+
+def _worker_init(q) -> None:
+    global _QUEUE
+    _QUEUE = q
+
+
+def _worker(job: _SequenceJob) -> dict[str, float]:
+    return generate_sequence(job, progress=_QUEUE.put)
+
+
+def generate(out_dir: Path | str, scenario: str, sequences: int, frames: int, seed: int,
+             split_kind: str = "train", width: int = 640, height: int = 480, workers: int = 2,
+             blur: bool = False, split: str | None = None,
+             progress_bar: bool = True) -> GenerateResult:
+    """Write ``sequences`` x ``frames`` simulated frames with all ground truth to ``out_dir``.
+
+    ``split_kind``: the world split (``"train"`` or ``"test"`` assets). ``workers``: worker
+    processes (forkserver/spawn context, one ``World`` per sequence per worker; 1 = this
+    process). Resumes an interrupted run of the same arguments (module docstring).
+    ``split``: the benchmark split name recorded in ``meta.json`` (``None`` free-form).
+    Raises :class:`InputError` for bad arguments or an unwritable ``out_dir``.
+    """
+    from tqdm import tqdm
+
+    check_args(scenario, sequences, frames, seed, split_kind, width, height, workers)
+    out = Path(out_dir)
+    _prepare_out(out, _meta(scenario, sequences, frames, seed, split_kind, width, height, blur,
+                            split))
+    jobs, skipped = [], 0
+    for s in range(sequences):
+        seq_dir = out / sequence_name(s)
+        done = min(complete_frames(seq_dir), frames)
+        skipped += done
+        if done < frames:
+            if seq_dir.exists():
+                remove_partials(seq_dir)
+            jobs.append(_SequenceJob(str(out), scenario, split_kind, seed, s, frames, done,
+                                     width, height, blur))
+    todo = sum(j.frames - j.start for j in jobs)
+    parts = dict.fromkeys(PARTS, 0.0)
+    t0 = time.perf_counter()
+    with tqdm(total=sequences * frames, initial=skipped, unit="frame", disable=not progress_bar,
+              desc=f"generate {split or scenario}", dynamic_ncols=True) as bar:
+        if workers == 1 or len(jobs) <= 1:
+            for job in jobs:
+                _add(parts, generate_sequence(job, progress=bar.update))
+        else:
+            _run_pool(jobs, min(workers, len(jobs)), bar, parts)
+    return GenerateResult(str(out), todo, skipped, time.perf_counter() - t0, parts)
+
+
+def _add(total: dict[str, float], parts: dict[str, float]) -> None:
+    for k, v in parts.items():
+        total[k] += v
+
+
+def _run_pool(jobs: list[_SequenceJob], workers: int, bar, parts: dict[str, float]) -> None:
+    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    ctx = mp.get_context(method)
+    q = ctx.Queue()
+    with ctx.Pool(workers, initializer=_worker_init, initargs=(q,)) as pool:
+        pending = pool.map_async(_worker, jobs, chunksize=1)
+        while not pending.ready():
+            try:
+                bar.update(q.get(timeout=0.2))
+            except queue_lib.Empty:
+                pass
+        for result in pending.get():  # re-raises a worker's exception
+            _add(parts, result)
+        while True:
+            try:
+                bar.update(q.get_nowait())
+            except queue_lib.Empty:
+                break
