@@ -211,3 +211,32 @@ def test_bad_backbone_weight_files_are_input_errors(tmp_path):
     junk.write_bytes(b"not a checkpoint")
     with pytest.raises(InputError, match="cannot read weights"):
         rednet("resnet18", 6, backbone_weights=junk)
+
+
+# ----------------------------------------------------------------------- model config
+def test_bundled_model_sections_give_the_papers_and_the_compact_networks():
+    from smallobstacle.config import load_config
+    from smallobstacle.models.config import model_config
+
+    paper, compact = model_config(load_config("paper")), model_config(load_config("compact"))
+    assert (paper.stage1.encoder, paper.stage2.encoder, paper.size) == ("resnet50", "resnet34",
+                                                                       (480, 640))
+    assert (paper.stage1_classes, paper.stage2_classes) == (6, 3)
+    assert paper.stage1.decoder_blocks == (6, 4, 3, 3, 3)
+    assert (compact.stage1.encoder, compact.size) == ("resnet18", (240, 320))
+    assert n_params(paper.build_stage(2)) == 76_452_751
+    stage1 = compact.build_stage(1)
+    assert stage1.num_classes == 6 and stage1.channels == (64, 64, 128, 256, 512)
+
+
+def test_model_section_errors_are_input_errors():
+    from smallobstacle.models.config import model_config
+
+    for section, message in [({"model": {"depth": 1}}, "unknown keys"),
+                             ({"model": {"stage1": {"encoder": "vgg"}}}, "encoder"),
+                             ({"model": {"stage1": {"decoder_blocks": [1, 1]}}}, "5 numbers"),
+                             ({"model": {"scene": "moon"}}, "scene"),
+                             ({"model": {"max_depth": 0}}, "positive")]:
+        with pytest.raises(InputError, match=message):
+            model_config(section)
+    assert model_config({"model": {"flow": {"a": 1}}}).flow == {"a": 1}
