@@ -65,6 +65,8 @@ def refine_road(road: np.ndarray, cfg: PostprocessConfig | None = None) -> np.nd
     """
     a1, a2, a3 = element_sizes(road.shape[1], road.shape[0], cfg)
     road = np.not_equal(road, 0).view(np.uint8)
-    road = cv2.morphologyEx(road, cv2.MORPH_CLOSE, _square(a1), borderType=BORDER)
-    road = cv2.erode(road, _square(a2), borderType=BORDER)
+    road = cv2.dilate(road, _square(a1), borderType=BORDER)  # closing, first half
+    # The closing's erosion (a1) and the erosion by a2 run as one erosion by a square
+    # of a1 + a2 - 1: erosions by squares compose exactly, replicated border included.
+    road = cv2.erode(road, _square(a1 + a2 - 1), borderType=BORDER)
     return cv2.dilate(road, _square(a3), borderType=BORDER)

@@ -1,0 +1,130 @@
+"""``smallobstacle bench planning``: latency of the back half at 640x480, and its speedup.
+
+Masks: ``samples.road_mask`` of the kinds ``corridor``, ``scattered`` and
+``blocked`` (``MASKS_PER_KIND`` seeds each, cycled). Every run times
+:class:`~smallobstacle.backhalf.BackHalf` (morphology, destination, APF, total;
+``time.perf_counter``) after a short warm-up; ``median_ms`` pools all runs of all
+kinds, ``per_mask`` gives each kind's medians and plan statuses.
+
+The reference (``reference_median_ms``) does the same job with the straightforward
+implementations of ``planning/reference.py``: scipy.ndimage morphology, the
+literal row-by-row, pixel-by-pixel destination scan (for the ``reachable`` rule,
+with scipy.ndimage.label), and the *same* APF ``planning.apf.plan_path``, whose
+time is therefore common to both sides. It runs ``--reference-runs`` times per
+kind, and its destinations are checked against the fast path's
+(``reference_agrees``). ``speedup_vs_reference`` = reference total median / fast
+total median, for the configured destination rule; ``speedup_paper_rule`` is the
+same ratio with the paper's rule on both sides.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+from smallobstacle.config import DEFAULT_CONFIG, load_config, planning_config, postprocess_config
+
+KINDS = ("corridor", "scattered", "blocked")
+MASKS_PER_KIND = 4
+WIDTH, HEIGHT = 640, 480
+WARMUP = 5
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--runs", type=int, default=200,
+                        help="timed runs per mask kind (default 200)")
+    parser.add_argument("--reference-runs", type=int, default=10,
+                        help="timed runs of the reference per mask kind (default 10)")
+    parser.add_argument("--seed", type=int, default=0, help="first seed of the masks")
+    parser.add_argument("--config", default=DEFAULT_CONFIG, metavar="NAME|PATH",
+                        help=f"bundled config name or YAML path (default: {DEFAULT_CONFIG})")
+
+
+def _median(values) -> float:
+    return round(float(np.median(values)), 4)
+
+
+def _reference_back_half(raw: np.ndarray, post_cfg, plan_cfg, rule: str):
+    """One reference run; returns (destination, total_ms)."""
+    from smallobstacle.planning.apf import plan_path
+    from smallobstacle.planning.reference import (
+        local_destination_reference,
+        refine_road_reference,
+    )
+
+    t0 = time.perf_counter()
+    road = refine_road_reference(raw, post_cfg)
+    destination = local_destination_reference(road, plan_cfg.alpha, rule)
+    plan_path(road, destination, plan_cfg)
+    return destination, (time.perf_counter() - t0) * 1e3
+
+
+def run(args: argparse.Namespace) -> dict:
+    from dataclasses import replace
+
+    from tqdm import tqdm
+
+    from smallobstacle.backhalf import STEPS, BackHalf
+    from smallobstacle.frame import InputError
+    from smallobstacle.samples import road_mask
+
+    if args.runs < 1 or args.reference_runs < 1:
+        raise InputError("--runs and --reference-runs must be at least 1")
+    cfg = load_config(args.config)
+    post_cfg, plan_cfg = postprocess_config(cfg), planning_config(cfg)
+    paper_cfg = replace(plan_cfg, destination="paper")
+    masks = {kind: [road_mask(kind, WIDTH, HEIGHT, args.seed + i) for i in range(MASKS_PER_KIND)]
+             for kind in KINDS}
+    total_steps = len(KINDS) * (2 * (args.runs + WARMUP) + 2 * args.reference_runs)
+    progress = tqdm(total=total_steps, desc="bench planning", unit="run", leave=False)
+
+    timings = {rule: {kind: [] for kind in KINDS} for rule in ("configured", "paper")}
+    statuses = {kind: {} for kind in KINDS}
+    reference = {rule: {kind: [] for kind in KINDS} for rule in ("configured", "paper")}
+    agrees = True
+    for rule, pcfg in (("configured", plan_cfg), ("paper", paper_cfg)):
+        back_half = BackHalf(post_cfg, pcfg)
+        for kind in KINDS:
+            for i in range(WARMUP + args.runs):
+                plan, _, t = back_half.run(masks[kind][i % MASKS_PER_KIND])
+                progress.update()
+                if i >= WARMUP:
+                    timings[rule][kind].append(t)
+                    if rule == "configured":
+                        statuses[kind][plan.status] = statuses[kind].get(plan.status, 0) + 1
+            for i in range(args.reference_runs):
+                raw = masks[kind][i % MASKS_PER_KIND]
+                destination, ms = _reference_back_half(raw, post_cfg, pcfg, pcfg.destination)
+                agrees &= destination == back_half.run(raw)[0].destination
+                reference[rule][kind].append(ms)
+                progress.update()
+    progress.close()
+
+    def medians(runs: list[dict]) -> dict:
+        return {step: _median([t[step] for t in runs]) for step in STEPS}
+
+    fast = {rule: [t for kind in KINDS for t in timings[rule][kind]] for rule in timings}
+    ref_total = {rule: _median([ms for kind in KINDS for ms in reference[rule][kind]])
+                 for rule in reference}
+    median_ms = medians(fast["configured"])
+    return {
+        "resolution": [WIDTH, HEIGHT],
+        "runs": args.runs * len(KINDS),
+        "median_ms": median_ms,
+        "reference_median_ms": {"total": ref_total["configured"]},
+        "speedup_vs_reference": round(ref_total["configured"] / median_ms["total"], 1),
+        "destination_rule": plan_cfg.destination,
+        "speedup_paper_rule": round(ref_total["paper"] / medians(fast["paper"])["total"], 1),
+        "reference_runs": args.reference_runs * len(KINDS),
+        "reference_agrees": bool(agrees),
+        "per_mask": {kind: {"median_ms": medians(timings["configured"][kind]),
+                            "reference_median_ms": {"total": _median(reference["configured"]
+                                                                     [kind])},
+                            "statuses": statuses[kind]} for kind in KINDS},
+        "config": cfg.get("name"),
+        "cpu_count": os.cpu_count(),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+    }

@@ -1,0 +1,89 @@
+"""BackHalf: morphology -> destination -> APF on one mask, with timings and the recovery."""
+
+import numpy as np
+import pytest
+
+from smallobstacle.backhalf import STEPS, BackHalf, validate_road
+from smallobstacle.config import PlanningConfig
+from smallobstacle.frame import CameraIntrinsics, InputError
+from smallobstacle.planning.destination import local_destination
+from smallobstacle.planning.ground import GroundModel
+from smallobstacle.postprocess import refine_road
+from smallobstacle.samples import road_mask
+
+
+def test_run_returns_plan_refined_road_and_step_timings():
+    raw = road_mask("scattered", seed=2)
+    plan, road, timings = BackHalf().run(raw)
+    np.testing.assert_array_equal(road, refine_road(raw))
+    assert plan.destination == local_destination(road)
+    assert plan.status in ("reached", "blocked", "oscillating")
+    assert tuple(timings) == STEPS == ("morphology", "destination", "apf", "total")
+    assert all(v > 0 for v in timings.values())
+    parts = timings["morphology"] + timings["destination"] + timings["apf"]
+    assert timings["total"] == pytest.approx(parts, rel=1e-6)
+
+
+def test_all_road_reaches_a_destination_at_the_top():
+    plan, road, _ = BackHalf().run(np.ones((480, 640), np.uint8))
+    assert road.all()
+    assert plan.destination == (0, 319) and plan.status == "reached" and plan.rotate_deg == 0
+    np.testing.assert_allclose(plan.path_px[0], [479, 320])
+    np.testing.assert_allclose(plan.path_px[-1], [0, 319])
+
+
+def test_all_obstacle_is_blocked_with_a_15_degree_rotation_not_an_exception():
+    plan, road, _ = BackHalf().run(np.zeros((480, 640), np.uint8))
+    assert not road.any()
+    assert plan.status == "blocked" and plan.destination is None
+    assert abs(plan.rotate_deg) == 15.0 and plan.path_px.shape == (0, 2)
+
+
+def test_no_destination_rotates_towards_the_side_with_more_road():
+    raw = np.zeros((480, 640), np.uint8)
+    raw[:, 620:] = 1  # a 20-px strip on the right: narrower than T = 26.7
+    plan, _, _ = BackHalf().run(raw)
+    assert plan.status == "blocked" and plan.destination is None and plan.rotate_deg == -15.0
+    plan, _, _ = BackHalf().run(raw[:, ::-1].copy())
+    assert plan.rotate_deg == 15.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_blocked_samples_have_no_destination_and_rotate(seed):
+    plan, _, _ = BackHalf().run(road_mask("blocked", seed=seed))
+    assert plan.status == "blocked" and plan.destination is None
+    assert abs(plan.rotate_deg) == 15.0
+
+
+def test_destination_rule_comes_from_the_config():
+    raw = np.zeros((480, 640), np.uint8)
+    raw[300:, 280:360] = 1
+    raw[50:, 20:120] = 1  # wide road beyond a wall (see test_destination)
+    reachable, _, _ = BackHalf(plan_cfg=PlanningConfig(destination="reachable")).run(raw)
+    paper, _, _ = BackHalf(plan_cfg=PlanningConfig(destination="paper")).run(raw)
+    assert reachable.destination == (302, 319)  # the closing/erosion moved the edge by 2 px
+    assert paper.destination[0] < 100 and paper.destination[1] < 120
+    with pytest.raises(InputError, match="destination"):
+        BackHalf(plan_cfg=PlanningConfig(destination="nearest"))
+
+
+def test_ground_model_gives_a_metric_path_of_the_same_length():
+    ground = GroundModel(CameraIntrinsics.default(), 1.2, 15.0)
+    plan, _, _ = BackHalf().run(np.ones((480, 640), np.uint8), ground)
+    assert plan.path_m is not None and plan.path_m.shape == plan.path_px.shape
+    x0, y0 = plan.path_m[0]
+    assert x0 > 0 and abs(y0) < 0.01  # the robot's pixel is on the ground ahead, centred
+
+
+@pytest.mark.parametrize("bad, problem", [
+    (np.ones((4, 4, 3), np.uint8), "2-D"),
+    (np.ones((0, 5), np.uint8), "empty"),
+    (np.ones((4, 4), np.float32), "float32"),
+    (np.ones((4, 4), np.uint16), "uint16"),
+    ([[1, 1]], "numpy array"),
+])
+def test_bad_masks_are_input_errors(bad, problem):
+    with pytest.raises(InputError, match=problem):
+        validate_road(bad)
+    with pytest.raises(InputError, match=problem):
+        BackHalf().run(bad)

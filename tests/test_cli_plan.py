@@ -1,0 +1,125 @@
+"""``smallobstacle plan``: JSON contract, --meta, --out, and bad input -> one line, exit 2."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from smallobstacle.cli import main
+from smallobstacle.samples import road_mask
+
+KEYS = ["width", "height", "sizes", "destination", "status", "rotate_deg", "path_px", "path_m",
+        "latency_ms"]
+META = {"format": "smallobstacle-v1", "width": 640, "height": 480,
+        "intrinsics": {"fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5},
+        "camera_height_m": 1.2, "camera_pitch_deg": 15.0}
+
+
+def write_png(path, image):
+    assert cv2.imwrite(str(path), image)
+    return str(path)
+
+
+def plan(capsys, *argv) -> tuple[int, dict | None, str]:
+    code = main(["plan", *argv, "--json"])
+    out, err = capsys.readouterr()
+    lines = out.strip().splitlines()
+    return code, (json.loads(lines[-1]) if lines else None), err
+
+
+def test_json_has_exactly_the_contract_keys(tmp_path, capsys):
+    png = write_png(tmp_path / "road.png", np.ones((480, 640), np.uint8) * 255)
+    code, result, _ = plan(capsys, "--road-mask", png)
+    assert code == 0 and list(result) == KEYS
+    assert (result["width"], result["height"], result["sizes"]) == (640, 480, [7, 11, 7])
+    assert result["destination"] == [0, 319] and result["status"] == "reached"
+    assert result["rotate_deg"] == 0 and result["path_m"] is None
+    assert result["path_px"][0] == [479.0, 320.0] and result["path_px"][-1] == [0.0, 319.0]
+    assert list(result["latency_ms"]) == ["morphology", "destination", "apf", "total"]
+
+
+def test_nonzero_is_road_whatever_the_value(tmp_path, capsys):
+    mask = road_mask("scattered", seed=5)
+    _, ones, _ = plan(capsys, "--road-mask", write_png(tmp_path / "a.png", mask))
+    _, values, _ = plan(capsys, "--road-mask", write_png(tmp_path / "b.png", mask * 77))
+    assert ones["destination"] == values["destination"] is not None
+    assert ones["path_px"] == values["path_px"]
+
+
+def test_blocked_mask_gives_null_destination_and_rotation(tmp_path, capsys):
+    png = write_png(tmp_path / "blocked.png", road_mask("blocked", seed=0))
+    code, result, _ = plan(capsys, "--road-mask", png)
+    assert code == 0 and result["destination"] is None and result["status"] == "blocked"
+    assert abs(result["rotate_deg"]) == 15 and result["path_px"] == []
+
+
+def test_meta_gives_a_metric_path_and_out_writes_the_overlay(tmp_path, capsys):
+    png = write_png(tmp_path / "road.png", np.ones((480, 640), np.uint8))
+    meta = tmp_path / "meta.json"
+    meta.write_text(json.dumps(META))
+    out = tmp_path / "sub" / "overlay.png"
+    code, result, _ = plan(capsys, "--road-mask", png, "--meta", str(meta), "--out", str(out))
+    assert code == 0 and len(result["path_m"]) == len(result["path_px"]) > 1
+    x0, y0 = result["path_m"][0]
+    assert x0 > 0 and abs(y0) < 0.01
+    overlay = cv2.imread(str(out))
+    assert overlay.shape == (480, 640, 3)
+
+
+def test_config_option_selects_the_paper_rule(tmp_path, capsys):
+    raw = np.zeros((480, 640), np.uint8)
+    raw[300:, 280:360] = 1
+    raw[50:, 20:120] = 1
+    png = write_png(tmp_path / "road.png", raw)
+    cfg = tmp_path / "paper_rule.yaml"
+    cfg.write_text("planning:\n  destination: paper\n")
+    _, reachable, _ = plan(capsys, "--road-mask", png)
+    _, paper, _ = plan(capsys, "--road-mask", png, "--config", str(cfg))
+    assert reachable["destination"] == [302, 319] and paper["destination"][0] < 100
+
+
+def bad_inputs(tmp_path):
+    empty = tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    text = tmp_path / "notes.png"
+    text.write_text("not an image")
+    rgb = write_png(tmp_path / "rgb.png", np.ones((48, 64, 3), np.uint8) * 255)
+    deep = write_png(tmp_path / "depth.png", np.ones((48, 64), np.uint16) * 1000)
+    return [(str(tmp_path / "missing.png"), "no such file"), (str(empty), "empty"),
+            (str(text), "cannot be read"), (rgb, "2-D"), (deep, "uint16"),
+            (str(tmp_path), "not a file")]
+
+
+def test_bad_masks_print_one_line_naming_the_file_and_exit_2(tmp_path, capsys):
+    for path, problem in bad_inputs(tmp_path):
+        code, result, err = plan(capsys, "--road-mask", path)
+        assert code == 2 and result is None, path
+        assert err.count("\n") == 1 and path in err and problem in err, err
+
+
+def test_bad_meta_is_an_input_error(tmp_path, capsys):
+    png = write_png(tmp_path / "road.png", np.ones((240, 320), np.uint8))
+    meta = tmp_path / "meta.json"
+    meta.write_text(json.dumps(META))  # 640x480 meta for a 320x240 mask
+    code, _, err = plan(capsys, "--road-mask", png, "--meta", str(meta))
+    assert code == 2 and "640x480" in err and str(meta) in err
+    meta.write_text("{not json")
+    code, _, err = plan(capsys, "--road-mask", png, "--meta", str(meta))
+    assert code == 2 and str(meta) in err
+    meta.write_text(json.dumps({"width": 320, "height": 240}))
+    code, _, err = plan(capsys, "--road-mask", png, "--meta", str(meta))
+    assert code == 2 and "intrinsics" in err
+
+
+@pytest.mark.parametrize("name", ["missing.png", "rgb.png"])
+def test_console_exit_code_2_without_traceback(tmp_path, name):
+    write_png(tmp_path / "rgb.png", np.ones((48, 64, 3), np.uint8))
+    proc = subprocess.run([sys.executable, "-m", "smallobstacle.cli", "plan", "--road-mask",
+                           str(tmp_path / name), "--json"], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    assert proc.stderr.startswith("smallobstacle plan: error: ") and name in proc.stderr
