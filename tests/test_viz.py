@@ -28,7 +28,7 @@ class FakePlan:  # duck-typed like planning.apf.Plan
     status: str = "reached"
     destination: tuple | None = (30, 60)
     path_px: np.ndarray = field(default_factory=lambda: np.array(
-        [[95.0 - 8 * i, 60.0] for i in range(8)]))
+        [[95.0 - 8 * i, 30.0] for i in range(8)]))
     rotate_deg: float = 0.0
 
 
@@ -67,7 +67,8 @@ def test_overlay_colours_contour_box_destination_and_path():
     assert _is(out, 50, 57, RED) and _is(out, 55, 64, RED)  # box top and right sides
     assert _is(out, 53, 53, (128, 128, 128))     # box inside untouched
     assert _is(out, 30, 60, PINK)                # destination centre
-    assert _is(out, 95, 63, BLUE)                # first path circle, radius 3
+    assert _is(out, 87, 33, BLUE)                # first step's circle, radius 3
+    assert _is(out, 95, 33, (128, 128, 128))     # the robot's own position is not drawn
     assert _is(out, 40, 40, (128, 128, 128))     # plain road untouched
     assert (rgb == 128).all()                    # input not modified
 
@@ -83,7 +84,8 @@ def test_first_five_path_circles_are_thick_and_the_rest_thin():
         r = int(path[i, 0])
         return int(blue[r - 9:r + 10, 91:110].sum())
 
-    thick, thin = [ring(i) for i in range(5)], [ring(i) for i in range(5, 8)]
+    thick, thin = [ring(i) for i in range(1, 6)], [ring(i) for i in range(6, 8)]
+    assert ring(0) == 0                          # the start is the robot, not a step
     assert len(set(thick)) == 1 and len(set(thin)) == 1
     assert thick[0] > 1.5 * thin[0]
 

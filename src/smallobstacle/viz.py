@@ -90,11 +90,12 @@ def draw_overlay(rgb: np.ndarray, road: np.ndarray, plan=None, obstacles: np.nda
         rgb: ``(H, W, 3)`` uint8 RGB image.
         road: ``(H, W)`` road mask, nonzero = road (the refined mask the plan used).
         plan: anything with ``destination`` (``(row, col)`` or None), ``path_px``
-            (``(N, 2)`` float rows, cols, from the robot outwards), ``status`` and
-            ``rotate_deg`` (planning.apf.Plan); None draws road and obstacles only.
+            (``(N, 2)`` float rows, cols; ``path_px[0]`` is the robot's position, not
+            drawn, the rest are the steps), ``status`` and ``rotate_deg``
+            (planning.apf.Plan); None draws road and obstacles only.
         obstacles: optional ``(H, W)`` int instance map; default: the non-road holes
             inside the road contour (:func:`obstacle_boxes`).
-        thick_steps: how many path circles from the start are drawn thick.
+        thick_steps: how many steps from the robot are drawn thick (the paper's five).
     """
     out = validate_rgb(rgb).copy()
     h, w = out.shape[:2]
@@ -108,8 +109,9 @@ def draw_overlay(rgb: np.ndarray, road: np.ndarray, plan=None, obstacles: np.nda
     if plan is None:
         return out
     path = getattr(plan, "path_px", None)
-    if path is not None and len(path):
-        centres = np.rint(np.asarray(path, np.float64)[:, ::-1]).astype(int)  # (col, row)
+    if path is not None and len(path) > 1:
+        steps = np.asarray(path, np.float64)[1:]          # path_px[0] is the robot itself
+        centres = np.rint(steps[:, ::-1]).astype(int)     # (col, row)
         for i in range(len(centres) - 1, -1, -1):         # thick first steps drawn on top
             thickness = 2 * line if i < thick_steps else 1
             cv2.circle(out, (int(centres[i, 0]), int(centres[i, 1])), radius, BLUE, thickness,
