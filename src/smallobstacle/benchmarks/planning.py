@@ -12,9 +12,11 @@ literal row-by-row, pixel-by-pixel destination scan (for the ``reachable`` rule,
 with scipy.ndimage.label), and the *same* APF ``planning.apf.plan_path``, whose
 time is therefore common to both sides. It runs ``--reference-runs`` times per
 kind, and its destinations are checked against the fast path's
-(``reference_agrees``). ``speedup_vs_reference`` = reference total median / fast
-total median, for the configured destination rule; ``speedup_paper_rule`` is the
-same ratio with the paper's rule on both sides.
+(``reference_agrees``). These are the references the test suite checks the fast
+path against. ``speedup_vs_reference`` = reference total median / fast total
+median, for the configured destination rule; ``speedup_paper_rule`` is the same
+ratio with the paper's rule on both sides, ``speedup_destination_step`` the ratio
+of the destination step alone.
 """
 
 from __future__ import annotations
@@ -47,8 +49,8 @@ def _median(values) -> float:
     return round(float(np.median(values)), 4)
 
 
-def _reference_back_half(raw: np.ndarray, post_cfg, plan_cfg, rule: str):
-    """One reference run; returns (destination, total_ms)."""
+def _reference_back_half(raw: np.ndarray, post_cfg, plan_cfg):
+    """One reference run; returns (destination, timings_ms per step)."""
     from smallobstacle.planning.apf import plan_path
     from smallobstacle.planning.reference import (
         local_destination_reference,
@@ -57,9 +59,13 @@ def _reference_back_half(raw: np.ndarray, post_cfg, plan_cfg, rule: str):
 
     t0 = time.perf_counter()
     road = refine_road_reference(raw, post_cfg)
-    destination = local_destination_reference(road, plan_cfg.alpha, rule)
+    t1 = time.perf_counter()
+    destination = local_destination_reference(road, plan_cfg.alpha, plan_cfg.destination)
+    t2 = time.perf_counter()
     plan_path(road, destination, plan_cfg)
-    return destination, (time.perf_counter() - t0) * 1e3
+    t3 = time.perf_counter()
+    return destination, {"morphology": (t1 - t0) * 1e3, "destination": (t2 - t1) * 1e3,
+                         "apf": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -97,32 +103,34 @@ def run(args: argparse.Namespace) -> dict:
                         statuses[kind][plan.status] = statuses[kind].get(plan.status, 0) + 1
             for i in range(args.reference_runs):
                 raw = masks[kind][i % MASKS_PER_KIND]
-                destination, ms = _reference_back_half(raw, post_cfg, pcfg, pcfg.destination)
+                destination, t = _reference_back_half(raw, post_cfg, pcfg)
                 agrees &= destination == back_half.run(raw)[0].destination
-                reference[rule][kind].append(ms)
+                reference[rule][kind].append(t)
                 progress.update()
     progress.close()
 
     def medians(runs: list[dict]) -> dict:
         return {step: _median([t[step] for t in runs]) for step in STEPS}
 
-    fast = {rule: [t for kind in KINDS for t in timings[rule][kind]] for rule in timings}
-    ref_total = {rule: _median([ms for kind in KINDS for ms in reference[rule][kind]])
-                 for rule in reference}
-    median_ms = medians(fast["configured"])
+    def pooled(runs: dict) -> dict:
+        return {rule: medians([t for kind in KINDS for t in runs[rule][kind]]) for rule in runs}
+
+    fast, ref = pooled(timings), pooled(reference)
+    median_ms = fast["configured"]
     return {
         "resolution": [WIDTH, HEIGHT],
         "runs": args.runs * len(KINDS),
         "median_ms": median_ms,
-        "reference_median_ms": {"total": ref_total["configured"]},
-        "speedup_vs_reference": round(ref_total["configured"] / median_ms["total"], 1),
+        "reference_median_ms": ref["configured"],
+        "speedup_vs_reference": round(ref["configured"]["total"] / median_ms["total"], 1),
         "destination_rule": plan_cfg.destination,
-        "speedup_paper_rule": round(ref_total["paper"] / medians(fast["paper"])["total"], 1),
+        "speedup_paper_rule": round(ref["paper"]["total"] / fast["paper"]["total"], 1),
+        "speedup_destination_step": round(ref["configured"]["destination"]
+                                          / median_ms["destination"], 1),
         "reference_runs": args.reference_runs * len(KINDS),
         "reference_agrees": bool(agrees),
         "per_mask": {kind: {"median_ms": medians(timings["configured"][kind]),
-                            "reference_median_ms": {"total": _median(reference["configured"]
-                                                                     [kind])},
+                            "reference_median_ms": medians(reference["configured"][kind]),
                             "statuses": statuses[kind]} for kind in KINDS},
         "config": cfg.get("name"),
         "cpu_count": os.cpu_count(),

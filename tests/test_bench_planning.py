@@ -1,0 +1,36 @@
+"""``bench planning``: the report's keys and that fast and reference paths agree (few runs)."""
+
+import argparse
+
+import pytest
+
+from smallobstacle.benchmarks import planning
+from smallobstacle.frame import InputError
+
+STEPS = ["morphology", "destination", "apf", "total"]
+
+
+def args(*argv):
+    parser = argparse.ArgumentParser()
+    planning.add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_defaults():
+    a = args()
+    assert (a.runs, a.reference_runs, a.seed) == (200, 10, 0)
+
+
+def test_report_keys_and_values_on_a_short_run():
+    report = planning.run(args("--runs", "3", "--reference-runs", "1"))
+    assert report["resolution"] == [640, 480] and report["runs"] == 9
+    assert list(report["median_ms"]) == STEPS and report["median_ms"]["total"] > 0
+    assert list(report["reference_median_ms"]) == STEPS
+    assert report["speedup_vs_reference"] > 1 and report["reference_agrees"] is True
+    assert list(report["per_mask"]) == ["corridor", "scattered", "blocked"]
+    assert report["per_mask"]["blocked"]["statuses"] == {"blocked": 3}
+
+
+def test_runs_must_be_positive():
+    with pytest.raises(InputError):
+        planning.run(args("--runs", "0"))
