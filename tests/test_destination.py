@@ -91,9 +91,11 @@ def test_diagonal_contact_does_not_connect():
     assert local_destination(road, alpha=0.1) == (50, 49)
 
 
-def test_unknown_rule_is_rejected():
+def test_unknown_rule_and_robot_outside_the_image_are_rejected():
     with pytest.raises(ValueError, match="rule"):
         local_destination(np.ones((10, 10), np.uint8), rule="nearest")
+    with pytest.raises(ValueError, match="outside"):
+        local_destination(np.ones((10, 10), np.uint8), robot=(-1, 5))
 
 
 def test_intervals_and_breadth_match_the_pixel_walk():

@@ -129,7 +129,10 @@ def local_destination(road: np.ndarray, alpha: float = 1 / 24, rule: str = "reac
     h, w = road.shape
     road = np.not_equal(road, 0).view(np.uint8)
     if rule == "reachable":
-        road = reachable_road(road, robot or (h - 1, w // 2))
+        robot = robot or (h - 1, w // 2)
+        if not (0 <= robot[0] < h and 0 <= robot[1] < w):
+            raise ValueError(f"robot {robot} lies outside the {w}x{h} image")
+        road = reachable_road(road, robot)
         if road is None:
             return None
     wide = wide_rows(road, alpha * w)  # Eq. 9, d_i >= T
