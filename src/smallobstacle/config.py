@@ -35,12 +35,18 @@ class PlanningConfig:
 
     alpha: float = 1 / 24          # T = alpha * w, the road breadth the robot needs (Eq. 10)
     destination: str = "reachable"  # "reachable" (default) or "paper" (Eq. 11 literally)
-    mu_r: float = 200.0            # repulsive scaling factor of Eq. 13
-    mu_a: float = 1.0              # attractive scaling factor of Eq. 14
+    # Eqs. 13-14 in pixels; only mu_a / mu_r matters (the robot steps along F / |F|):
+    # an obstacle deflects it within d_g * sqrt(mu_r / mu_a), 30 px at the start of a
+    # 300 px path. 100 reached 88 % of 120 sample maps with 0.6 % of steps needing a
+    # slide; 30-1000 reach 86-92 % (sweep in planning/apf.py's docstring).
+    mu_r: float = 1.0              # repulsive scaling factor of Eq. 13
+    mu_a: float = 100.0            # attractive scaling factor of Eq. 14
     step_px: float = 8.0           # APF step length on the image plane, pixels
     max_iters: int = 400           # APF iteration bound
     robot_width_m: float = 0.5     # robot width, for inflation on the ground plane
-    robot_width_px: int = 24       # robot width on the image plane when no camera model
+    robot_width_px: int = 20       # robot width on the image plane when no camera model;
+    #                                below T = w/24 = 26.7 px, so a row just wide enough
+    #                                for Eq. 10 still fits the footprint plus 1 px margin
     rotate_deg: float = 15.0       # recovery rotation when blocked (Sec. 3.4.2)
 
 

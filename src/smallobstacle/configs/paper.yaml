@@ -6,12 +6,12 @@ postprocess:
 planning:
   alpha: 0.0416666667  # 1/24, T = alpha * w
   destination: reachable
-  mu_r: 200.0
-  mu_a: 1.0
+  mu_r: 1.0     # only mu_a / mu_r matters (see PlanningConfig)
+  mu_a: 100.0
   step_px: 8.0
   max_iters: 400
   robot_width_m: 0.5
-  robot_width_px: 24
+  robot_width_px: 20  # < T = w/24, see PlanningConfig
   rotate_deg: 15.0
 # Network (Sec. 3.1, 4.1): ResNet-50 stage 1, ResNet-34 stage 2, original RedNet decoder,
 # 640x480 input. Typed by smallobstacle.models.config.model_config.
