@@ -35,10 +35,40 @@ Units and conventions, used by :func:`warp` and everything that calls it:
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, fields
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+from smallobstacle.frame import InputError
+
+
+@dataclass(frozen=True)
+class FlowConfig:
+    """The ``model.flow`` section of a config.
+
+    ``scene_cut``: the mean absolute difference, in 0–1 intensity, between the current
+    frame and the previous one warped by the estimated flow (:func:`photometric_error`),
+    above which the Segmenter treats the frame as a scene cut and does not propagate.
+    """
+
+    enabled: bool = True      # False: stage 1 is plain RedNet, no flow network
+    width: int = 24           # FlowNet first-stage channels
+    input_scale: float = 0.5  # frames are read at this fraction of the network input
+    scene_cut: float = 0.15   # photometric error threshold, 0-1 intensity
+
+
+def flow_config(values: dict | None) -> FlowConfig:
+    """Typed ``model.flow`` (``ModelConfig.flow``, a mapping); unknown keys are an error."""
+    values = dict(values or {})
+    unknown = set(values) - {f.name for f in fields(FlowConfig)}
+    if unknown:
+        raise InputError(f"config section 'model.flow': unknown keys {sorted(unknown)}")
+    cfg = FlowConfig(**values)
+    if cfg.width < 1 or not 0 < cfg.input_scale <= 1 or not cfg.scene_cut > 0:
+        raise InputError("config model.flow: width >= 1, 0 < input_scale <= 1, scene_cut > 0")
+    return cfg
 
 
 def resize_flow(flow: Tensor, size: tuple[int, int]) -> Tensor:
