@@ -240,3 +240,32 @@ def test_model_section_errors_are_input_errors():
         with pytest.raises(InputError, match=message):
             model_config(section)
     assert model_config({"model": {"flow": {"a": 1}}}).flow == {"a": 1}
+
+
+# ------------------------------------------------------------------ compact encoders
+@pytest.mark.parametrize(("encoder", "channels"), [
+    ("mobilenet_v3_small", (16, 16, 24, 48, 576)), ("mobilenet_v3_large", (16, 24, 40, 112, 960))])
+def test_mobilenet_branches_tap_the_same_five_strides(encoder, channels):
+    model = rednet(encoder, 3, decoder_channels=(64, 32, 32, 16, 16), decoder_blocks=(1,) * 5)
+    assert model.channels == channels
+    model.train()
+    outs = model(*inputs(2, 100, 130))
+    assert [tuple(o.shape[-2:]) for o in outs] == [(100, 130), (50, 65), (25, 33), (13, 17),
+                                                    (7, 9)]
+    model.eval()
+    with torch.no_grad():
+        feats = model.encode(*inputs(1, 96, 128))
+    assert [tuple(f.shape) for f in feats] == [
+        (1, c, 96 // 2 ** (i + 1), 128 // 2 ** (i + 1)) for i, c in enumerate(channels)]
+
+
+def test_mobilenet_backbone_weights_average_the_first_conv_for_depth(tmp_path):
+    torch.manual_seed(4)
+    state = torchvision.models.mobilenet_v3_small(weights=None).state_dict()
+    path = tmp_path / "mobilenet_v3_small-047dcff4.pth"
+    torch.save(state, path)
+    model = rednet("mobilenet_v3_small", 3, backbone_weights=path)
+    for k, v in model.encoder_rgb.state_dict().items():
+        torch.testing.assert_close(v, state[k], rtol=0, atol=0)
+    torch.testing.assert_close(model.encoder_depth.state_dict()["features.0.0.weight"],
+                               state["features.0.0.weight"].mean(dim=1, keepdim=True))

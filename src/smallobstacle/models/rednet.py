@@ -7,7 +7,8 @@ Reads top to bottom like the paper's figure:
    Every convolution is followed by batch normalisation and then ReLU (torchvision's
    blocks). At each of the five scales the feature maps are fused, ``f_RGB ⊕ f_D``
    (element-wise sum, :class:`SumFusion`), and the fused map continues down the RGB
-   branch while the depth branch continues on its own features.
+   branch while the depth branch continues on its own features. For compact configs the
+   branches may instead be torchvision MobileNetV3s cut at the same five strides.
 2. **Decoder**: a 1x1 "agant" layer (conv–BN–ReLU) squeezes the deepest fused feature;
    four stages of transposed-convolution residual blocks each double the resolution and
    add a 1x1-squeezed skip from the encoder (element-wise sum); a last stage of residual
@@ -45,7 +46,11 @@ from smallobstacle.frame import InputError
 
 log = logging.getLogger(__name__)
 
-ENCODERS = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
+RESNETS = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
+# torchvision MobileNetV3 ``features`` indices where each of the five strides ends
+MOBILENET_STAGE_ENDS = {"mobilenet_v3_large": (2, 4, 7, 13, 17),
+                        "mobilenet_v3_small": (1, 2, 4, 9, 13)}
+ENCODERS = (*RESNETS, *MOBILENET_STAGE_ENDS)
 OUTPUT_STRIDE = 32  # the encoder halves the resolution five times
 SIDE_STRIDES = (1, 2, 4, 8, 16)  # strides of the five training outputs, final first
 
@@ -74,7 +79,7 @@ FUSIONS: dict[str, type[nn.Module]] = {"sum": SumFusion}
 
 # --------------------------------------------------------------------------- encoder
 class ResNetBranch(nn.Module):
-    """A torchvision ResNet without pooling/fc, run one stage at a time.
+    """A torchvision ResNet without pooling/fc, run one stage at a time (the paper's encoder).
 
     Keeps torchvision's module names (``conv1``, ``bn1``, ``layer1`` … ``layer4``) so a
     torchvision ImageNet state dict (minus ``fc.*``) loads as it is.
@@ -83,10 +88,11 @@ class ResNetBranch(nn.Module):
     conv1–BN–ReLU, stage 1 is max-pool + ``layer1``, stages 2–4 are ``layer2`` … ``layer4``.
     """
 
+    first_conv = "conv1.weight"  # averaged over RGB for the depth branch's ImageNet init
+    head = "fc."  # classifier keys dropped from an ImageNet state dict
+
     def __init__(self, encoder: str, in_channels: int = 3) -> None:
         super().__init__()
-        if encoder not in ENCODERS:
-            raise InputError(f"encoder {encoder!r}: expected one of {', '.join(ENCODERS)}")
         net = getattr(torchvision.models, encoder)(weights=None)
         if in_channels != 3:
             net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3,
@@ -105,6 +111,47 @@ class ResNetBranch(nn.Module):
         if i == 1:
             return self.layer1(self.maxpool(x))
         return (self.layer2, self.layer3, self.layer4)[i - 2](x)
+
+
+class MobileNetBranch(nn.Module):
+    """A torchvision MobileNetV3 ``features`` stack cut at its five strides (a compact option).
+
+    Keeps torchvision's module name ``features`` so its ImageNet state dict (minus
+    ``classifier.*``) loads as it is. Stage ``i`` maps its input to stride ``2 ** (i + 1)``.
+    """
+
+    first_conv = "features.0.0.weight"
+    head = "classifier."
+
+    def __init__(self, encoder: str, in_channels: int = 3) -> None:
+        super().__init__()
+        net = getattr(torchvision.models, encoder)(weights=None)
+        if in_channels != 3:
+            old = net.features[0][0]
+            net.features[0][0] = nn.Conv2d(in_channels, old.out_channels, old.kernel_size,
+                                           old.stride, old.padding, bias=False)
+            nn.init.kaiming_normal_(net.features[0][0].weight, mode="fan_out")
+        self.features = net.features
+        ends = MOBILENET_STAGE_ENDS[encoder]
+        self.bounds = tuple(zip((0, *ends[:-1]), ends, strict=True))
+        self.channels: tuple[int, ...] = tuple(
+            next(m.out_channels for m in reversed(list(self.features[e - 1].modules()))
+                 if isinstance(m, nn.Conv2d)) for e in ends)
+
+    def stage(self, i: int, x: Tensor) -> Tensor:
+        """Run stage ``i`` (0…4) on ``x``."""
+        start, end = self.bounds[i]
+        for block in self.features[start:end]:
+            x = block(x)
+        return x
+
+
+def _branch(encoder: str, in_channels: int) -> nn.Module:
+    if encoder in RESNETS:
+        return ResNetBranch(encoder, in_channels)
+    if encoder in MOBILENET_STAGE_ENDS:
+        return MobileNetBranch(encoder, in_channels)
+    raise InputError(f"encoder {encoder!r}: expected one of {', '.join(ENCODERS)}")
 
 
 # --------------------------------------------------------------------------- decoder
@@ -182,7 +229,8 @@ class RedNet(nn.Module):
     """Two-branch RGB-D encoder, sum fusion at five scales, residual transposed-conv decoder.
 
     Args:
-        encoder: torchvision ResNet name for both branches (``"resnet18"`` … ``"resnet152"``).
+        encoder: torchvision backbone for both branches: ``"resnet18"`` … ``"resnet152"``
+            (the paper's), or ``"mobilenet_v3_large"`` / ``"mobilenet_v3_small"`` (compact).
         num_classes: number of score maps ``C``.
         fusion: key of :data:`FUSIONS` (``"sum"``, the paper's ``⊕``).
         decoder_channels: decoder widths at strides 32, 16, 8, 4, 2 (RedNet: 512 … 64).
@@ -190,7 +238,8 @@ class RedNet(nn.Module):
 
     Attributes:
         channels: fused encoder channels at strides 2, 4, 8, 16, 32
-            (ResNet-50: 64, 256, 512, 1024, 2048; ResNet-18/34: 64, 64, 128, 256, 512).
+            (ResNet-50: 64, 256, 512, 1024, 2048; ResNet-18/34: 64, 64, 128, 256, 512;
+            MobileNetV3-Large: 16, 24, 40, 112, 960; -Small: 16, 16, 24, 48, 576).
     """
 
     def __init__(self, encoder: str = "resnet50", num_classes: int = 37, fusion: str = "sum",
@@ -204,8 +253,8 @@ class RedNet(nn.Module):
         if len(decoder_channels) != 5 or len(decoder_blocks) != 5 or min(decoder_blocks) < 1:
             raise InputError("decoder_channels and decoder_blocks need 5 entries (blocks >= 1)")
         self.encoder_name, self.num_classes, self.fusion_name = encoder, num_classes, fusion
-        self.encoder_rgb = ResNetBranch(encoder, in_channels=3)
-        self.encoder_depth = ResNetBranch(encoder, in_channels=1)
+        self.encoder_rgb = _branch(encoder, in_channels=3)
+        self.encoder_depth = _branch(encoder, in_channels=1)
         self.channels = self.encoder_rgb.channels
         self.fusions = nn.ModuleList(FUSIONS[fusion](c) for c in self.channels)
 
@@ -383,10 +432,11 @@ def load_backbone_weights(model: RedNet, source: str | Path) -> bool:
         path = Path(source)
         if not path.is_file():
             raise InputError(f"{path}: no such backbone weight file")
-    state = {k: v for k, v in _read_state_dict(path).items() if not k.startswith("fc.")}
+    branch = model.encoder_rgb
+    state = {k: v for k, v in _read_state_dict(path).items() if not k.startswith(branch.head)}
     depth_state = dict(state)
-    if "conv1.weight" in state:
-        depth_state["conv1.weight"] = state["conv1.weight"].mean(dim=1, keepdim=True)
+    if branch.first_conv in state:
+        depth_state[branch.first_conv] = state[branch.first_conv].mean(dim=1, keepdim=True)
     try:
         model.encoder_rgb.load_state_dict(state)
         model.encoder_depth.load_state_dict(depth_state)
