@@ -1,0 +1,94 @@
+"""``smallobstacle run --source SRC``: the pipeline on any source, frame by frame.
+
+Writes to ``--out``: ``plans.jsonl`` (one JSON object per frame: name, status,
+destination, rotate_deg, path_px, path_m, timings), ``overlay_NNNNNN.png`` (unless
+``--no-images``), ``run.mp4`` and the resolved ``config.yaml``; prints a summary and,
+with ``--json``, one JSON object last.
+
+``--segmenter network`` runs the two-stage network (``--weights`` a safetensors file;
+without one the network is randomly initialised and its plans mean nothing);
+``--segmenter ground-truth`` plans on the source's true labels (simulated worlds and
+annotated datasets), which measures the back half on its own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import yaml
+from tqdm import tqdm
+
+from smallobstacle.cli import emit
+from smallobstacle.config import DEFAULT_CONFIG, load_config, planning_config, postprocess_config
+from smallobstacle.frame import InputError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--source", required=True,
+                        help="sim:indoor | sim:outdoor[:SEED[:SPLIT]] | a dataset folder")
+    parser.add_argument("--config", default=DEFAULT_CONFIG, help="bundled name or YAML path")
+    parser.add_argument("--segmenter", choices=("network", "ground-truth"), default="network")
+    parser.add_argument("--weights", help="two-stage network weights (.safetensors)")
+    parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
+    parser.add_argument("--max-frames", type=int, default=None, help="stop after N frames")
+    parser.add_argument("--out", default="runs/latest", help="output folder")
+    parser.add_argument("--no-images", action="store_true", help="write no overlay PNGs")
+    parser.add_argument("--fps", type=float, default=15.0, help="video frame rate")
+    parser.add_argument("--json", action="store_true", help="print one JSON object last")
+
+
+def _segmenter(args: argparse.Namespace, cfg: dict):
+    if args.segmenter == "ground-truth":
+        from smallobstacle.pipeline import GroundTruthSegmenter
+
+        return GroundTruthSegmenter()
+    from smallobstacle.segmenter import Segmenter
+
+    return Segmenter(cfg, weights=args.weights, backend=args.backend)
+
+
+def run(args: argparse.Namespace) -> int:
+    from smallobstacle.backhalf import BackHalf
+    from smallobstacle.pipeline import Pipeline
+    from smallobstacle.sources import open_source
+    from smallobstacle.viz import VideoWriter, draw_overlay, save_png
+
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError(f"--max-frames must be at least 1, got {args.max_frames}")
+    cfg = load_config(args.config)
+    frames = open_source(args.source, args.max_frames)
+    pipeline = Pipeline(_segmenter(args, cfg),
+                        BackHalf(postprocess_config(cfg), planning_config(cfg)))
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{out}: cannot create output folder: {e.strerror}") from None
+    (out / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+
+    statuses: Counter[str] = Counter()
+    totals: list[float] = []
+    with open(out / "plans.jsonl", "w") as jsonl, VideoWriter(out / "run.mp4", args.fps) as video:
+        for k, frame in enumerate(tqdm(frames, desc="run", unit="frame",
+                                       total=args.max_frames, leave=False)):
+            result = pipeline.step(frame)
+            record = {"frame": k, "name": frame.name, **result.plan.to_json(),
+                      "latency_ms": {key: round(v, 3) for key, v in result.timings_ms.items()}}
+            jsonl.write(json.dumps(record) + "\n")
+            statuses[result.plan.status] += 1
+            totals.append(result.timings_ms["total"])
+            overlay = draw_overlay(frame.rgb, result.refined_road, result.plan)
+            video.write(overlay)
+            if not args.no_images:
+                save_png(out / f"overlay_{k:06d}.png", overlay)
+    if not totals:
+        raise InputError(f"source {args.source!r} yielded no frames")
+    emit({"source": args.source, "segmenter": args.segmenter, "frames": len(totals),
+          "statuses": dict(statuses), "median_total_ms": round(float(np.median(totals)), 3),
+          "out": str(out), "plans": str(out / "plans.jsonl"), "video": str(out / "run.mp4")},
+         args.json)
+    return 0

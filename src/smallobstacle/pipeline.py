@@ -1,0 +1,89 @@
+"""The whole loop body of the paper's system (Sec. 3, Fig. 2): ``Pipeline.step(frame)``.
+
+    frame ──▶ segmenter (stage 1 + flow, ROI, stage 2) ──▶ binary road image
+          ──▶ back half (closing, erosion, dilation; destination; APF) ──▶ Plan
+
+The pipeline is stateful per stream (the segmenter keeps the previous frame's
+features); call :meth:`Pipeline.reset` between streams. Any object with
+``step(frame) -> SegResult`` and ``reset()`` can be the segmenter: the two-stage
+network (:class:`smallobstacle.segmenter.Segmenter`) or :class:`GroundTruthSegmenter`,
+which reads the true labels a simulated or annotated source carries and so measures
+the back half alone.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from smallobstacle import labels
+from smallobstacle.backhalf import BackHalf
+from smallobstacle.frame import Frame, InputError
+from smallobstacle.planning.apf import Plan
+from smallobstacle.planning.ground import GroundModel
+from smallobstacle.segmenter import SegResult
+
+
+@dataclass
+class PipelineResult:
+    """One frame's outcome: the plan, the segmentation, the refined road (``(H, W)`` uint8,
+    1 = road) it was planned on, and timings in ms (segmenter parts, back-half parts,
+    ``total``)."""
+
+    plan: Plan
+    seg: SegResult
+    refined_road: np.ndarray
+    timings_ms: dict[str, float]
+
+
+class GroundTruthSegmenter:
+    """A stand-in segmenter that returns the frame's true stage-2 labels
+    (``frame.extras["label"]``: 0 road, 1 obstacle, 2 others, 255 ignore)."""
+
+    def reset(self) -> None:
+        """Stateless: nothing to forget."""
+
+    def step(self, frame: Frame) -> SegResult:
+        label = frame.extras.get("label")
+        if label is None:
+            raise InputError(f"frame {frame.name or '?'}: the ground-truth segmenter needs "
+                             "labels, and this source has none (use --segmenter network)")
+        road = (label == labels.ROAD).astype(np.uint8)
+        scene = frame.extras.get("scene")
+        return SegResult(scene=np.full(label.shape, labels.IGNORE, np.uint8)
+                         if scene is None else scene,
+                         roi=(label != labels.OTHERS).astype(np.uint8), stage2=label, road=road,
+                         timings_ms={"total": 0.0})
+
+
+def ground_model(frame: Frame) -> GroundModel | None:
+    """The frame's ground-plane model, or None when its mounting is unknown."""
+    if frame.camera_height_m is None or frame.camera_pitch_deg is None:
+        return None
+    return GroundModel(frame.intrinsics, frame.camera_height_m, frame.camera_pitch_deg)
+
+
+class Pipeline:
+    """Segmenter → back half, one frame at a time."""
+
+    def __init__(self, segmenter, back_half: BackHalf) -> None:
+        self.segmenter = segmenter
+        self.back_half = back_half
+
+    def reset(self) -> None:
+        """Forget the previous frame (start of a new stream)."""
+        self.segmenter.reset()
+
+    def step(self, frame: Frame) -> PipelineResult:
+        t0 = time.perf_counter()
+        seg = self.segmenter.step(frame)
+        t1 = time.perf_counter()
+        plan, refined, back = self.back_half.run(seg.road, ground_model(frame))
+        t2 = time.perf_counter()
+        timings = {f"seg_{k}": v for k, v in seg.timings_ms.items()}
+        timings.update({k: v for k, v in back.items() if k != "total"})
+        timings.update(segmentation=(t1 - t0) * 1e3, back_half=(t2 - t1) * 1e3,
+                       total=(t2 - t0) * 1e3)
+        return PipelineResult(plan, seg, refined, timings)

@@ -1,0 +1,70 @@
+import json
+
+import numpy as np
+import pytest
+
+from smallobstacle.backhalf import BackHalf
+from smallobstacle.cli import main
+from smallobstacle.frame import CameraIntrinsics, Frame, InputError
+from smallobstacle.pipeline import GroundTruthSegmenter, Pipeline
+from smallobstacle.sources import open_source
+
+
+def _frame(label, **kw):
+    h, w = label.shape
+    f = Frame(np.zeros((h, w, 3), np.uint8), np.ones((h, w), np.float32),
+              CameraIntrinsics.default(w, h), **kw)
+    f.extras["label"] = label
+    return f
+
+
+def test_ground_truth_pipeline_plans_on_the_true_road_with_metric_path():
+    label = np.zeros((120, 160), np.uint8)  # all road
+    result = Pipeline(GroundTruthSegmenter(), BackHalf()).step(
+        _frame(label, camera_height_m=1.2, camera_pitch_deg=15.0))
+    assert result.refined_road.shape == (120, 160)
+    assert result.refined_road.min() == 1
+    assert result.plan.destination is not None and result.plan.destination[0] == 0
+    assert result.plan.path_m is not None and result.plan.path_m.shape[1] == 2
+    assert {"segmentation", "back_half", "morphology", "apf", "total"} <= set(result.timings_ms)
+
+
+def test_ground_truth_pipeline_without_mounting_has_no_metric_path_and_blocks_on_a_wall():
+    label = np.full((120, 160), 1, np.uint8)  # all obstacle
+    plan = Pipeline(GroundTruthSegmenter(), BackHalf()).step(_frame(label)).plan
+    assert plan.path_m is None
+    assert plan.status == "blocked" and abs(plan.rotate_deg) == 15.0
+
+
+def test_ground_truth_segmenter_needs_labels():
+    f = _frame(np.zeros((8, 8), np.uint8))
+    del f.extras["label"]
+    with pytest.raises(InputError, match="needs labels"):
+        GroundTruthSegmenter().step(f)
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("sim:", "expected sim:SCENARIO"),
+    ("sim:indoor:x", "not an integer"),
+    ("sim:lunar", "unknown scenario"),
+    ("/nonexistent/folder", "no such file"),
+])
+def test_bad_sources_are_clear_errors(spec, message):
+    with pytest.raises(InputError, match=message):
+        next(iter(open_source(spec, limit=1)))
+
+
+def test_run_command_on_the_simulated_world_writes_one_plan_per_frame(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(["run", "--source", "sim:indoor:3", "--segmenter", "ground-truth",
+                 "--max-frames", "3", "--out", str(out), "--json"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["frames"] == 3 and sum(summary["statuses"].values()) == 3
+    plans = [json.loads(line) for line in (out / "plans.jsonl").read_text().splitlines()]
+    assert [p["frame"] for p in plans] == [0, 1, 2]
+    assert all(p["status"] in ("reached", "blocked", "oscillating") for p in plans)
+    assert all(p["path_m"] is not None for p in plans)  # the sim knows its mounting
+    assert sorted(q.name for q in out.glob("overlay_*.png")) == [
+        "overlay_000000.png", "overlay_000001.png", "overlay_000002.png"]
+    assert (out / "run.mp4").stat().st_size > 0
