@@ -32,37 +32,55 @@ What the paper leaves open, fixed here:
   direction of ``F`` is used: the robot moves a fixed ``step_px`` along ``F / |F|``.
   The paper's attraction (Eq. 14, kept literally) *weakens* with the distance to
   the destination, so an obstacle at ``d_i`` deflects the robot when
-  ``d_i < d_g * sqrt(mu_r / mu_a)``: the gains are chosen so this radius is a
-  few robot widths at the start (see ``PlanningConfig``), and near the destination
-  the pull dominates. Ours: ``d_i`` and ``d_g`` are clamped to at least 1 px, so a
-  force is never infinite (the robot stops within one step of the destination,
-  and its centre never touches an obstacle, so the clamp is a guard, not a
-  change in practice).
+  ``d_i < d_g * sqrt(mu_r / mu_a)``: with ``mu_a / mu_r = 100`` that is 30 px at the
+  start of a 300 px path, and near the destination the pull dominates. Ours:
+  ``d_i`` and ``d_g`` are clamped to at least 1 px so that no force is infinite (the
+  robot stops within a step of the destination and its centre never touches an
+  obstacle, so the clamp guards, it does not change a plan).
 * **Robot**: starts at the bottom row, centre column ``(h - 1, w // 2)``.
-* **Collision check** (ours): the robot is a square footprint of half-side
-  ``k(row) = ceil(robot_width / 2)`` pixels; the *inflated map*
-  (:func:`inflate_obstacles`) marks every pixel whose footprint holds a non-road
-  pixel. ``k`` is ``robot_width_px / 2`` on the image plane, or, with a
-  :class:`GroundModel`, ``robot_width_m / 2`` over the ground's metres per pixel
-  of each row (0 at and above the horizon). One integral image per plan answers
-  every footprint test in four look-ups, whatever ``k`` each row has, so nothing
-  full-resolution runs per step. Each step is checked at samples at most 1 px
-  apart with the footprint grown by one pixel (and by the neighbouring rows'
-  ``k``), which guarantees that every point of the segment, rounded to a pixel,
-  is free in the inflated map. Outside the image counts as collision; beyond the
-  border nothing is assumed (the footprint is clipped to the image).
+* **Collision check** (ours; the paper only says "collision-free"): the robot's
+  footprint on row ``r`` is a rectangle of half-sides ``(k_rows[r], k_cols[r])``
+  pixels, and the *inflated map* (:func:`inflate_obstacles`) marks every pixel whose
+  footprint holds a non-road pixel. On the image plane the footprint is the robot's
+  width across its row, ``(0, ceil(robot_width_px / 2))``: the image has no
+  forward scale, and the paper measures passability the same way, as road breadth
+  per row (Eq. 10). With a :class:`GroundModel` it is the ``robot_width_m`` square
+  on the ground, ``ceil(robot_width_m / 2 / metres per column)`` and
+  ``ceil(robot_width_m / 2 / metres per row)`` (0 at and above the horizon), so
+  it shrinks with distance. One integral image per plan answers every footprint
+  test in four look-ups, whatever size each row's footprint has: nothing
+  full-resolution runs per step. A step is tested at samples at most 1 px apart
+  with the footprint of the sample's and its neighbouring rows grown by 1 px,
+  which guarantees that every point of the segment, rounded to the nearest pixel,
+  is free in the inflated map. Leaving the image counts as a collision; beyond the
+  border nothing is assumed (footprints are clipped to the image).
+* **Sliding** (ours): when the step along ``F`` would collide, the step turns by
+  the smallest multiple of 15 deg, up to 90 deg, that is free (of the two sides,
+  the one ending nearer the destination). It is rare with the default gains
+  (0.6 % of steps on the sample maps); without it a fixed-step APF stops at the
+  first graze.
 * **Status**: ``"reached"`` when the robot is within ``step_px`` of the
   destination (the destination is appended when that last segment is free);
   ``"blocked"`` when there is no destination, the start's footprint already holds
-  an obstacle, or the step along ``F`` would collide; ``"oscillating"`` when the
-  last ``window`` positions stay within ``step_px`` of their centroid (a local
-  minimum), ``F`` vanishes, or ``max_iters`` steps pass without reaching.
+  an obstacle, or no step up to 90 deg off ``F`` is free; ``"oscillating"`` when
+  the robot made less than one step of progress in the last ``window`` steps (a
+  local minimum of the field, the classic APF failure), ``F`` vanishes, or
+  ``max_iters`` steps pass without reaching.
 * **Recovery** (the paper's): every plan that is not ``"reached"`` carries
   ``rotate_deg = ±cfg.rotate_deg``, towards the image half with more road:
   ``+`` = turn left, counter-clockwise seen from above (REP 103 yaw), when the
   left half (columns ``< w // 2``) holds at least as much road as the right half
   (ties, e.g. an all-obstacle map, turn left); ``0`` when reached. The caller
   rotates and plans again on the next image.
+
+Gains (``PlanningConfig``): on 120 refined sample maps with a destination
+(``samples.road_mask`` corridor / scattered / sidewalk, seeds 100-139,
+``robot_width_px = 20``, ``step_px = 8``), ``mu_a / mu_r`` = 10, 30, 100, 300, 1000,
+3000 reached 62, 88, 88, 86, 92, 89 %; the failures are local minima in front of
+wide obstacles (``"oscillating"``). Above 100 the repulsion acts only within a
+few pixels and the plans lean on sliding (2-5 % of steps), so the default is
+``mu_r = 1, mu_a = 100``: the potential field does the avoiding. A wider robot,
+24 px, reached 86 %: the footprint no longer fits rows just ``T`` wide.
 """
 
 from __future__ import annotations
@@ -125,10 +143,12 @@ def footprint_half_sides(height: int, cfg: PlanningConfig,
         half = cfg.robot_width_m / 2.0
         k_cols = np.nan_to_num(half / ground.metres_per_pixel(rows), nan=0.0)
         k_rows = np.nan_to_num(half / ground.metres_per_row(rows), nan=0.0)
-    def to_int(k):
-        return np.ceil(np.minimum(k, 4 * height) - 1e-9).astype(np.int64)
+    return _whole_pixels(k_rows, height), _whole_pixels(k_cols, height)
 
-    return to_int(k_rows), to_int(k_cols)
+
+def _whole_pixels(k: np.ndarray, height: int) -> np.ndarray:
+    """Round half-sides up to whole pixels (never more than ``4 * height``)."""
+    return np.ceil(np.minimum(k, 4 * height) - 1e-9).astype(np.int64)
 
 
 def _box_sums(table: np.ndarray, rows: np.ndarray, cols: np.ndarray,
@@ -191,27 +211,43 @@ def obstacle_boundaries(road: np.ndarray,
         return np.zeros(0, np.complex128), np.zeros(0, np.int64)
     parent = hierarchy[0, :, 3]
     component = np.where(parent < 0, np.arange(len(contours)), parent)  # hole -> its outer
-    sampled = [c[::boundary_stride, 0, :] for c in contours]  # per contour, not per point
+    order = np.argsort(component, kind="stable")
+    # A loop over contours (a few), not points: every stride-th point of each.
+    sampled = [contours[i][::boundary_stride, 0, :] for i in order]
     xy = np.concatenate(sampled).astype(np.float64)
-    label = np.repeat(component, [len(s) for s in sampled])
-    order = np.argsort(label, kind="stable")
-    label = label[order]
-    points = xy[order, 0] - 1j * xy[order, 1]
-    starts = np.flatnonzero(np.r_[True, label[1:] != label[:-1]])
-    return points, starts
+    label = np.repeat(component[order], [len(c) for c in sampled])
+    starts = np.flatnonzero(np.diff(label, prepend=-1))
+    return xy[:, 0] - 1j * xy[:, 1], starts
 
 
-def _nearest_per_group(d: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """Index of the smallest of the non-negative float64 ``d`` within each group.
+def attractive_force(z: complex, goal: complex, mu_a: float) -> complex:
+    """Eq. 14: ``F_a = mu_a / d_g^2 * (sin theta_g, cos theta_g)``, ``d_g`` clamped to >= 1 px.
 
-    Non-negative IEEE doubles order like their bit patterns, so the index is
-    written into the lowest mantissa bits (a relative change below 1e-11) and one
-    ``np.minimum.reduceat`` returns each group's minimum together with its index.
+    Positions and forces are complex ``lateral + 1j * forward`` (``col - 1j * row``).
     """
-    bits = max(1, int(d.size - 1).bit_length())
-    low = (1 << bits) - 1
+    to_goal = goal - z
+    return mu_a * to_goal / max(abs(to_goal), 1.0) ** 3
+
+
+def repulsive_force(z: complex, points: np.ndarray, starts: np.ndarray, mu_r: float) -> complex:
+    """Eq. 13: ``F_r = mu_r * sum_i 1 / d_i^2 * (sin theta_i, cos theta_i)`` over the
+    obstacles ``o_i`` of :func:`obstacle_boundaries`, each at its nearest point;
+    ``d_i`` clamped to >= 1 px. Complex ``lateral + 1j * forward``, like ``z``.
+
+    The nearest point of every obstacle at once: non-negative IEEE doubles order like
+    their bit patterns, so each point's index is written into the lowest mantissa bits
+    of its distance (a relative change below 1e-11) and one ``np.minimum.reduceat``
+    returns each obstacle's smallest distance together with its index.
+    """
+    if starts.size == 0:
+        return 0j
+    to_obstacle = points - z
+    d = np.abs(to_obstacle)
+    low = (1 << max(1, int(d.size - 1).bit_length())) - 1
     keys = (d.view(np.int64) & ~low) | np.arange(d.size)
-    return np.minimum.reduceat(keys, starts) & low
+    nearest = np.minimum.reduceat(keys, starts) & low
+    d_i = np.maximum(d[nearest], 1.0)
+    return mu_r * complex(np.sum(to_obstacle[nearest] / d_i**3))
 
 
 _DEFLECTIONS_DEG = np.array([15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0,
@@ -232,7 +268,10 @@ def _footprint_test(road: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray):
     h, w = road.shape
 
     def grown(k: np.ndarray) -> np.ndarray:
-        return np.maximum.reduce([k, np.r_[k[1:], 0], np.r_[0, k[:-1]]]) + 1
+        g = k.copy()
+        np.maximum(g[1:], k[:-1], out=g[1:])
+        np.maximum(g[:-1], k[1:], out=g[:-1])
+        return g + 1
 
     pad = int(max(grown(k_rows).max(), grown(k_cols).max())) + 1
     obstacle = cv2.copyMakeBorder((road == 0).view(np.uint8), pad, pad, pad, pad,
@@ -272,7 +311,6 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
     h, w = road.shape
     collides = _footprint_test(road, *footprint_half_sides(h, cfg, ground))
     points, starts = obstacle_boundaries(road, boundary_stride)
-    index, low = _index_bits(points.size)
     step = float(cfg.step_px)
     t = np.linspace(0.0, 1.0, int(math.ceil(step)) + 1)  # samples <= 1 px apart
 
@@ -299,17 +337,8 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
             status = "reached"
             break
         iterations += 1
-        # Eq. 14: F_a = mu_a / d_g^2 * (sin theta_g, cos theta_g), d_g clamped to >= 1 px.
-        force_a = cfg.mu_a * (goal - z) / max(d_g, 1.0) ** 3
-        # Eq. 13: F_r = mu_r * sum_i 1 / d_i^2 * (sin theta_i, cos theta_i), the nearest
-        # point of each obstacle o_i; d_i clamped to >= 1 px.
-        force_r = 0j
-        if starts.size:
-            to_obstacle = points - z
-            d = np.abs(to_obstacle)
-            nearest = np.minimum.reduceat((d.view(np.int64) & ~low) | index, starts) & low
-            d_i = np.maximum(d[nearest], 1.0)
-            force_r = cfg.mu_r * complex(np.sum(to_obstacle[nearest] / d_i**3))
+        force_a = attractive_force(z, goal, cfg.mu_a)  # Eq. 14
+        force_r = repulsive_force(z, points, starts, cfg.mu_r)  # Eq. 13
         force = force_a - force_r  # Eq. 15
         if force == 0:
             break
@@ -332,15 +361,6 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
     rotate = 0.0 if status == "reached" else rotation_towards_more_road(road, cfg)
     dest = (int(destination[0]), int(destination[1]))
     return Plan(status, dest, path_px, path_m, rotate, iterations)
-
-
-def _index_bits(n: int) -> tuple[np.ndarray, int]:
-    """``(arange(n), low)``: the indices and the mask of the low mantissa bits that hold
-    them. Non-negative IEEE doubles order like their bit patterns, so writing the index
-    into the lowest bits (a relative change below 1e-11) lets one
-    ``np.minimum.reduceat`` return each group's minimum distance with its index."""
-    low = (1 << max(1, int(n - 1).bit_length())) - 1
-    return np.arange(n, dtype=np.int64), low
 
 
 def _deflected_step(z: complex, z_next: complex, goal: complex, h: int, w: int,
