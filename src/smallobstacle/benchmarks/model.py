@@ -1,0 +1,88 @@
+"""``smallobstacle bench model``: per-part latency of the two-stage network, FPS, parameters.
+
+Runs :class:`smallobstacle.segmenter.Segmenter` (randomly initialised unless ``--weights``:
+latency does not depend on the weights) on a synthetic sequence at the config's network
+resolution whose frames move by two pixels each, so every timed frame after the first
+propagates the previous frame's features (stage 1, flow + warp, ROI, stage 2). Reports
+the median of ``--runs`` timed steps after ``--warmup`` untimed ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import platform
+import statistics
+
+import cv2
+import numpy as np
+import torch
+
+from smallobstacle.config import load_config
+from smallobstacle.frame import CameraIntrinsics, Frame, InputError
+from smallobstacle.segmenter import PARTS, Segmenter
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", default="compact", help="bundled name or YAML path")
+    parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
+    parser.add_argument("--weights", default=None, help="safetensors weights (default: random)")
+    parser.add_argument("--runs", type=int, default=20, help="timed frames")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed frames first")
+    parser.add_argument("--threads", type=int, default=2, help="torch / onnxruntime threads")
+    parser.add_argument("--device", default="cpu", help="torch device (torch backend)")
+
+
+def synthetic_sequence(n: int, size: tuple[int, int], step_px: int = 2) -> list[Frame]:
+    """``n`` frames ``size = (h, w)``: a smooth textured scene panning ``step_px`` per frame."""
+    h, w = size
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 256, (h // 8 + 1, (w + step_px * n) // 8 + 2, 3), dtype=np.uint8)
+    big = cv2.resize(base, (base.shape[1] * 8, base.shape[0] * 8), interpolation=cv2.INTER_CUBIC)
+    depth = np.tile(np.linspace(6.0, 0.5, h, dtype=np.float32)[:, None], (1, w))
+    cam = CameraIntrinsics.default(w, h)
+    return [Frame(np.ascontiguousarray(big[:h, i * step_px:i * step_px + w]), depth, cam,
+                  timestamp=i / 30) for i in range(n)]
+
+
+def _params(module: torch.nn.Module | None) -> int:
+    return 0 if module is None else sum(p.numel() for p in module.parameters())
+
+
+def run(args: argparse.Namespace) -> dict:
+    if args.runs < 1 or args.warmup < 0 or args.threads < 1:
+        raise InputError("--runs and --threads must be >= 1, --warmup >= 0")
+    from tqdm import tqdm
+
+    torch.set_num_threads(args.threads)
+    logging.getLogger("smallobstacle.segmenter").setLevel(logging.ERROR)  # random-init notice
+    cfg = load_config(args.config)
+    seg = Segmenter(cfg, weights=args.weights, backend=args.backend, device=args.device,
+                    threads=args.threads)
+    frames = synthetic_sequence(args.warmup + args.runs + 1, seg.size)
+    seg.step(frames[0])  # the first frame has nothing to propagate
+    times: dict[str, list[float]] = {k: [] for k in PARTS}
+    for i, frame in enumerate(tqdm(frames[1:], desc=f"bench model {args.backend}",
+                                   unit="frame", leave=False)):
+        result = seg.step(frame)
+        if not result.propagated:
+            raise RuntimeError("bench model: a moving sequence was not propagated")
+        if i >= args.warmup:
+            for k in PARTS:
+                times[k].append(result.timings_ms[k])
+    median = {k: round(statistics.median(v), 2) for k, v in times.items()}
+    net = seg.net
+    params = {"stage1": _params(net.stage1), "flow": _params(net.flow),
+              "stage2": _params(net.stage2)}
+    params["total"] = sum(params.values())
+    h, w = seg.size
+    return {"config": cfg.get("name", str(args.config)), "backend": args.backend,
+            "resolution": f"{w}x{h}", "median_ms": median,
+            "fps": round(1000.0 / median["total"], 2), "params": params,
+            "device": _device(args), "torch_threads": torch.get_num_threads()}
+
+
+def _device(args: argparse.Namespace) -> str:
+    if args.backend == "torch" and args.device.startswith("cuda") and torch.cuda.is_available():
+        return torch.cuda.get_device_name(torch.device(args.device))
+    return f"cpu ({platform.processor() or platform.machine()}, {args.threads} threads)"

@@ -1,0 +1,241 @@
+"""ONNX export of the two-stage network and the onnxruntime backend of the Segmenter.
+
+Four graphs, fixed to the config's network input size ``(h, w)`` (batch 1), opset 17,
+so that onnxruntime can carry the previous frame's features between frames exactly as
+the torch backend does (:mod:`smallobstacle.segmenter`):
+
+================== =================================== =====================================
+graph              inputs                              outputs
+================== =================================== =====================================
+``stage1_encoder`` ``rgb (1,3,h,w)``, ``depth (1,1,h,w)`` ``f0`` … ``f4``: fused features,
+                                                       strides 2 … 32 (padded to 32)
+``flow``           ``rgb_c``, ``rgb_p`` (1,3,h,w),       ``s0`` … ``s3``: propagated skips
+                   ``p0`` … ``p3`` (previous f0 … f3)    (Eq. 1: FlowNet, scale function,
+                                                       warp), ``photometric_error (1,)``
+``stage1_decoder`` ``f4``, ``s0`` … ``s3`` (skips: the    ``logits (1,C1,h,w)``
+                   propagated ones, or f0 … f3)
+``stage2``         ``rgb``, ``depth``, ``roi (1,1,h,w)``   ``logits (1,3,h,w)`` of
+                   float {0, 1}                        ``W2(I_c ⊗ Mask)`` (Eq. 4)
+================== =================================== =====================================
+
+``export_onnx(net, size, out_dir)`` writes them with a ``manifest.json`` (size, opset,
+input/output names, SHA-256 of each file); :class:`OrtBackend` loads a directory like
+that with ``CPUExecutionProvider`` and ``intra_op_num_threads`` threads. The graphs are
+exported with the TorchScript-based exporter (``dynamo=False``), which needs no
+``onnxscript``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from smallobstacle.frame import InputError
+from smallobstacle.models.two_stage import N_SKIPS, TwoStageNet
+
+OPSET = 17
+GRAPHS = ("stage1_encoder", "flow", "stage1_decoder", "stage2")
+FEATURES = [f"f{i}" for i in range(N_SKIPS + 1)]
+PREVIOUS = [f"p{i}" for i in range(N_SKIPS)]
+SKIPS = [f"s{i}" for i in range(N_SKIPS)]
+
+
+class _Encoder(nn.Module):
+    def __init__(self, net: TwoStageNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, rgb: Tensor, depth: Tensor) -> tuple[Tensor, ...]:
+        return tuple(self.net.encode1(rgb, depth))
+
+
+class _Flow(nn.Module):
+    def __init__(self, net: TwoStageNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, rgb_c: Tensor, rgb_p: Tensor, *prev: Tensor) -> tuple[Tensor, ...]:
+        skips, err = self.net.propagate(rgb_c, rgb_p, list(prev))
+        return (*skips, err)
+
+
+class _Decoder(nn.Module):
+    def __init__(self, net: TwoStageNet, size: tuple[int, int]) -> None:
+        super().__init__()
+        self.net, self.size = net, size
+
+    def forward(self, f4: Tensor, *skips: Tensor) -> Tensor:
+        return self.net.decode1([*skips, f4], list(skips), self.size)
+
+
+class _Stage2(nn.Module):
+    def __init__(self, net: TwoStageNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, rgb: Tensor, depth: Tensor, roi: Tensor) -> Tensor:
+        return self.net.segment2(rgb, depth, roi)
+
+
+def _export(module: nn.Module, args: tuple, path: Path, inputs: list[str],
+            outputs: list[str]) -> None:
+    kwargs = {}
+    if "dynamo" in inspect.signature(torch.onnx.export).parameters:  # torch >= 2.5
+        kwargs["dynamo"] = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # tracer and deprecation chatter
+        torch.onnx.export(module, args, str(path), input_names=inputs, output_names=outputs,
+                          opset_version=OPSET, do_constant_folding=True, **kwargs)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def export_onnx(net: TwoStageNet, size: tuple[int, int], out_dir: str | Path) -> dict:
+    """Write the four graphs and ``manifest.json`` for inputs of ``size = (h, w)``.
+
+    Returns the manifest: ``{"size", "opset", "graphs": {name: {"file", "inputs",
+    "outputs", "sha256"}}}``. The flow graph is absent when ``net.flow`` is None.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    net = net.cpu().eval()
+    h, w = int(size[0]), int(size[1])
+    rgb, depth = torch.zeros(1, 3, h, w), torch.zeros(1, 1, h, w)
+    with torch.no_grad():
+        features = net.encode1(rgb, depth)
+    specs = {
+        "stage1_encoder": (_Encoder(net), (rgb, depth), ["rgb", "depth"], FEATURES),
+        "flow": (_Flow(net), (rgb, rgb, *features[:N_SKIPS]), ["rgb_c", "rgb_p", *PREVIOUS],
+                 [*SKIPS, "photometric_error"]),
+        "stage1_decoder": (_Decoder(net, (h, w)), (features[N_SKIPS], *features[:N_SKIPS]),
+                           [FEATURES[N_SKIPS], *SKIPS], ["logits"]),
+        "stage2": (_Stage2(net), (rgb, depth, torch.ones(1, 1, h, w)), ["rgb", "depth", "roi"],
+                   ["logits"]),
+    }
+    if net.flow is None:
+        del specs["flow"]
+    manifest = {"size": [h, w], "opset": OPSET, "road_class_ids": net.road_class_ids,
+                "graphs": {}}
+    for name, (module, args, inputs, outputs) in specs.items():
+        path = out / f"{name}.onnx"
+        _export(module, args, path, inputs, outputs)
+        manifest["graphs"][name] = {"file": path.name, "inputs": inputs, "outputs": outputs,
+                                    "sha256": _sha256(path)}
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
+class OrtBackend:
+    """The Segmenter's four parts on onnxruntime (CPUExecutionProvider).
+
+    Features are numpy arrays; ``encode``/``propagate``/``decode``/``segment2`` have the
+    same meaning as :class:`smallobstacle.segmenter.TorchBackend`'s.
+    """
+
+    def __init__(self, onnx_dir: str | Path, threads: int = 2) -> None:
+        import onnxruntime as ort
+
+        self.dir = Path(onnx_dir)
+        try:
+            self.manifest = json.loads((self.dir / "manifest.json").read_text())
+        except (OSError, ValueError) as e:
+            raise InputError(f"{self.dir}: not an export directory (manifest.json: {e})"
+                             .splitlines()[0]) from None
+        self.size = tuple(self.manifest["size"])
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = int(threads)
+        opts.inter_op_num_threads = 1
+        opts.log_severity_level = 3
+        self.sessions = {
+            name: ort.InferenceSession(str(self.dir / g["file"]), opts,
+                                       providers=["CPUExecutionProvider"])
+            for name, g in self.manifest["graphs"].items()}
+
+    @classmethod
+    def from_net(cls, net: TwoStageNet, size: tuple[int, int], threads: int = 2,
+                 onnx_dir: str | Path | None = None) -> OrtBackend:
+        """Export ``net`` (to a temporary directory unless ``onnx_dir`` is given) and load it."""
+        if onnx_dir is None:
+            tmp = tempfile.TemporaryDirectory(prefix="smallobstacle-onnx-")
+            export_onnx(net, size, tmp.name)
+            backend = cls(tmp.name, threads)
+            backend._tmp = tmp  # keep the files for the backend's lifetime
+            return backend
+        if not (Path(onnx_dir) / "manifest.json").is_file():
+            export_onnx(net, size, onnx_dir)
+        backend = cls(onnx_dir, threads)
+        if backend.size != tuple(size):
+            raise InputError(f"{onnx_dir}: exported for {backend.size}, config wants {size}")
+        return backend
+
+    @property
+    def has_flow(self) -> bool:
+        return "flow" in self.sessions
+
+    def _run(self, name: str, inputs: list[np.ndarray]) -> list[np.ndarray]:
+        names = self.manifest["graphs"][name]["inputs"]
+        return self.sessions[name].run(None, dict(zip(names, inputs, strict=True)))
+
+    def inputs(self, rgb: Tensor, depth: Tensor) -> tuple[np.ndarray, np.ndarray]:
+        return rgb.numpy(), depth.numpy()
+
+    def encode(self, rgb: np.ndarray, depth: np.ndarray) -> list[np.ndarray]:
+        return self._run("stage1_encoder", [rgb, depth])
+
+    def propagate(self, rgb_c: np.ndarray, rgb_p: np.ndarray, prev: list[np.ndarray]
+                  ) -> tuple[list[np.ndarray], float]:
+        *skips, err = self._run("flow", [rgb_c, rgb_p, *prev[:N_SKIPS]])
+        return skips, float(err[0])
+
+    def decode(self, features: list[np.ndarray], skips: list[np.ndarray] | None) -> np.ndarray:
+        skips = features[:N_SKIPS] if skips is None else skips
+        return self._run("stage1_decoder", [features[N_SKIPS], *skips])[0]
+
+    def segment2(self, rgb: np.ndarray, depth: np.ndarray, roi: np.ndarray) -> np.ndarray:
+        return self._run("stage2", [rgb, depth, roi[None, None].astype(np.float32)])[0]
+
+
+def parity(net: TwoStageNet, onnx_dir: str | Path, seed: int = 0) -> dict[str, float]:
+    """Max-abs difference between torch and onnxruntime on one random pair of frames.
+
+    Chains each backend on its own outputs (encoder → flow → decoder; stage 2 on a fixed
+    ROI), so the numbers bound the whole loop: ``{"stage1", "flow", "stage2"}`` for the
+    stage-1 logits, the propagated skips and photometric error, and the stage-2 logits.
+    """
+    ort_backend = OrtBackend(onnx_dir, threads=2)
+    h, w = ort_backend.size
+    g = torch.Generator().manual_seed(seed)
+    rgb_p, rgb_c = torch.randn(1, 3, h, w, generator=g), torch.randn(1, 3, h, w, generator=g)
+    depth_p, depth_c = torch.rand(1, 1, h, w, generator=g), torch.rand(1, 1, h, w, generator=g)
+    roi = np.zeros((h, w), np.uint8)
+    roi[h // 3:, w // 8:w - w // 8] = 1
+    net = net.cpu().eval()
+    with torch.no_grad():
+        prev, features = net.encode1(rgb_p, depth_p), net.encode1(rgb_c, depth_c)
+        skips, err = (net.propagate(rgb_c, rgb_p, prev) if net.flow is not None
+                      else (None, None))
+        logits1 = net.decode1(features, skips, (h, w)).numpy()
+        logits2 = net.segment2(rgb_c, depth_c, torch.from_numpy(roi)[None, None]).numpy()
+    o = ort_backend
+    prev_o = o.encode(rgb_p.numpy(), depth_p.numpy())
+    features_o = o.encode(rgb_c.numpy(), depth_c.numpy())
+    diffs = {}
+    skips_o = None
+    if skips is not None:
+        skips_o, err_o = o.propagate(rgb_c.numpy(), rgb_p.numpy(), prev_o)
+        diffs["flow"] = max([float(np.abs(a.numpy() - b).max()) for a, b in
+                             zip(skips, skips_o, strict=True)] + [abs(float(err[0]) - err_o)])
+    diffs["stage1"] = float(np.abs(logits1 - o.decode(features_o, skips_o)).max())
+    diffs["stage2"] = float(np.abs(logits2 - o.segment2(rgb_c.numpy(), depth_c.numpy(),
+                                                        roi)).max())
+    return diffs

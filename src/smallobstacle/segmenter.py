@@ -1,0 +1,217 @@
+"""Stateful two-stage inference: ``Segmenter.step(frame) -> SegResult`` (Sec. 3.1).
+
+The Segmenter keeps the previous frame's stage-1 encoder features and network-input RGB
+and, on the next frame, propagates the features by the estimated flow (Eq. 1) into the
+stage-1 decoder's skips (:mod:`smallobstacle.models.two_stage`). It does not propagate
+
+* on the first frame and after :meth:`Segmenter.reset`;
+* when the frame size changes (a different stream);
+* at a detected scene cut: the mean absolute difference, in 0–1 intensity, between the
+  current frame and the previous frame warped by the estimated flow is above
+  ``model.flow.scene_cut`` (the flow cannot explain the change);
+
+and then uses the current frame's own features (plain RedNet). Frames are resized to the
+config's network resolution (``model.width × model.height``) by
+:func:`smallobstacle.preprocess.to_tensors` and the class maps are resized back to the
+frame's size with nearest-neighbour interpolation.
+
+Two interchangeable backends run the same four parts (stage-1 encoder, flow + warp,
+stage-1 decoder, stage 2): :class:`TorchBackend` and
+:class:`smallobstacle.export.OrtBackend` (onnxruntime on the exported graphs). The ROI
+(Eq. 3) runs on the CPU with OpenCV between them.
+
+Weights are one ``safetensors`` file holding the :class:`TwoStageNet` state dict, keys
+prefixed ``stage1.``, ``stage2.`` and ``flow.``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from smallobstacle.frame import Frame, InputError
+from smallobstacle.labels import ROAD_SCENE_CLASSES, road_class_ids
+from smallobstacle.models.config import ModelConfig, model_config
+from smallobstacle.models.flow import FlowConfig, FlowNet, flow_config
+from smallobstacle.models.two_stage import TwoStageNet, binary_road, roi_mask, stage2_classes
+from smallobstacle.preprocess import to_tensors
+
+log = logging.getLogger(__name__)
+
+PARTS = ("stage1", "flow", "roi", "stage2", "total")
+
+
+@dataclass
+class SegResult:
+    """One frame's segmentation, every map ``(H, W)`` uint8 at the input frame's size."""
+
+    scene: np.ndarray      # stage-1 scene classes (ModelConfig.scene_classes)
+    roi: np.ndarray        # Eq. 3 mask, 1 inside the filled road contour
+    stage2: np.ndarray     # stage-2 classes: 0 road, 1 obstacle, 2 others (others outside ROI)
+    road: np.ndarray       # the binarised road image: 1 road, 0 obstacle or others
+    timings_ms: dict = field(default_factory=dict)  # keys PARTS
+    propagated: bool = False  # stage 1 used the previous frame's propagated features
+
+
+def build_two_stage(mc: ModelConfig, fc: FlowConfig | None = None) -> TwoStageNet:
+    """A fresh (randomly initialised) :class:`TwoStageNet` for a model config, in eval mode."""
+    fc = flow_config(mc.flow) if fc is None else fc
+    stage1, stage2 = mc.build_stage(1), mc.build_stage(2)
+    flow = (FlowNet(stage1.channels[:4], width=fc.width, input_scale=fc.input_scale)
+            if fc.enabled else None)
+    roads = road_class_ids(mc.scene_classes, ROAD_SCENE_CLASSES[mc.scene])
+    return TwoStageNet(stage1, stage2, flow, roads).eval()
+
+
+def load_weights(net: TwoStageNet, path: str | Path) -> None:
+    """Load a safetensors state dict (keys ``stage1.``/``stage2.``/``flow.``) into ``net``."""
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such weights file")
+    try:
+        state = load_file(str(path))
+    except Exception as e:  # a corrupt or foreign file is the user's error
+        raise InputError(f"{path}: cannot read safetensors weights: {e}".splitlines()[0]) from None
+    missing, unexpected = net.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise InputError(f"{path}: weights do not fit this config ({len(missing)} missing, "
+                         f"{len(unexpected)} unexpected keys, e.g. "
+                         f"{(missing or unexpected)[0]!r})")
+
+
+def save_weights(net: TwoStageNet, path: str | Path) -> None:
+    """Write ``net``'s state dict as safetensors (the format :func:`load_weights` reads)."""
+    from safetensors.torch import save_file
+
+    save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(path))
+
+
+class TorchBackend:
+    """The four parts on PyTorch for inputs of ``size = (h, w)``; features stay tensors,
+    logits come back as ``(1, C, h, w)`` float32 numpy."""
+
+    def __init__(self, net: TwoStageNet, size: tuple[int, int], device: str = "cpu") -> None:
+        self.net, self.size, self.device = net.to(device).eval(), size, torch.device(device)
+
+    @property
+    def has_flow(self) -> bool:
+        return self.net.flow is not None
+
+    def inputs(self, rgb: Tensor, depth: Tensor) -> tuple[Tensor, Tensor]:
+        return rgb.to(self.device), depth.to(self.device)
+
+    @torch.inference_mode()
+    def encode(self, rgb: Tensor, depth: Tensor) -> list[Tensor]:
+        features = self.net.encode1(rgb, depth)
+        if self.device.type == "cuda":  # so the Segmenter's part timings are true
+            torch.cuda.synchronize(self.device)
+        return features
+
+    @torch.inference_mode()
+    def propagate(self, rgb_c: Tensor, rgb_p: Tensor, prev: list[Tensor]
+                  ) -> tuple[list[Tensor], float]:
+        skips, err = self.net.propagate(rgb_c, rgb_p, prev)
+        return skips, float(err[0])
+
+    @torch.inference_mode()
+    def decode(self, features: list[Tensor], skips: list[Tensor] | None) -> np.ndarray:
+        return self.net.decode1(features, skips, self.size).float().cpu().numpy()
+
+    @torch.inference_mode()
+    def segment2(self, rgb: Tensor, depth: Tensor, roi: np.ndarray) -> np.ndarray:
+        roi_t = torch.from_numpy(roi).to(self.device)[None, None]
+        return self.net.segment2(rgb, depth, roi_t).float().cpu().numpy()
+
+
+class Segmenter:
+    """Stateful two-stage segmentation of a stream of frames.
+
+    Args:
+        config: a loaded config (:func:`smallobstacle.config.load_config`).
+        weights: a ``.safetensors`` file of the two-stage network, or None for a random
+            initialisation (there is no trained model yet; a one-line notice says so).
+        backend: ``"torch"`` or ``"onnxruntime"`` (graphs exported to a temporary
+            directory, or read from ``onnx_dir`` written by ``smallobstacle export``).
+        device: torch device for the torch backend.
+        threads: onnxruntime intra-op threads.
+    """
+
+    def __init__(self, config: dict, weights: str | Path | None = None, backend: str = "torch",
+                 device: str = "cpu", threads: int = 2, onnx_dir: str | Path | None = None
+                 ) -> None:
+        if backend not in ("torch", "onnxruntime"):
+            raise InputError(f"backend {backend!r}: expected torch or onnxruntime")
+        self.model_config = model_config(config)
+        self.flow_config = flow_config(self.model_config.flow)
+        self.size = self.model_config.size  # (h, w) of the network input
+        self.net = build_two_stage(self.model_config, self.flow_config)
+        if weights is not None:
+            load_weights(self.net, weights)
+        else:
+            log.warning("no weights given: the two-stage network is randomly initialised")
+        if backend == "torch":
+            self.backend = TorchBackend(self.net, self.size, device)
+        else:
+            from smallobstacle.export import OrtBackend
+            self.backend = OrtBackend.from_net(self.net, self.size, threads=threads,
+                                               onnx_dir=onnx_dir)
+        self.backend_name = backend
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous frame: the next step does not propagate."""
+        self._prev_rgb = None
+        self._prev_features = None
+        self._prev_frame_size: tuple[int, int] | None = None
+
+    def step(self, frame: Frame) -> SegResult:
+        """Segment one frame; the maps come back at ``frame``'s size."""
+        if not isinstance(frame, Frame):
+            raise InputError(f"Segmenter.step: expected a Frame, got {type(frame).__name__}")
+        t0 = time.perf_counter()
+        b = self.backend
+        rgb, depth = b.inputs(*to_tensors(frame, self.size, self.model_config.max_depth))
+        frame_size = (frame.height, frame.width)
+
+        t1 = time.perf_counter()
+        features = b.encode(rgb, depth)
+        t2 = time.perf_counter()
+        skips, propagated, t3 = None, False, t2
+        if (b.has_flow and self._prev_features is not None
+                and self._prev_frame_size == frame_size):
+            propagated_skips, err = b.propagate(rgb, self._prev_rgb, self._prev_features)
+            if err <= self.flow_config.scene_cut:  # else a scene cut: the frame's own skips
+                skips, propagated = propagated_skips, True
+            t3 = time.perf_counter()
+        logits1 = b.decode(features, skips)
+        t4 = time.perf_counter()
+        scene = logits1[0].argmax(0).astype(np.uint8)
+        roi = roi_mask(scene, self.net.road_class_ids)
+        t5 = time.perf_counter()
+        logits2 = b.segment2(rgb, depth, roi)
+        stage2 = stage2_classes(logits2[0], roi)
+        t6 = time.perf_counter()
+
+        self._prev_rgb, self._prev_features, self._prev_frame_size = rgb, features, frame_size
+        maps = [_resize_nearest(m, frame_size) for m in (scene, roi, stage2)]
+        road = binary_road(maps[2])
+        t7 = time.perf_counter()
+        ms = 1000.0
+        timings = {"stage1": ms * ((t2 - t1) + (t4 - t3)), "flow": ms * (t3 - t2),
+                   "roi": ms * (t5 - t4), "stage2": ms * (t6 - t5), "total": ms * (t7 - t0)}
+        return SegResult(*maps, road, timings, propagated)
+
+
+def _resize_nearest(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    if image.shape[:2] == size:
+        return image
+    return cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_NEAREST)
