@@ -123,12 +123,16 @@ class CameraModel:
         return view.T.reshape(-1).tolist()
 
     def projection_matrix(self) -> list[float]:
-        """pybullet (OpenGL, column-major) projection matrix equal to the pinhole model:
-        pixel ``(u, v)`` of OpenCV's convention covers ``[u - 0.5, u + 0.5]``."""
+        """pybullet (OpenGL, column-major) projection matrix equal to the pinhole model.
+
+        ER_TINY_RENDERER samples pixel column ``u`` at NDC x = 2u/W - 1 and (its image
+        being flipped) row ``v`` at NDC y = 1 - 2(v + 1)/H, not at pixel centres; the
+        offsets below make ``(u, v)`` the exact pinhole projection ``K [x/z, y/z, 1]``
+        (measured: a rendered floor back-projects to z = 0 within 0.02 mm)."""
         k, w, h, n, f = self.intrinsics, self.width, self.height, self.near, self.far
         proj = np.array([
-            [2 * k.fx / w, 0.0, 1 - 2 * (k.cx + 0.5) / w, 0.0],
-            [0.0, 2 * k.fy / h, 2 * (k.cy + 0.5) / h - 1, 0.0],
+            [2 * k.fx / w, 0.0, 1 - 2 * k.cx / w, 0.0],
+            [0.0, 2 * k.fy / h, 2 * (k.cy + 1) / h - 1, 0.0],
             [0.0, 0.0, -(f + n) / (f - n), -2 * f * n / (f - n)],
             [0.0, 0.0, -1.0, 0.0],
         ])

@@ -380,7 +380,7 @@ def outdoor(rng: np.random.Generator, split: str, length_m: float) -> Scene:
     road_w = rng.uniform(5.0, 9.0)
     verge_w = rng.uniform(0.5, 3.0)
     x0, x1 = -3.0, length_m + 40.0
-    xs, xc = x1 - x0, (x0 + x1) / 2
+    xs, xc = x1 - x0 + 120.0, (x0 + x1 + 120.0) / 2  # the ground runs on to the far plane
     yl, yr = ww / 2, -ww / 2
     parts = [
         _box((xs, ww, 0.1), (xc, 0, -0.05), "flat", texture="walk", period_m=walk_period,

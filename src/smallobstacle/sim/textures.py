@@ -90,14 +90,14 @@ def texture(family: str, rng: np.random.Generator, base: np.ndarray | None = Non
         img[chips] = np.clip(base[None] * rng.uniform(0.3, 1.6, (chips.sum(), 1)), 0, 1)
         return _finish(img)
     elif family in ("paving", "cobbles"):  # running-bond bricks / small rounded stones
-        rows = 8 if family == "paving" else 12
+        rows = 8 if family == "paving" else 16
         t = n // rows
         row = yy // t
         bw = 2 * t if family == "paving" else t
         shift = np.where(row % 2 == 0, 0, bw // 2)
         col = (xx + shift) // bw
         joint = ((yy % t) < 2) | (((xx + shift) % bw) < 2)
-        tone = 1 + rng.normal(0, 0.06, (rows, n // bw + 2))[row, col % (n // bw + 1)]
+        tone = 1 + rng.normal(0, 0.06, (rows, n // bw))[row, col % (n // bw)]
         shade = tone + 0.05 * fine
         if family == "cobbles":
             dy = (yy % t - t / 2) / (t / 2)

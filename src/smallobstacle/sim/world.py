@@ -84,16 +84,18 @@ def road_roi(road: np.ndarray) -> np.ndarray:
     return roi[:-1]
 
 
-def stage2_label(road: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
-    """Stage-2 ground truth (Eq. 4's classes) from the true road mask: road, obstacle =
-    non-road inside :func:`road_roi`, others elsewhere; 255 where ``valid`` is False."""
+def stage2_label(road: np.ndarray, surface: np.ndarray | None = None) -> np.ndarray:
+    """Stage-2 ground truth (Eq. 4's classes) from the true road mask (uint8, 1 = road):
+    road; obstacle = non-road inside :func:`road_roi`; others elsewhere. ``surface``
+    (bool, False where the ray hit nothing, e.g. sky at the horizon) makes enclosed
+    empty pixels 255 (ignore) instead of obstacle."""
     roi = road_roi(road).astype(bool)
     road = road.astype(bool)
     out = np.full(road.shape, labels.OTHERS, np.uint8)
     out[roi & ~road] = labels.OBSTACLE
+    if surface is not None:
+        out[roi & ~road & ~surface] = labels.IGNORE
     out[road] = labels.ROAD
-    if valid is not None:
-        out[~valid] = labels.IGNORE
     return out
 
 
@@ -233,7 +235,7 @@ class World:
         idx = seg + 1
         scene = self._cls_lut[idx]
         road = self._walk_lut[idx].astype(np.uint8)
-        label = stage2_label(road)
+        label = stage2_label(road, seg >= 0)
         instance = np.where(label == labels.OBSTACLE, self._inst_lut[idx], 0).astype(np.uint16)
         return scene, label, instance
 
