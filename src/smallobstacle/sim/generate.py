@@ -19,9 +19,11 @@ All at 640x480, 15 frames/s along a walk at 0.8 m/s, camera 1.2 m high pitched 1
 down with shake (``sim.camera.CameraModel``). *world* is the ``split`` passed to
 ``sim.World``: test worlds draw object meshes and floor/walkway textures that train
 worlds never use, so a test score measures generalisation. A ``-blur`` split has the
-same seed, hence the same worlds, trajectories and ground truth as its sharp twin; only
-its RGB and depth are the mean of sub-frame renders along the camera motion during the
-exposure (``World.render_blurred``, the last ``EXPOSURE`` of the frame interval).
+same seed, hence the same worlds and trajectories as its sharp twin; its RGB is the mean
+of ``BLUR_SUBFRAMES`` renders along the camera motion during an exposure of half the
+frame interval centred on the frame's pose (``World.render_blurred``), and its depth
+and ground truth are those of the mid-exposure pose (within a fraction of a millimetre
+of the sharp frame's pose, so the labels match the sharp twin's almost pixel for pixel).
 
 What a frame holds
 ------------------
@@ -73,7 +75,8 @@ WORLD_SPLITS = ("train", "test")
 FPS = 15.0            # frame rate of the walk
 SPEED_M_S = 0.8       # walking speed
 EXPOSURE = 0.5        # blurred splits: exposure as a fraction of the frame interval
-BLUR_SUBFRAMES = 8    # renders averaged per blurred frame
+BLUR_SUBFRAMES = 7    # renders averaged per blurred frame (odd: the middle one
+                      # gives depth and labels)
 MIN_SIZE, MAX_SIZE = 32, 4096
 PARTS = ("render", "flow", "routes", "write")
 
@@ -131,7 +134,7 @@ def check_args(scenario: str, sequences: int, frames: int, seed: int, world_spli
         if not isinstance(value, int | np.integer) or not MIN_SIZE <= value <= MAX_SIZE:
             raise InputError(f"{name} must be an integer in {MIN_SIZE}..{MAX_SIZE} pixels, "
                              f"got {value!r}")
-    for name, value, hi in (("sequences", sequences, 1000), ("frames", frames, 100000),
+    for name, value, hi in (("sequences", sequences, 1000), ("frames", frames, 10000),
                             ("workers", workers, 256)):
         if not isinstance(value, int | np.integer) or not 1 <= value <= hi:
             raise InputError(f"{name} must be an integer in 1..{hi}, got {value!r}")
@@ -204,8 +207,8 @@ def generate_sequence(job: _SequenceJob, progress=None) -> dict[str, float]:
 
     ``progress``: optional callable ``(n_frames_done)`` called after each written frame.
     """
-    from smallobstacle.sim import flow as sim_flow
-    from smallobstacle.sim.camera import CameraModel
+    from smallobstacle.sim.camera import CameraModel, interpolate_pose
+    from smallobstacle.sim.flow import flow_from_depth
     from smallobstacle.sim.routes import walking_route
     from smallobstacle.sim.world import World
 
@@ -213,21 +216,27 @@ def generate_sequence(job: _SequenceJob, progress=None) -> dict[str, float]:
     name = sequence_name(job.sequence)
     writer = SmallObsWriter(job.out, {})
     camera = CameraModel(width=job.width, height=job.height)
-    # frames + 1 poses: pose 0 is the pre-roll, the motion into frame 0 during exposure.
-    poses = camera.trajectory(job.frames + 1,
-                              np.random.default_rng(_seed(job.seed, job.sequence, 1)),
-                              speed=SPEED_M_S, fps=FPS)
-    writer.write_poses(name, np.arange(job.frames) / FPS, np.stack(poses[1:]))
-
     with World(job.scenario, seed=_seed(job.seed, job.sequence), split=job.world_split,
-               camera=camera) as world:
+               camera=camera, length_m=scene_length_m(job.frames)) as world:
+        # frames + 2 poses: frame k is pose k + 1; its neighbours bound the blur exposure.
+        poses = world.trajectory(job.frames + 2,
+                                 np.random.default_rng(_seed(job.seed, job.sequence, 1)),
+                                 speed=SPEED_M_S, fps=FPS)
 
         def render(k: int):
-            if job.blur:
-                start = _interpolate(poses[k], poses[k + 1], 1.0 - EXPOSURE)
-                return world.render_blurred(start, poses[k + 1], n_sub=BLUR_SUBFRAMES)
-            return world.render(poses[k + 1])
+            noise = world.noise_rng_for(k)  # independent of call order: resumable
+            pose = poses[k + 1]
+            if not job.blur:
+                return world.render(pose, noise_rng=noise)
+            e = 0.5 * EXPOSURE  # exposure centred on the frame's pose, as World.walk
+            return world.render_blurred(interpolate_pose(pose, poses[k], e),
+                                        interpolate_pose(pose, poses[k + 2], e),
+                                        n_sub=BLUR_SUBFRAMES, noise_rng=noise)
 
+        if job.start == 0 or not (writer.sequence_dir(name) / "poses.txt").exists():
+            writer.write_poses(name, np.arange(job.frames) / FPS,
+                               np.stack([render_pose(p, job, poses, i)
+                                         for i, p in enumerate(poses[1:-1])]))
         previous = render(job.start - 1) if job.start > 0 else None
         for k in range(job.start, job.frames):
             t0 = time.perf_counter()
@@ -235,9 +244,8 @@ def generate_sequence(job: _SequenceJob, progress=None) -> dict[str, float]:
             t1 = time.perf_counter()
             flow = valid = None
             if previous is not None:
-                flow, valid = sim_flow.flow_from_depth(obs.depth_true, obs.pose, previous.pose,
-                                                       obs.intrinsics,
-                                                       depth_prev_true=previous.depth_true)
+                flow, valid = flow_from_depth(obs.depth_true, obs.pose, previous.pose,
+                                              obs.intrinsics, depth_prev_true=previous.depth_true)
             t2 = time.perf_counter()
             route = walking_route(obs.label, seed=_seed(job.seed, job.sequence, k, 2))
             t3 = time.perf_counter()
@@ -252,10 +260,22 @@ def generate_sequence(job: _SequenceJob, progress=None) -> dict[str, float]:
     return parts
 
 
-def _interpolate(pose_a: np.ndarray, pose_b: np.ndarray, t: float) -> np.ndarray:
+def render_pose(pose: np.ndarray, job: _SequenceJob, poses: list[np.ndarray],
+                i: int) -> np.ndarray:
+    """The pose a frame's observation reports: the trajectory pose, or for a blurred frame
+    the mid-exposure pose that ``World.render_blurred`` renders depth and labels at."""
+    if not job.blur:
+        return pose
     from smallobstacle.sim.camera import interpolate_pose
 
-    return interpolate_pose(pose_a, pose_b, t)
+    e = 0.5 * EXPOSURE
+    return interpolate_pose(interpolate_pose(pose, poses[i], e),
+                            interpolate_pose(pose, poses[i + 2], e), 0.5)
+
+
+def scene_length_m(frames: int) -> float:
+    """Scene length for a walk of ``frames`` frames, with room for the view ahead."""
+    return max(30.0, SPEED_M_S * (frames + 1) / FPS + 10.0)
 
 
 _QUEUE = None
