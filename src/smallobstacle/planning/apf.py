@@ -187,15 +187,11 @@ def rotation_towards_more_road(road: np.ndarray, cfg: PlanningConfig) -> float:
     return float(cfg.rotate_deg if left >= right else -cfg.rotate_deg)
 
 
-def _empty_path(ground: GroundModel | None) -> tuple[np.ndarray, np.ndarray | None]:
-    return np.zeros((0, 2)), None if ground is None else np.zeros((0, 2))
-
-
 def blocked_plan(road: np.ndarray, cfg: PlanningConfig,
                  ground: GroundModel | None = None) -> Plan:
     """The plan when there is no destination: blocked, rotate towards more road."""
-    path_px, path_m = _empty_path(ground)
-    return Plan("blocked", None, path_px, path_m, rotation_towards_more_road(road, cfg), 0)
+    path_m = None if ground is None else np.zeros((0, 2))
+    return Plan("blocked", None, np.zeros((0, 2)), path_m, rotation_towards_more_road(road, cfg), 0)
 
 
 def obstacle_boundaries(road: np.ndarray,
