@@ -306,6 +306,12 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
         return blocked_plan(road, cfg, ground)
     h, w = road.shape
     collides = _footprint_test(road, *footprint_half_sides(h, cfg, ground))
+    r0, c0 = robot_position(road.shape)
+    z = complex(c0, -r0)
+    if collides(np.array([z]), margin=0)[0]:  # the robot's own footprint holds an obstacle
+        path_m = None if ground is None else np.zeros((0, 2))
+        return Plan("blocked", (int(destination[0]), int(destination[1])), np.zeros((0, 2)),
+                    path_m, rotation_towards_more_road(road, cfg), 0)
     points, starts = obstacle_boundaries(road, boundary_stride)
     step = float(cfg.step_px)
     t = np.linspace(0.0, 1.0, int(math.ceil(step)) + 1)  # samples <= 1 px apart
@@ -317,15 +323,11 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
         """Is the step ``z -> z_next`` collision-free (module docstring)?"""
         return inside(z_next) and not collides(z + (z_next - z) * t).any()
 
-    r0, c0 = robot_position(road.shape)
     goal = complex(destination[1], -destination[0])
-    z = complex(c0, -r0)
     path = [z]
     status = "oscillating"  # unless reached or blocked within max_iters
-    if collides(np.array([z]), margin=0)[0]:
-        path, status = [], "blocked"
     iterations = 0
-    while path and iterations < cfg.max_iters:
+    while iterations < cfg.max_iters:
         d_g = abs(goal - z)
         if d_g <= step:
             if d_g > 0 and free(z, goal):
@@ -349,7 +351,7 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
         if len(path) > window and abs(z - path[-1 - window]) < step:
             break  # oscillating: less than one step of progress in `window` steps
     path_c = np.asarray(path, np.complex128)
-    path_px = np.stack([-path_c.imag, path_c.real], axis=1) if path else np.zeros((0, 2))
+    path_px = np.stack([-path_c.imag, path_c.real], axis=1)
     path_m = None
     if ground is not None:
         x, y = ground.pixel_to_ground(path_px[:, 0], path_px[:, 1])
