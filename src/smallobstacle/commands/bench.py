@@ -2,6 +2,7 @@
 
 Each target lives in ``smallobstacle/benchmarks/<target>.py`` with
 ``add_arguments(parser)`` and ``run(args) -> dict``; the dict is the JSON report.
+Only the chosen target is imported, so ``bench planning`` never loads torch.
 """
 
 from __future__ import annotations
@@ -18,14 +19,18 @@ TARGETS = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="target", metavar="target", required=True)
-    for name, help_text in TARGETS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        p.add_argument("--json", action="store_true", help="print one JSON object last")
-        importlib.import_module(f"smallobstacle.benchmarks.{name}").add_arguments(p)
+    parser.add_argument("target", choices=TARGETS,
+                        help="; ".join(f"{k}: {v}" for k, v in TARGETS.items()))
+    parser.add_argument("options", nargs=argparse.REMAINDER,
+                        help="the target's own options (smallobstacle bench TARGET --help)")
 
 
 def run(args: argparse.Namespace) -> int:
-    report = importlib.import_module(f"smallobstacle.benchmarks.{args.target}").run(args)
-    emit(report, args.json)
+    module = importlib.import_module(f"smallobstacle.benchmarks.{args.target}")
+    parser = argparse.ArgumentParser(prog=f"smallobstacle bench {args.target}",
+                                     description=TARGETS[args.target])
+    parser.add_argument("--json", action="store_true", help="print one JSON object last")
+    module.add_arguments(parser)
+    options = parser.parse_args(args.options)
+    emit(module.run(options), options.json)
     return 0
