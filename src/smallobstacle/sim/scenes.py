@@ -120,7 +120,7 @@ def _rgba(c, a: float = 1.0) -> tuple:
     return (float(c[0]), float(c[1]), float(c[2]), a)
 
 
-def _blob(rng: np.random.Generator, radius: float, irregular: float, n: int = 24
+def _blob(rng: np.random.Generator, radius: float, irregular: float, n: int = 48
           ) -> np.ndarray:
     """A star-shaped polygon ``(n, 2)``: a circle of ``radius`` with smooth random bumps."""
     th = np.linspace(0, 2 * np.pi, n, endpoint=False)
@@ -213,7 +213,7 @@ def flat_distractors(rng: np.random.Generator, scenario: str, x_range, y_range, 
                     if rng.random() < 0.5 else _blob(rng, rng.uniform(0.1, 0.5), 0.2))
             colour = tx.random_colour(rng, sat=(0.2, 1.0), val=(0.2, 1.0))
         elif kind == "shadow":
-            poly = _blob(rng, rng.uniform(0.2, 0.7), 0.5)
+            poly = _blob(rng, rng.uniform(0.15, 0.6), 0.35)
             colour = floor_colour * rng.uniform(0.3, 0.6)
         elif kind == "stain":
             poly = _blob(rng, rng.uniform(0.05, 0.3), 0.8)
