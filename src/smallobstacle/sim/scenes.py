@@ -351,7 +351,8 @@ def indoor(rng: np.random.Generator, split: str, length_m: float) -> Scene:
             group += 1
     band = (max(y_r + 0.15, -1.3), min(y_l - 0.15, 1.3))
     xr = (1.5, x1 - 1.0)
-    density = 0.0 if rng.random() < 0.1 else rng.uniform(0.3, 1.2)
+    # About 0-8 obstacles in view: the floor is seen from 1.5 m to ~10-15 m ahead.
+    density = 0.0 if rng.random() < 0.1 else rng.uniform(0.05, 0.4)
     parts += small_obstacles(rng, split, xr, band, "objects", floor_colour, "floor",
                              floor_period, density, first_group=1)
     parts += flat_distractors(rng, "indoor", (0.5, x1 - 1.0), band, "floor", floor_colour,
@@ -469,7 +470,8 @@ def outdoor(rng: np.random.Generator, split: str, length_m: float) -> Scene:
         group += 1
     band = (yr + 0.15, yl - 0.15)
     xr = (1.5, length_m + 6.0)
-    density = 0.0 if rng.random() < 0.1 else rng.uniform(0.3, 1.2)
+    # About 0-8 obstacles in view: the walkway is seen from 1.5 m to ~30 m ahead.
+    density = 0.0 if rng.random() < 0.1 else rng.uniform(0.05, 0.3)
     parts += small_obstacles(rng, split, xr, band, "object", walk_colour, "walk",
                              walk_period, density, first_group=1)
     parts += flat_distractors(rng, "outdoor", (0.5, length_m + 6.0), band, "flat",
