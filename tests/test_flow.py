@@ -65,7 +65,8 @@ def test_untrained_flownet_predicts_zero_flow_and_unit_scales():
     with torch.no_grad():
         flow, scales = net(a, b)
     assert flow.shape == (1, 2, 24, 32)  # 1/4 of the frame
-    assert [tuple(s.shape) for s in scales] == [(1, 64, 24, 32), (1, 64, 24, 32), (1, 128, 24, 32)]
+    # one scale map per level, at that level's size (strides 2, 4, 8)
+    assert [tuple(s.shape) for s in scales] == [(1, 64, 48, 64), (1, 64, 24, 32), (1, 128, 12, 16)]
     assert flow.abs().max().item() == 0.0
     assert all(s.min().item() == 1.0 and s.max().item() == 1.0 for s in scales)
 

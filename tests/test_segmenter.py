@@ -2,6 +2,7 @@
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 import yaml
@@ -23,7 +24,6 @@ def tiny_config() -> dict:
 def frame(seed: int = 0, shift: int = 0, size=(90, 120)) -> Frame:
     """A smooth random scene; ``shift`` pans it by that many pixels."""
     rng = np.random.default_rng(seed)
-    import cv2
     coarse = rng.integers(0, 256, (size[0] // 6, size[1] // 6 + 4, 3), dtype=np.uint8)
     big = cv2.resize(coarse, (size[1] + 24, size[0]), interpolation=cv2.INTER_CUBIC)
     rgb = np.ascontiguousarray(big[:, shift:shift + size[1]])

@@ -9,7 +9,8 @@ previous frame's encoder features to the current frame:
 with ``B`` the bilinear kernel and ``S_c→p`` a per-pixel, per-channel scale function.
 
 :class:`FlowNet` is a light FlowNetS-style encoder–decoder sized for two CPU cores
-(about 0.2 M parameters at ``width=24``, a few ms at 320×240): the two RGB frames,
+(0.46 M parameters and 0.7 GFLOP with ResNet-18 skips at 320×240, about 12 ms there
+on two cores with PyTorch): the two RGB frames,
 stacked to 6 channels, are read at ``input_scale`` (1/2) of the frame; four stride-2
 stages reach 1/32 of the frame, and a decoder refines the flow coarse-to-fine (each
 level predicts a residual on the upsampled coarser flow, as FlowNetS's refinement) up
@@ -161,9 +162,10 @@ class FlowNet(nn.Module):
         input_scale: the frames are resized by this factor before the network.
 
     ``forward(rgb_c, rgb_p)`` takes ``(B, 3, H, W)`` float preprocessed RGB of the current
-    and previous frames and returns ``(flow, scales)``: ``flow`` ``(B, 2, ⌈H/4⌉', ⌈W/4⌉')``
-    in pixels of that grid (about 1/4 of the frame, see :func:`warp` for the units),
-    and ``scales`` a list of ``(B, C_l, ·, ·)`` positive maps on the same grid.
+    and previous frames and returns ``(flow, scales)``: ``flow`` ``(B, 2, h4, w4)`` in
+    pixels of that grid (1/4 of the frame: ``H / 4`` when ``H`` divides by 32, see
+    :func:`warp` for the units), and ``scales``: for feature level ``l`` a positive
+    ``(B, C_l, ⌈H / 2^(l+1)⌉, ⌈W / 2^(l+1)⌉)`` map, the size of the encoder's feature ``l``.
     """
 
     def __init__(self, scale_channels: Sequence[int] = (), width: int = 24,
@@ -208,7 +210,16 @@ class FlowNet(nn.Module):
             up = resize_flow(flow, skip.shape[-2:])
             x = refine(torch.cat((_up(x, skip), skip, up), dim=1))
             flow = up + predict(x)
-        scales = [torch.exp(head(x)) for head in self.scale_heads]
+        # S_c→p for level l is predicted at that level's size (stride 2 ** (l + 1) of the
+        # frame, as the encoder features): the 1x1 head runs on the resized decoder feature.
+        h, w = rgb_c.shape[-2:]
+        scales = []
+        for level, head in enumerate(self.scale_heads):
+            s = 2 ** (level + 1)
+            size = (-(-h // s), -(-w // s))
+            feat = x if tuple(x.shape[-2:]) == size else F.interpolate(
+                x, size=size, mode="bilinear", align_corners=False)
+            scales.append(torch.exp(head(feat)))
         return flow, scales
 
 
