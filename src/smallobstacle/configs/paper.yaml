@@ -26,3 +26,8 @@ model:
     encoder: resnet50
   stage2:
     encoder: resnet34
+  flow:                    # Eq. 1 propagation (smallobstacle.models.flow.FlowConfig)
+    enabled: true          # false: stage 1 is plain RedNet (no flow network)
+    width: 24              # light FlowNetS-style net: 0.46 M params, 0.7 GFLOP at 320x240
+    input_scale: 0.5       # the two RGB frames are read at 1/2; flow comes out at 1/4
+    scene_cut: 0.15        # no propagation if mean |I_c - warp(I_p)| (0-1 intensity) > this
