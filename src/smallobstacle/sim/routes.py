@@ -29,7 +29,11 @@ on the road. ``annotators`` always lists all five routes.
 For speed the planning runs on a grid reduced by an integer factor (``cell_px``, about
 ``w / 160``); a coarse cell is blocked if any of its pixels is, so coarse routes stay on
 full-resolution road. The first and last points are the exact robot and destination
-pixels. Without a destination (the robot is blocked, Eq. 10 gives none) or when the
+pixels; the robot's and the destination's own cells are always free, so within one cell
+of either end a route can graze a blocked pixel (1 of 300 generated routes at 640x480,
+by 2 pixels next to its destination).
+
+Without a destination (the robot is blocked, Eq. 10 gives none) or when the
 destination cannot be reached, there is no route: :func:`walking_route` returns ``None``
 and the generator writes no ``path/`` file for that frame.
 """
