@@ -5,43 +5,46 @@ import imageio_ffmpeg
 import numpy as np
 
 from smallobstacle.cli import main
-from smallobstacle.commands.demo import sequence
-from smallobstacle.samples import KINDS, road_mask
-
-
-def test_sequence_is_deterministic_noisy_generated_masks():
-    a = list(sequence(3, 160, 120, seed=1))
-    b = list(sequence(3, 160, 120, seed=1))
-    assert [kind for kind, _, _ in a] == list(KINDS[:3])
-    for (_, rgb, raw), (_, rgb2, raw2) in zip(a, b, strict=True):
-        assert rgb.shape == (120, 160, 3) and rgb.dtype == np.uint8
-        assert raw.shape == (120, 160) and set(np.unique(raw)) <= {0, 1}
-        assert (rgb == rgb2).all() and (raw == raw2).all()
-    flipped = (a[0][2] != road_mask(KINDS[0], 160, 120, seed=1)).mean()
-    assert 0.0005 < flipped < 0.005              # about 0.2 % of the pixels
+from smallobstacle.commands.demo import obstacle_record
 
 
 def test_demo_writes_panels_video_and_metrics(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--frames", "3", "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert set(result) >= {"out", "frames", "statuses", "median_latency_ms", "video", "metrics"}
+    assert set(result) >= {"out", "frames", "statuses", "obstacles", "median_latency_ms",
+                           "video", "metrics"}
     assert result["frames"] == 3 and sum(result["statuses"].values()) == 3
     assert set(result["statuses"]) <= {"reached", "blocked", "oscillating"}
-    assert "total" in result["median_latency_ms"]
+    assert {"morphology", "destination", "apf", "back_half"} == set(result["median_latency_ms"])
     for k in range(3):
-        panel = cv2.imread(str(out / f"frame_{k:06d}.png"))
-        assert panel.shape == (480, 4 * 640 + 3 * 4, 3)
+        strip = cv2.imread(str(out / f"frame_{k:06d}.png"))
+        assert strip.shape == (480, 4 * 640 + 3 * 4, 3)
     assert not (out / "frame_000003.png").exists()
     reader = imageio_ffmpeg.read_frames(str(out / "demo.mp4"))
     meta = next(reader)
     assert tuple(meta["size"]) == (4 * 640 + 3 * 4, 480) and sum(1 for _ in reader) == 3
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["frames"] == 3 and len(metrics["per_frame"]) == 3
-    assert metrics["per_frame"][2]["kind"] == "blocked"
-    assert metrics["per_frame"][2]["status"] == "blocked"
-    assert abs(metrics["per_frame"][2]["rotate_deg"]) == 15.0
+    # The simulated walk has obstacles in view, and on the true road no path crosses one.
+    assert metrics["obstacles"]["true_obstacles"] > 0
+    assert 0 < metrics["obstacles"]["kept_by_morphology"] <= metrics["obstacles"]["true_obstacles"]
+    assert metrics["obstacles"]["frames_with_path_on_obstacle"] == 0
     assert (out / "config.yaml").exists()
+
+
+def test_obstacle_record_counts_kept_obstacles_and_path_crossings():
+    label = np.zeros((20, 20), np.uint8)
+    instance = np.zeros((20, 20), np.uint16)
+    label[5:8, 9:12], instance[5:8, 9:12] = 1, 1      # crossed by a straight path up column 10
+    label[5:6, 2:3], instance[5:6, 2:3] = 1, 2        # one pixel, filled by the morphology
+    refined = np.ones((20, 20), np.uint8)
+    refined[5:8, 9:12] = 0
+    straight = np.array([[19.0, 10.0], [0.0, 10.0]])
+    record = obstacle_record(instance, label, refined, straight)
+    assert record == {"true_obstacles": 2, "kept_by_morphology": 1, "path_on_obstacle": True}
+    aside = np.array([[19.0, 16.0], [0.0, 16.0]])
+    assert obstacle_record(instance, label, refined, aside)["path_on_obstacle"] is False
 
 
 def test_demo_rejects_zero_frames(tmp_path, capsys):

@@ -1,16 +1,18 @@
 """``smallobstacle demo``: the main job on the shipped default, with overlays, video and metrics.
 
-Until the network exists the front half is stood in for by generated road masks
-(:mod:`smallobstacle.samples`, with a little extra pixel noise like a real
-segmentation's, so the morphology has visible work): each frame goes through the
-back half (:class:`smallobstacle.backhalf.BackHalf`: morphology, local destination,
-APF) and is drawn like the paper's last figure, one panel per frame with the
-columns (a) image, (b) segmentation, (c) morphological processing, (d) path.
+A walk through a simulated world (:mod:`smallobstacle.sim`, the test split, so
+meshes and floors the training split never shows) goes frame by frame through the
+:class:`~smallobstacle.pipeline.Pipeline`. Until a trained model ships (the training
+issue), the segmenter is :class:`~smallobstacle.pipeline.GroundTruthSegmenter`: the
+world's true road with a little speckle, like a network's scattered errors, so the
+morphology has visible work. The back half (morphology, local destination, APF) is
+the real one. Each frame is drawn like the paper's last figure, one panel per frame
+with the columns (a) image, (b) segmentation, (c) morphological processing, (d) path.
 
 Outputs in ``--out``: ``frame_NNNNNN.png`` panels, ``demo.mp4`` (H.264),
-``metrics.json`` (statuses, latencies, per-frame results) and ``config.yaml``
-(the resolved config). To run the real pipeline, replace :func:`sequence` by a
-source of frames and the segmenter; :func:`run` stays as it is.
+``metrics.json`` (statuses, latencies, how many true obstacles the morphology kept,
+whether a path crosses a true obstacle, per-frame results) and ``config.yaml`` (the resolved
+config).
 """
 
 from __future__ import annotations
@@ -19,69 +21,61 @@ import argparse
 import json
 import time
 from collections import Counter
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import yaml
+from tqdm import tqdm
 
 from smallobstacle.cli import emit
-from smallobstacle.config import load_config, planning_config, postprocess_config
+from smallobstacle.config import DEFAULT_CONFIG, load_config, planning_config, postprocess_config
 from smallobstacle.frame import InputError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
     parser.add_argument("--frames", type=int, default=12, help="frames to run (default: 12)")
-    parser.add_argument("--config", default="compact",
-                        help="bundled config name or YAML path (default: compact)")
-    parser.add_argument("--size", type=int, nargs=2, default=(640, 480),
-                        metavar=("W", "H"), help="frame size (default: 640 480)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the generated masks")
+    parser.add_argument("--scenario", choices=("indoor", "outdoor"), default="indoor")
+    parser.add_argument("--config", default=DEFAULT_CONFIG,
+                        help=f"bundled config name or YAML path (default: {DEFAULT_CONFIG})")
+    parser.add_argument("--seed", type=int, default=0, help="world and speckle seed")
+    parser.add_argument("--speckle", type=float, default=0.002,
+                        help="fraction of segmentation pixels flipped (default: 0.002)")
     parser.add_argument("--fps", type=float, default=4.0, help="video frame rate (default: 4)")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
 
 
-def synthetic_rgb(road: np.ndarray, seed: int) -> np.ndarray:
-    """``(H, W, 3)`` uint8 grey stand-in camera image: lighter road, darker rest, fine grain."""
-    rng = np.random.default_rng(seed)
-    h, w = road.shape
-    shade = np.where(road != 0, 150.0, 85.0) + np.linspace(-15, 15, h)[:, None]
-    grey = np.clip(shade + rng.normal(0, 6, (h, w)), 0, 255).astype(np.uint8)
-    return np.repeat(grey[..., None], 3, axis=2)
-
-
-def sequence(frames: int, width: int, height: int, seed: int = 0
-             ) -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
-    """Yield ``(kind, rgb, raw_road)`` per frame: the stand-in for source + segmenter.
-
-    ``raw_road`` is a generated road mask (``uint8``, 1 = road) cycling through
-    ``samples.KINDS`` with 0.2 % of its pixels flipped; ``rgb`` is drawn from the
-    clean mask.
-    """
-    from smallobstacle.samples import KINDS, road_mask
-
-    rng = np.random.default_rng(seed)
-    for k in range(frames):
-        kind = KINDS[k % len(KINDS)]
-        clean = road_mask(kind, width=width, height=height, seed=seed + k)
-        flip = rng.random(clean.shape) < 0.002
-        yield kind, synthetic_rgb(clean, seed + k), np.where(flip, 1 - clean, clean)
-
-
-def _json_point(p) -> list[float] | None:
-    return None if p is None else [float(v) for v in p]
+def obstacle_record(instance: np.ndarray, label: np.ndarray, refined: np.ndarray,
+                    path_px: np.ndarray) -> dict:
+    """Per frame: true obstacle instances in view, how many still show non-road pixels
+    after the morphology (the k1 trade-off of Sec. 3.3: the closing fills the smallest),
+    and whether the planned path (sampled every pixel) crosses a true obstacle pixel."""
+    ids = instance.astype(np.int64)
+    true = np.unique(ids[ids > 0])
+    kept = np.unique(ids[(ids > 0) & (refined == 0)])
+    on_obstacle = False
+    if len(path_px) > 1:
+        seg = np.diff(path_px, axis=0)
+        n = int(np.ceil(np.abs(seg).max())) + 1
+        t = np.linspace(0.0, 1.0, n)[:, None, None]
+        pts = np.rint(path_px[:-1] + t * seg).reshape(-1, 2).astype(np.int64)
+        on_obstacle = bool((label[pts[:, 0], pts[:, 1]] == 1).any())
+    return {"true_obstacles": int(true.size), "kept_by_morphology": int(kept.size),
+            "path_on_obstacle": on_obstacle}
 
 
 def run(args: argparse.Namespace) -> int:
     from smallobstacle.backhalf import BackHalf
+    from smallobstacle.pipeline import GroundTruthSegmenter, Pipeline
+    from smallobstacle.sources import open_source
     from smallobstacle.viz import VideoWriter, draw_overlay, panel, road_mask_image, save_png
 
     if args.frames < 1:
         raise InputError(f"--frames must be at least 1, got {args.frames}")
-    width, height = args.size
     cfg = load_config(args.config)
-    back_half = BackHalf(postprocess_config(cfg), planning_config(cfg))
+    pipeline = Pipeline(GroundTruthSegmenter(args.speckle, args.seed),
+                        BackHalf(postprocess_config(cfg), planning_config(cfg)))
+    frames = open_source(f"sim:{args.scenario}:{args.seed}:test", args.frames)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -92,28 +86,35 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     records = []
     with VideoWriter(out / "demo.mp4", fps=args.fps) as video:
-        for k, (kind, rgb, raw) in enumerate(sequence(args.frames, width, height, args.seed)):
-            plan, refined, timings = back_half.run(raw)
-            overlay = draw_overlay(rgb, refined, plan)
-            strip = panel([rgb, road_mask_image(raw), road_mask_image(refined), overlay],
+        for k, frame in enumerate(tqdm(frames, total=args.frames, desc="demo", unit="frame",
+                                       leave=False)):
+            result = pipeline.step(frame)
+            plan, refined = result.plan, result.refined_road
+            overlay = draw_overlay(frame.rgb, refined, plan)
+            strip = panel([frame.rgb, road_mask_image(result.seg.road),
+                           road_mask_image(refined), overlay],
                           ["(a) image", "(b) segmentation", "(c) morphology", "(d) path"])
             save_png(out / f"frame_{k:06d}.png", strip)
             video.write(strip)
             records.append({
-                "frame": k, "kind": kind, "status": plan.status,
-                "destination": _json_point(plan.destination),
-                "rotate_deg": float(plan.rotate_deg), "path_points": len(plan.path_px),
-                "latency_ms": {key: float(v) for key, v in timings.items()}})
+                "frame": k, "name": frame.name, **plan.to_json(),
+                **obstacle_record(frame.extras["instance"], frame.extras["label"], refined,
+                                  plan.path_px),
+                "latency_ms": {key: round(v, 3) for key, v in result.timings_ms.items()}})
 
-    latency = {key: float(np.median([r["latency_ms"][key] for r in records]))
-               for key in records[0]["latency_ms"]}
+    latency = {key: round(float(np.median([r["latency_ms"][key] for r in records])), 3)
+               for key in ("morphology", "destination", "apf", "back_half")}
     statuses = dict(Counter(r["status"] for r in records))
-    metrics = {"frames": len(records), "resolution": [width, height],
-               "config": cfg.get("name"), "statuses": statuses,
+    obstacles = {key: sum(r[key] for r in records)
+                 for key in ("true_obstacles", "kept_by_morphology")}
+    obstacles["frames_with_path_on_obstacle"] = sum(r["path_on_obstacle"] for r in records)
+    metrics = {"frames": len(records), "scenario": args.scenario, "config": cfg.get("name"),
+               "segmenter": f"ground truth with {args.speckle:.2%} speckle",
+               "statuses": statuses, "obstacles": obstacles,
                "median_latency_ms": latency, "per_frame": records}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     emit({"out": str(out), "frames": len(records), "statuses": statuses,
-          "median_latency_ms": latency, "video": str(out / "demo.mp4"),
-          "metrics": str(out / "metrics.json"),
+          "obstacles": obstacles, "median_latency_ms": latency,
+          "video": str(out / "demo.mp4"), "metrics": str(out / "metrics.json"),
           "wall_s": round(time.perf_counter() - started, 2)}, args.json)
     return 0
