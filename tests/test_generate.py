@@ -132,3 +132,14 @@ def test_splits_are_fixed_and_test_splits_use_test_worlds():
         assert sp.blur == name.endswith("-blur") and (sp.width, sp.height) == (640, 480)
     assert SPLITS["sim-indoor-test-blur"].seed == SPLITS["sim-indoor-test"].seed
     assert len({sp.seed for sp in SPLITS.values()}) == 4
+
+
+def test_blurred_twin_has_the_same_world_and_nearly_the_same_ground_truth(tiny, tmp_path):
+    generate(tmp_path / "blur", **{**TINY, "sequences": 1, "workers": 1, "blur": True})
+    sharp = SmallObsDataset(tiny).sequences[0]
+    blurred = SmallObsDataset(tmp_path / "blur").sequences[0]
+    assert len(blurred) == 3
+    for a, b in zip(sharp, blurred, strict=True):
+        assert np.abs(a.frame.pose[:3, 3] - b.frame.pose[:3, 3]).max() < 1e-3
+        assert (a.label == b.label).mean() > 0.99
+        assert not np.array_equal(a.frame.rgb, b.frame.rgb)
