@@ -229,3 +229,12 @@ def test_bad_input_is_a_clear_error():
             world.render(np.eye(3))
         with pytest.raises(InputError, match="longer than the scene"):
             world.trajectory(10_000, np.random.default_rng(0))
+
+
+def test_wood_texture_builds_for_every_plank_count():
+    # 256 px do not divide into 6 planks: the last plank takes the remainder.
+    from smallobstacle.sim.textures import SIZE, texture
+
+    for seed in range(40):
+        img = texture("wood", np.random.default_rng(seed))
+        assert img.shape == (SIZE, SIZE, 3) and img.dtype == np.uint8

@@ -73,7 +73,7 @@ def texture(family: str, rng: np.random.Generator, base: np.ndarray | None = Non
     elif family == "wood":  # planks along x, staggered, with grain
         k = int(rng.choice([4, 6, 8]))
         t = n // k
-        plank = yy // t
+        plank = np.minimum(yy // t, k - 1)  # n need not divide by k: the last plank is wider
         offset = rng.integers(0, n, k)[plank]
         seam = ((yy % t) < 2) | (((xx + offset) % n) < 2)
         grain = np.sin((yy + 6 * _noise(rng, 4)) * rng.uniform(0.5, 1.5)) * 0.05
