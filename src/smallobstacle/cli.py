@@ -15,6 +15,7 @@ import argparse
 import importlib
 import json
 import sys
+from pathlib import Path
 
 from smallobstacle import __version__
 from smallobstacle.frame import InputError
@@ -36,6 +37,21 @@ def emit(result: dict, as_json: bool) -> None:
         return
     for key, value in result.items():
         print(f"{key}: {json.dumps(value) if isinstance(value, (list, dict)) else value}")
+
+
+def output_dir(path: str | Path, config: dict | None = None) -> Path:
+    """Create the output folder ``path`` (clear :class:`InputError` if it cannot be) and,
+    given the resolved ``config``, write it beside the outputs as ``config.yaml``."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        if config is not None:
+            import yaml
+
+            (out / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    except OSError as e:
+        raise InputError(f"{out}: cannot write the output folder: {e.strerror}") from None
+    return out
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:

@@ -21,13 +21,11 @@ import argparse
 import json
 import time
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
-import yaml
 from tqdm import tqdm
 
-from smallobstacle.cli import emit
+from smallobstacle.cli import emit, output_dir
 from smallobstacle.config import DEFAULT_CONFIG, load_config, planning_config, postprocess_config
 from smallobstacle.frame import InputError
 
@@ -76,12 +74,7 @@ def run(args: argparse.Namespace) -> int:
     pipeline = Pipeline(GroundTruthSegmenter(args.speckle, args.seed),
                         BackHalf(postprocess_config(cfg), planning_config(cfg)))
     frames = open_source(f"sim:{args.scenario}:{args.seed}:test", args.frames)
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"{out}: cannot create output folder: {e.strerror}") from None
-    (out / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    out = output_dir(args.out, cfg)
 
     started = time.perf_counter()
     records = []

@@ -16,13 +16,11 @@ from __future__ import annotations
 import argparse
 import json
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
-import yaml
 from tqdm import tqdm
 
-from smallobstacle.cli import emit
+from smallobstacle.cli import emit, output_dir
 from smallobstacle.config import DEFAULT_CONFIG, load_config, planning_config, postprocess_config
 from smallobstacle.frame import InputError
 
@@ -63,12 +61,7 @@ def run(args: argparse.Namespace) -> int:
     frames = open_source(args.source, args.max_frames)
     pipeline = Pipeline(_segmenter(args, cfg),
                         BackHalf(postprocess_config(cfg), planning_config(cfg)))
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"{out}: cannot create output folder: {e.strerror}") from None
-    (out / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    out = output_dir(args.out, cfg)
 
     statuses: Counter[str] = Counter()
     totals: list[float] = []
