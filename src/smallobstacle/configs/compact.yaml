@@ -13,12 +13,15 @@ planning:
   robot_width_m: 0.5
   robot_width_px: 20  # < T = w/24, see PlanningConfig
   rotate_deg: 15.0
-# Network for 2 CPU cores: ResNet-18 both stages with a slim RedNet-style decoder at 320x240
-# (a 5 cm obstacle at 3 m is ~4 px wide there). Starting point; resized by measurement.
+# Network for 2 CPU cores: ResNet-18 both stages with a slim RedNet-style decoder at 256x192,
+# chosen by `smallobstacle bench model --backend onnxruntime` (2 shared cores, load ~2.7):
+# 320x240 161 ms/frame (6.2 FPS), 256x192 95-100 ms (10.0-10.6 FPS), 224x160 72-92 ms;
+# 16.0 GFLOP per frame (both stages + flow). 256x192 is 4:3 and a multiple of 32 (no padding).
+# A 5 cm obstacle at 3 m: 525 * (256/640) * 0.05 / 3 = 3.5 px wide (8.75 px at 640x480).
 model:
   scene: indoor            # stage-1 classes: smallobstacle.labels.SCENE_CLASSES (6 indoor)
-  width: 320
-  height: 240
+  width: 256
+  height: 192
   max_depth: 10.0          # metres mapped to 1.0 (smallobstacle.preprocess)
   fusion: sum              # f_RGB + f_D, element-wise
   backbone_weights: null   # ImageNet init: null, a torchvision .pth/.safetensors, or hub
