@@ -156,6 +156,9 @@ class OrtBackend:
         opts.intra_op_num_threads = int(threads)
         opts.inter_op_num_threads = 1
         opts.log_severity_level = 3
+        # Idle threads sleep instead of spinning: on two shared cores a spinning pool
+        # starves the other stages (and the rest of the robot's software).
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.sessions = {
             name: ort.InferenceSession(str(self.dir / g["file"]), opts,
                                        providers=["CPUExecutionProvider"])
