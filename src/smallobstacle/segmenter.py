@@ -139,10 +139,12 @@ class Segmenter:
         config: a loaded config (:func:`smallobstacle.config.load_config`).
         weights: a ``.safetensors`` file of the two-stage network, or None for a random
             initialisation (there is no trained model yet; a one-line notice says so).
-        backend: ``"torch"`` or ``"onnxruntime"`` (graphs exported to a temporary
-            directory, or read from ``onnx_dir`` written by ``smallobstacle export``).
+        backend: ``"torch"`` or ``"onnxruntime"``.
         device: torch device for the torch backend.
         threads: onnxruntime intra-op threads.
+        onnx_dir: onnxruntime graphs written by ``smallobstacle export`` for this config
+            (exported there first if the directory has no ``manifest.json``); None
+            exports to a temporary directory.
     """
 
     def __init__(self, config: dict, weights: str | Path | None = None, backend: str = "torch",
