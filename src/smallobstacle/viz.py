@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from smallobstacle.frame import InputError, validate_rgb
+from smallobstacle.roi import road_roi
 
 GREEN = (0, 255, 0)
 RED = (255, 0, 0)
@@ -55,8 +56,7 @@ def obstacle_boxes(road: np.ndarray, obstacles: np.ndarray | None = None,
     """
     road = (np.asarray(road) != 0).astype(np.uint8)
     if obstacles is None:
-        inside = np.zeros_like(road)
-        cv2.drawContours(inside, road_contours(road), -1, 1, thickness=cv2.FILLED)
+        inside = road_roi(road)
         _, _, stats, _ = cv2.connectedComponentsWithStats(inside & (1 - road), connectivity=8)
         stats = stats[1:]
         return stats[stats[:, cv2.CC_STAT_AREA] >= min_area, :4].astype(np.int64)

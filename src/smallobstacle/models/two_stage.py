@@ -33,7 +33,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import torch
 from torch import Tensor, nn
@@ -42,6 +41,7 @@ from smallobstacle.labels import OTHERS, ROAD
 from smallobstacle.models.flow import FlowNet, photometric_error, propagate
 from smallobstacle.models.rednet import pad_to_multiple
 from smallobstacle.preprocess import IMAGENET_STD
+from smallobstacle.roi import road_roi
 
 N_SKIPS = 4  # features 0..3 (strides 2..16) feed skips; feature 4 (stride 32) does not
 
@@ -52,16 +52,10 @@ def road_image(classes: np.ndarray, road_class_ids: Sequence[int]) -> np.ndarray
 
 
 def roi_mask(scene: np.ndarray, road_class_ids: Sequence[int]) -> np.ndarray:
-    """Eq. 3: ``(H, W)`` stage-1 class ids → ``(H, W)`` uint8 ROI, 1 inside a road contour.
-
-    The outer contours of all road components are filled, so non-road pixels enclosed by
-    road are inside the ROI.
-    """
-    road = road_image(scene, road_class_ids)
-    contours, _ = cv2.findContours(road, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    mask = np.zeros_like(road)
-    cv2.drawContours(mask, contours, -1, 1, thickness=cv2.FILLED)
-    return mask
+    """Eq. 3: ``(H, W)`` stage-1 class ids → ``(H, W)`` uint8 ROI, 1 inside a road contour
+    (:func:`smallobstacle.roi.road_roi`: all road components' outer contours filled, the
+    robot's row below the image counted as road)."""
+    return road_roi(road_image(scene, road_class_ids))
 
 
 def apply_roi(rgb: Tensor, depth: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:

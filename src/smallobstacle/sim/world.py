@@ -31,6 +31,7 @@ import numpy as np
 
 from smallobstacle import labels
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
+from smallobstacle.roi import road_roi
 from smallobstacle.sim.camera import CameraModel, interpolate_pose
 from smallobstacle.sim.flow import flow_from_depth
 from smallobstacle.sim.scenes import SCENARIOS, SPLITS, Part, Scene, build_scene
@@ -71,17 +72,6 @@ class SimObservation:
         return Frame(self.rgb, self.depth, self.intrinsics, timestamp=timestamp,
                      pose=self.pose, camera_height_m=self.camera_height_m,
                      camera_pitch_deg=self.camera_pitch_deg, name=name)
-
-
-def road_roi(road: np.ndarray) -> np.ndarray:
-    """Eq. 3's ROI: ``(H, W)`` uint8 1 inside the filled outer contours of ``road`` (uint8,
-    1 = road). The row below the image counts as road (the robot stands on the road), so
-    an obstacle cut by the bottom border is still enclosed."""
-    padded = np.vstack([road.astype(np.uint8), np.ones((1, road.shape[1]), np.uint8)])
-    contours, _ = cv2.findContours(padded, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    roi = np.zeros_like(padded)
-    cv2.drawContours(roi, contours, -1, 1, thickness=cv2.FILLED)
-    return roi[:-1]
 
 
 def stage2_label(road: np.ndarray, surface: np.ndarray | None = None) -> np.ndarray:
