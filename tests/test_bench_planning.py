@@ -27,6 +27,10 @@ def test_report_keys_and_values_on_a_short_run():
     assert list(report["median_ms"]) == STEPS and report["median_ms"]["total"] > 0
     assert list(report["reference_median_ms"]) == STEPS
     assert report["speedup_vs_reference"] > 1 and report["reference_agrees"] is True
+    assert list(report["speedup_per_step"]) == STEPS[:3]
+    assert all(v > 1 for v in report["speedup_per_step"].values())
+    ref = report["reference_median_ms"]
+    assert report["speedup_vs_reference"] == round(ref["total"] / report["median_ms"]["total"], 1)
     assert list(report["per_mask"]) == ["corridor", "scattered", "blocked"]
     assert report["per_mask"]["blocked"]["statuses"] == {"blocked": 3}
 

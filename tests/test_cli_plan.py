@@ -1,5 +1,6 @@
 """``smallobstacle plan``: JSON contract, --meta, --out, and bad input -> one line, exit 2."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -7,8 +8,10 @@ import sys
 import cv2
 import numpy as np
 import pytest
+import yaml
 
 from smallobstacle.cli import main
+from smallobstacle.config import PlanningConfig, PostprocessConfig, load_config
 from smallobstacle.samples import road_mask
 
 KEYS = ["width", "height", "sizes", "destination", "status", "rotate_deg", "path_px", "path_m",
@@ -67,6 +70,26 @@ def test_meta_gives_a_metric_path_and_out_writes_the_overlay(tmp_path, capsys):
     assert x0 > 0 and abs(y0) < 0.01
     overlay = cv2.imread(str(out))
     assert overlay.shape == (480, 640, 3)
+    written = yaml.safe_load((tmp_path / "sub" / "config.yaml").read_text())
+    assert written["name"] == "compact"
+    assert written["planning"] == dataclasses.asdict(PlanningConfig()) | {
+        "alpha": 0.0416666667}  # the YAML's decimal 1/24
+    assert written["postprocess"]["k1"] == 0.0125
+    assert written["model"] == load_config("compact")["model"]  # other sections as they are
+    assert load_config(tmp_path / "sub" / "config.yaml")["planning"] == written["planning"]
+
+
+def test_out_config_fills_in_defaults_the_config_file_leaves_out(tmp_path, capsys):
+    png = write_png(tmp_path / "road.png", np.ones((240, 320), np.uint8))
+    cfg = tmp_path / "short.yaml"
+    cfg.write_text("planning:\n  step_px: 5.0\n")
+    out = tmp_path / "overlay.png"
+    code, result, _ = plan(capsys, "--road-mask", png, "--config", str(cfg), "--out", str(out))
+    assert code == 0 and result["status"] == "reached"
+    written = yaml.safe_load((tmp_path / "config.yaml").read_text())
+    assert written["planning"]["step_px"] == 5.0
+    assert written["planning"]["robot_width_fraction"] == 1 / 32
+    assert written["postprocess"] == dataclasses.asdict(PostprocessConfig())
 
 
 def test_config_option_selects_the_paper_rule(tmp_path, capsys):

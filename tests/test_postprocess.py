@@ -6,7 +6,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from smallobstacle.config import PostprocessConfig, load_config, postprocess_config
-from smallobstacle.planning.reference import refine_road_reference
+from smallobstacle.planning.reference import (
+    refine_road_reference,
+    refine_road_scipy,
+    square_filter_reference,
+)
 from smallobstacle.postprocess import element_sizes, odd_size, refine_road
 
 
@@ -40,17 +44,37 @@ def test_refine_road_returns_uint8_zero_one_and_accepts_255_masks():
 @given(h=st.integers(8, 70), w=st.integers(8, 90), density=st.floats(0.0, 0.6),
        seed=st.integers(0, 2**31), k=st.sampled_from([(1 / 80, 1 / 48, 1 / 64), (0.1, 0.2, 0.1),
                                                       (0.05, 0.1, 0.02)]))
-def test_refine_road_equals_scipy_reference(h, w, density, seed, k):
+def test_refine_road_equals_the_row_by_row_and_scipy_references(h, w, density, seed, k):
     road = (np.random.default_rng(seed).random((h, w)) >= density).astype(np.uint8)
     cfg = PostprocessConfig(*k)
-    np.testing.assert_array_equal(refine_road(road, cfg), refine_road_reference(road, cfg))
+    fast = refine_road(road, cfg)
+    np.testing.assert_array_equal(fast, refine_road_reference(road, cfg))
+    np.testing.assert_array_equal(fast, refine_road_scipy(road, cfg))
 
 
-def test_refine_road_equals_scipy_reference_at_full_resolution():
+def test_refine_road_equals_the_references_at_full_resolution():
     rng = np.random.default_rng(7)
     road = (rng.random((480, 640)) > 0.05).astype(np.uint8)
     road[200:260, 100:180] = 0
-    np.testing.assert_array_equal(refine_road(road), refine_road_reference(road))
+    fast = refine_road(road)
+    assert 0 < fast.mean() < 1
+    np.testing.assert_array_equal(fast, refine_road_reference(road))
+    np.testing.assert_array_equal(fast, refine_road_scipy(road))
+
+
+def test_square_filter_reference_on_a_hand_built_image():
+    image = np.zeros((5, 6), np.uint8)
+    image[2, 3] = 1
+    grown = square_filter_reference(image, 3, np.maximum)
+    expected = np.zeros((5, 6), np.uint8)
+    expected[1:4, 2:5] = 1
+    np.testing.assert_array_equal(grown, expected)
+    np.testing.assert_array_equal(square_filter_reference(grown, 3, np.minimum), image)
+    edge = np.ones((4, 4), np.uint8)
+    edge[0, 0] = 0  # replicated outwards: the corner's zero spreads only inwards
+    expected = np.ones((4, 4), np.uint8)
+    expected[:2, :2] = 0
+    np.testing.assert_array_equal(square_filter_reference(edge, 3, np.minimum), expected)
 
 
 def test_interior_obstacle_grows_by_half_the_difference_of_a2_and_a3():

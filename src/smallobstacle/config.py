@@ -44,9 +44,10 @@ class PlanningConfig:
     step_px: float = 8.0           # APF step length on the image plane, pixels
     max_iters: int = 400           # APF iteration bound
     robot_width_m: float = 0.5     # robot width, for inflation on the ground plane
-    robot_width_px: int = 20       # robot width on the image plane when no camera model;
-    #                                below T = w/24 = 26.7 px, so a row just wide enough
-    #                                for Eq. 10 still fits the footprint plus 1 px margin
+    # Robot width on the image plane (no camera model) as a fraction of the image width w,
+    # like T = alpha * w: 1/32 is 20 px at 640 wide, 10 px at 320. Below alpha = 1/24, so a
+    # row just wide enough for Eq. 10 still fits the footprint plus a 1 px margin each side.
+    robot_width_fraction: float = 1 / 32
     rotate_deg: float = 15.0       # recovery rotation when blocked (Sec. 3.4.2)
 
 

@@ -4,19 +4,32 @@ Masks: ``samples.road_mask`` of the kinds ``corridor``, ``scattered`` and
 ``blocked`` (``MASKS_PER_KIND`` seeds each, cycled). Every run times
 :class:`~smallobstacle.backhalf.BackHalf` (morphology, destination, APF, total;
 ``time.perf_counter``) after a short warm-up; ``median_ms`` pools all runs of all
-kinds, ``per_mask`` gives each kind's medians and plan statuses.
+kinds (a third of them are ``blocked`` masks, whose APF step is nearly free),
+``per_mask`` gives each kind's medians and plan statuses.
 
-The reference (``reference_median_ms``) does the same job with the straightforward
-implementations of ``planning/reference.py``: scipy.ndimage morphology, the
-literal row-by-row, pixel-by-pixel destination scan (for the ``reachable`` rule,
-with scipy.ndimage.label), and the *same* APF ``planning.apf.plan_path``, whose
-time is therefore common to both sides. It runs ``--reference-runs`` times per
-kind, and its destinations are checked against the fast path's
-(``reference_agrees``). These are the references the test suite checks the fast
-path against. ``speedup_vs_reference`` = reference total median / fast total
-median, for the configured destination rule; ``speedup_paper_rule`` is the same
-ratio with the paper's rule on both sides, ``speedup_destination_step`` the ratio
-of the destination step alone.
+What is compared: the reference (``reference_median_ms``) does the same job on
+the same masks with the literal implementations of ``planning/reference.py``,
+the ones the test suite checks the fast path against (equal outputs):
+
+* morphology: ``refine_road_reference``, closing a1, erosion a2 and dilation a3
+  as square min/max filters, row by row and then column by column in Python
+  (numpy on each row), against ``postprocess.refine_road`` (three OpenCV calls);
+* destination: ``local_destination_reference``, the progressive scan row by row,
+  pixel by pixel (for the ``reachable`` rule with ``scipy.ndimage.label``), against
+  ``planning.destination.local_destination`` (one flood fill, one erosion);
+* APF: ``plan_path_reference``, Eqs. 13-15 step by step with a Python loop over
+  the obstacles, each one's nearest pixel by ``argmin`` over all its pixels, and
+  the footprint sliced out of the road image at every sample, against
+  ``planning.apf.plan_path`` (boundary pixels, one ``reduceat`` per step, an
+  inflated map per plan).
+
+It runs ``--reference-runs`` times per kind, and its plans (destination, status,
+path within 1e-6 px) are checked against the fast path's (``reference_agrees``).
+``speedup_vs_reference`` = reference total median / fast total median, for the
+configured destination rule; ``speedup_per_step`` the same ratio for each step's
+median; ``speedup_paper_rule`` the total ratio with the paper's rule on both sides.
+Timings are wall-clock on whatever else the machine is running:
+``load_average_1min`` says how busy it was.
 """
 
 from __future__ import annotations
@@ -50,10 +63,10 @@ def _median(values) -> float:
 
 
 def _reference_back_half(raw: np.ndarray, post_cfg, plan_cfg):
-    """One reference run; returns (destination, timings_ms per step)."""
-    from smallobstacle.planning.apf import plan_path
+    """One run of the literal references; returns (plan, timings_ms per step)."""
     from smallobstacle.planning.reference import (
         local_destination_reference,
+        plan_path_reference,
         refine_road_reference,
     )
 
@@ -62,10 +75,16 @@ def _reference_back_half(raw: np.ndarray, post_cfg, plan_cfg):
     t1 = time.perf_counter()
     destination = local_destination_reference(road, plan_cfg.alpha, plan_cfg.destination)
     t2 = time.perf_counter()
-    plan_path(road, destination, plan_cfg)
+    plan = plan_path_reference(road, destination, plan_cfg)
     t3 = time.perf_counter()
-    return destination, {"morphology": (t1 - t0) * 1e3, "destination": (t2 - t1) * 1e3,
-                         "apf": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3}
+    return plan, {"morphology": (t1 - t0) * 1e3, "destination": (t2 - t1) * 1e3,
+                  "apf": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3}
+
+
+def _same_plan(a, b) -> bool:
+    return (a.status == b.status and a.destination == b.destination
+            and a.path_px.shape == b.path_px.shape
+            and bool(np.allclose(a.path_px, b.path_px, rtol=0, atol=1e-6)))
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -103,8 +122,8 @@ def run(args: argparse.Namespace) -> dict:
                         statuses[kind][plan.status] = statuses[kind].get(plan.status, 0) + 1
             for i in range(args.reference_runs):
                 raw = masks[kind][i % MASKS_PER_KIND]
-                destination, t = _reference_back_half(raw, post_cfg, pcfg)
-                agrees &= destination == back_half.run(raw)[0].destination
+                plan, t = _reference_back_half(raw, post_cfg, pcfg)
+                agrees &= _same_plan(plan, back_half.run(raw)[0])
                 reference[rule][kind].append(t)
                 progress.update()
     progress.close()
@@ -125,8 +144,8 @@ def run(args: argparse.Namespace) -> dict:
         "speedup_vs_reference": round(ref["configured"]["total"] / median_ms["total"], 1),
         "destination_rule": plan_cfg.destination,
         "speedup_paper_rule": round(ref["paper"]["total"] / fast["paper"]["total"], 1),
-        "speedup_destination_step": round(ref["configured"]["destination"]
-                                          / median_ms["destination"], 1),
+        "speedup_per_step": {step: round(ref["configured"][step] / median_ms[step], 1)
+                             for step in STEPS[:-1]},
         "reference_runs": args.reference_runs * len(KINDS),
         "reference_agrees": bool(agrees),
         "per_mask": {kind: {"median_ms": medians(timings["configured"][kind]),

@@ -11,7 +11,8 @@ last stdout line::
 ``--meta`` takes a dataset ``meta.json`` (docs/dataset-format.md) whose intrinsics,
 ``camera_height_m`` and ``camera_pitch_deg`` give the metric path ``path_m``
 (robot frame, x forward, y left, metres). ``--out`` writes the paper-style overlay
-(``viz.draw_overlay``) on the binary mask.
+(``viz.draw_overlay``) on the binary mask and, beside it, ``config.yaml``: the
+resolved config (the file's sections with every back-half parameter filled in).
 
 Bad input (a missing or unreadable file, a mask that is not 2-D — a 3-channel PNG
 included —, empty, or not 8-bit) is an :class:`~smallobstacle.frame.InputError`
@@ -81,11 +82,24 @@ def read_ground(path: str | Path, shape: tuple[int, int]):
         raise InputError(f"{p}: {e}") from None
 
 
-def write_overlay(path: str | Path, raw_road: np.ndarray, road: np.ndarray, plan) -> None:
+def resolved_config(cfg: dict, post_cfg, plan_cfg) -> dict:
+    """``cfg`` with its ``postprocess`` and ``planning`` sections as the typed configs
+    resolved them (defaults filled in)."""
+    from dataclasses import asdict
+
+    return {**cfg, "postprocess": asdict(post_cfg), "planning": asdict(plan_cfg)}
+
+
+def write_overlay(path: str | Path, raw_road: np.ndarray, road: np.ndarray, plan,
+                  config: dict) -> None:
+    """The overlay PNG at ``path`` and the resolved ``config`` as ``config.yaml`` beside it."""
+    import yaml
+
     from smallobstacle.viz import draw_overlay, road_mask_image, save_png
 
     try:
         save_png(path, draw_overlay(road_mask_image(raw_road), road, plan))
+        (Path(path).parent / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
     except OSError as e:
         raise InputError(f"{path}: cannot write overlay: {e.strerror or e}") from None
 
@@ -100,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     ground = read_ground(args.meta, raw.shape) if args.meta else None
     plan, road, timings = BackHalf(post_cfg, plan_cfg).run(raw, ground)
     if args.out:
-        write_overlay(args.out, raw, road, plan)
+        write_overlay(args.out, raw, road, plan, resolved_config(cfg, post_cfg, plan_cfg))
     height, width = raw.shape
     result = {"width": width, "height": height,
               "sizes": list(element_sizes(width, height, post_cfg)), **plan.to_json(),

@@ -11,7 +11,7 @@ planning:
   step_px: 8.0
   max_iters: 400
   robot_width_m: 0.5
-  robot_width_px: 20  # < T = w/24, see PlanningConfig
+  robot_width_fraction: 0.03125  # 1/32 of w (20 px at 640) < alpha, see PlanningConfig
   rotate_deg: 15.0
 # Network for 2 CPU cores: ResNet-18 both stages with a slim RedNet-style decoder at 256x192,
 # chosen by `smallobstacle bench model --backend onnxruntime` (2 shared cores, load ~2.7):

@@ -11,7 +11,7 @@ planning:
   step_px: 8.0
   max_iters: 400
   robot_width_m: 0.5
-  robot_width_px: 20  # < T = w/24, see PlanningConfig
+  robot_width_fraction: 0.03125  # 1/32 of w (20 px at 640) < alpha, see PlanningConfig
   rotate_deg: 15.0
 # Network (Sec. 3.1, 4.1): ResNet-50 stage 1, ResNet-34 stage 2, original RedNet decoder,
 # 640x480 input. Typed by smallobstacle.models.config.model_config.

@@ -15,19 +15,20 @@ path to the destination, the robot will rotate itself by 15 degrees" and re-plan
 What the paper leaves open, fixed here:
 
 * **Obstacles** ``o_i`` are the 8-connected components of non-road in the refined
-  map; ``d_i``, ``theta_i`` go to each component's **nearest point**. Components
-  come from one ``cv2.findContours`` (``RETR_CCOMP``: an outer boundary is one
-  8-connected component, exactly as ``cv2.connectedComponents`` counts them, and
-  each hole boundary belongs to its parent). A component's nearest point is
-  on its boundary, so the force looks only at boundary points, every
-  ``boundary_stride``-th along each contour (at most ``stride`` px apart).
+  map; ``d_i``, ``theta_i`` go to each component's **nearest pixel** (exactly, ties
+  to the first in row-major order). That pixel always has a road pixel among its
+  4 neighbours inside the image (were the neighbour towards the robot part of
+  ``o_i``, it would be nearer), so the force looks only at those *boundary pixels*
+  of each component, found with one ``cv2.findContours`` (``RETR_CCOMP``: an outer
+  boundary is one 8-connected component, exactly as ``cv2.connectedComponents``
+  counts them, and each hole boundary belongs to its parent) and one erosion.
 * **Angles**: ``theta`` is measured from the robot's forward direction, which is
   up the image (decreasing row), positive towards increasing column (the robot's
-  right). ``sin theta`` is the lateral (column) component and ``cos theta`` the
-  forward (minus row) component of the unit vector from the robot to the obstacle
-  or the destination. In code a 2-D vector is the complex number
-  ``lateral + 1j * forward = col - 1j * row``, so ``(sin theta, cos theta) / d^2``
-  is ``(q - z) / |q - z|^3``.
+  right): ``sin theta`` is the column component and ``cos theta`` minus the row
+  component of the unit vector from the robot to the obstacle or the destination.
+  In code positions and forces are image vectors ``(row, col)`` (as the complex
+  ``col + 1j * row`` in the loop), so Eq. 13's ``(sin theta_i, cos theta_i) / d_i^2``
+  is ``(q_i - z) / |q_i - z|^3`` for the robot at ``z`` and the nearest pixel ``q_i``.
 * **Distances** are in pixels of the image plane, where the paper plans. Only the
   direction of ``F`` is used: the robot moves a fixed ``step_px`` along ``F / |F|``.
   The paper's attraction (Eq. 14, kept literally) *weakens* with the distance to
@@ -42,18 +43,20 @@ What the paper leaves open, fixed here:
   footprint on row ``r`` is a rectangle of half-sides ``(k_rows[r], k_cols[r])``
   pixels, and the *inflated map* (:func:`inflate_obstacles`) marks every pixel whose
   footprint holds a non-road pixel. On the image plane the footprint is the robot's
-  width across its row, ``(0, ceil(robot_width_px / 2))``: the image has no
-  forward scale, and the paper measures passability the same way, as road breadth
-  per row (Eq. 10). With a :class:`GroundModel` it is the ``robot_width_m`` square
-  on the ground, ``ceil(robot_width_m / 2 / metres per column)`` and
+  width across its row, ``(0, ceil(robot_width_fraction * w / 2))``: the image has
+  no forward scale, and the paper measures passability the same way, as road
+  breadth per row (Eq. 10); like ``T = alpha * w`` it scales with the image width.
+  With a :class:`GroundModel` it is the ``robot_width_m`` square on the ground,
+  ``ceil(robot_width_m / 2 / metres per column)`` and
   ``ceil(robot_width_m / 2 / metres per row)`` (0 at and above the horizon), so
-  it shrinks with distance. One integral image per plan answers every footprint
-  test in four look-ups, whatever size each row's footprint has: nothing
-  full-resolution runs per step. A step is tested at samples at most 1 px apart
-  with the footprint of the sample's and its neighbouring rows grown by 1 px,
-  which guarantees that every point of the segment, rounded to the nearest pixel,
-  is free in the inflated map. Leaving the image counts as a collision; beyond the
-  border nothing is assumed (footprints are clipped to the image).
+  it shrinks with distance. A step is tested at samples at most 1 px apart with
+  the footprint of the sample's and its neighbouring rows grown by 1 px, which
+  guarantees that every point of the segment, rounded to the nearest pixel, is
+  free in the inflated map. Leaving the image counts as a collision; beyond the
+  border nothing is assumed (footprints are clipped to the image). Nothing
+  full-resolution runs per step: a footprint that is the same on every row (the
+  image plane) is one ``cv2.dilate`` per plan and one look-up per sample; one that
+  varies per row is one integral image per plan and four look-ups per sample.
 * **Sliding** (ours): when the step along ``F`` would collide, the step turns by
   the smallest multiple of 15 deg, up to 90 deg, that is free (of the two sides,
   the one ending nearer the destination). It is rare with the default gains
@@ -73,13 +76,19 @@ What the paper leaves open, fixed here:
   (ties, e.g. an all-obstacle map, turn left); ``0`` when reached. The caller
   rotates and plans again on the next image.
 
+``planning/reference.py`` has the same planner written literally (a Python loop
+over the obstacles, each one's nearest pixel by a plain ``argmin`` over all its
+pixels, the footprint tested by slicing the road image); the tests check that both
+give the same path.
+
 Gains (``PlanningConfig``): on 120 refined sample maps with a destination
 (``samples.road_mask`` corridor / scattered / sidewalk, seeds 100-139,
-``robot_width_px = 20``, ``step_px = 8``), ``mu_a / mu_r`` = 10, 30, 100, 300, 1000,
-3000 reached 62, 88, 88, 86, 92, 89 %; the failures are local minima in front of
-wide obstacles (``"oscillating"``). Above 100 the repulsion acts only within a
-few pixels and the plans lean on sliding (2-5 % of steps), so the default is
-``mu_r = 1, mu_a = 100``: the potential field does the avoiding. A wider robot,
+``robot_width_px = 20``, ``step_px = 8``, nearest points on every 3rd boundary
+pixel, the first version of this planner), ``mu_a / mu_r`` = 10, 30, 100, 300,
+1000, 3000 reached 62, 88, 88, 86, 92, 89 %; the failures are local minima in
+front of wide obstacles (``"oscillating"``). Above 100 the repulsion acts only
+within a few pixels and the plans lean on sliding (2-5 % of steps), so the default
+is ``mu_r = 1, mu_a = 100``: the potential field does the avoiding. A wider robot,
 24 px, reached 86 %: the footprint no longer fits rows just ``T`` wide.
 """
 
@@ -95,6 +104,8 @@ from smallobstacle.config import PlanningConfig
 from smallobstacle.planning.ground import GroundModel
 
 STATUSES = ("reached", "blocked", "oscillating")
+
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
 
 
 @dataclass
@@ -130,13 +141,15 @@ def robot_position(shape: tuple[int, int]) -> tuple[int, int]:
     return shape[0] - 1, shape[1] // 2
 
 
-def footprint_half_sides(height: int, cfg: PlanningConfig,
+def footprint_half_sides(shape: tuple[int, int], cfg: PlanningConfig,
                          ground: GroundModel | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The robot's footprint on each row: half-sides ``(k_rows, k_cols)``, ``(height,)``
-    int64 pixels (module docstring): ``(0, ceil(robot_width_px / 2))`` on the image plane;
-    with ``ground``, the ``robot_width_m`` square's half-sides in rows and columns."""
+    """The robot's footprint on each row of an ``(H, W)`` image: half-sides
+    ``(k_rows, k_cols)``, ``(H,)`` int64 pixels (module docstring): on the image plane
+    ``(0, ceil(robot_width_fraction * W / 2))``; with ``ground``, the ``robot_width_m``
+    square's half-sides in rows and columns."""
+    height, width = shape
     if ground is None:
-        k_cols = np.full(height, cfg.robot_width_px / 2.0)
+        k_cols = np.full(height, cfg.robot_width_fraction * width / 2.0)
         k_rows = np.zeros(height)
     else:
         rows = np.arange(height)
@@ -149,6 +162,15 @@ def footprint_half_sides(height: int, cfg: PlanningConfig,
 def _whole_pixels(k: np.ndarray, height: int) -> np.ndarray:
     """Round half-sides up to whole pixels (never more than ``4 * height``)."""
     return np.ceil(np.minimum(k, 4 * height) - 1e-9).astype(np.int64)
+
+
+def grown_half_sides(k: np.ndarray) -> np.ndarray:
+    """The half-sides a step's samples are tested with: on each row the largest of the
+    row's and its two neighbours' ``k``, plus 1 px (module docstring)."""
+    g = k.copy()
+    np.maximum(g[1:], k[:-1], out=g[1:])
+    np.maximum(g[:-1], k[1:], out=g[:-1])
+    return g + 1
 
 
 def _box_sums(table: np.ndarray, rows: np.ndarray, cols: np.ndarray,
@@ -188,113 +210,148 @@ def rotation_towards_more_road(road: np.ndarray, cfg: PlanningConfig) -> float:
 
 
 def blocked_plan(road: np.ndarray, cfg: PlanningConfig,
-                 ground: GroundModel | None = None) -> Plan:
-    """The plan when there is no destination: blocked, rotate towards more road."""
+                 ground: GroundModel | None = None,
+                 destination: tuple[int, int] | None = None) -> Plan:
+    """A blocked plan (no destination, or the start already collides): an empty path,
+    rotate towards more road."""
     path_m = None if ground is None else np.zeros((0, 2))
-    return Plan("blocked", None, np.zeros((0, 2)), path_m, rotation_towards_more_road(road, cfg), 0)
+    dest = None if destination is None else (int(destination[0]), int(destination[1]))
+    return Plan("blocked", dest, np.zeros((0, 2)), path_m, rotation_towards_more_road(road, cfg),
+                0)
 
 
-def obstacle_boundaries(road: np.ndarray,
-                        boundary_stride: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """Boundary points of the obstacles ``o_i`` (8-connected components of non-road).
+def obstacle_boundaries(road: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The boundary pixels of the obstacles ``o_i`` (8-connected components of non-road):
+    the pixels of each ``o_i`` with a road 4-neighbour inside the image, which hold its
+    nearest pixel from any road position (module docstring).
 
-    Returns ``points``: ``(P,)`` complex128 ``col - 1j * row``, grouped by component,
-    and ``starts``: ``(n,)`` int64, the index of each component's first point.
+    ``road``: ``(H, W)``, nonzero = road. Returns ``points``: ``(P, 2)`` float64
+    ``(row, col)``, grouped by component and in row-major order within each, and
+    ``starts``: ``(n,)`` int64, the index of each component's first point.
     """
-    contours, hierarchy = cv2.findContours((road == 0).view(np.uint8), cv2.RETR_CCOMP,
-                                           cv2.CHAIN_APPROX_NONE)
+    h, w = road.shape
+    obstacle = np.equal(road, 0).view(np.uint8)
+    contours, hierarchy = cv2.findContours(obstacle, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     if not contours:
-        return np.zeros(0, np.complex128), np.zeros(0, np.int64)
+        return np.zeros((0, 2)), np.zeros(0, np.int64)
     parent = hierarchy[0, :, 3]
     component = np.where(parent < 0, np.arange(len(contours)), parent)  # hole -> its outer
-    order = np.argsort(component, kind="stable")
-    # A loop over contours (a few), not points: every stride-th point of each.
-    sampled = [contours[i][::boundary_stride, 0, :] for i in order]
-    xy = np.concatenate(sampled).astype(np.float64)
-    label = np.repeat(component[order], [len(c) for c in sampled])
-    starts = np.flatnonzero(np.diff(label, prepend=-1))
-    return xy[:, 0] - 1j * xy[:, 1], starts
+    xy = np.concatenate(contours)[:, 0, :].astype(np.int64)
+    label = np.repeat(component, [len(c) for c in contours])
+    # 0 where a pixel or one of its 4 neighbours is road; outside the image is obstacle.
+    inner = cv2.erode(obstacle, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=1)
+    touches_road = inner[xy[:, 1], xy[:, 0]] == 0
+    # One key per pixel: component, then row-major; sorted, without the pixels a contour
+    # visits twice (np.sort and a comparison: np.unique is ten times slower here).
+    key = np.sort((label[touches_road] * h + xy[touches_road, 1]) * w + xy[touches_road, 0])
+    key = key[np.concatenate(([True], key[1:] != key[:-1]))]
+    label, pixel = np.divmod(key, h * w)
+    points = np.stack(np.divmod(pixel, w), axis=1).astype(np.float64)
+    return points, np.flatnonzero(np.diff(label, prepend=-1))
 
 
-def attractive_force(z: complex, goal: complex, mu_a: float) -> complex:
-    """Eq. 14: ``F_a = mu_a / d_g^2 * (sin theta_g, cos theta_g)``, ``d_g`` clamped to >= 1 px.
+def attractive_force(position: tuple[float, float], destination: tuple[float, float],
+                     mu_a: float) -> tuple[float, float]:
+    """Eq. 14: ``F_a = mu_a / d_g^2 * (sin theta_g, cos theta_g)``, ``d_g`` clamped to >= 1 px,
+    as an image vector ``(row, col)`` (module docstring) from ``position`` ``(row, col)``."""
+    dr, dc = destination[0] - position[0], destination[1] - position[1]
+    scale = mu_a / max(math.hypot(dr, dc), 1.0) ** 3
+    return scale * dr, scale * dc
 
-    Positions and forces are complex ``lateral + 1j * forward`` (``col - 1j * row``).
+
+def _repulsion(points: np.ndarray, starts: np.ndarray, mu_r: float):
+    """``force(z) -> complex``: Eq. 13 at ``z = col + 1j * row`` as ``F_col + 1j * F_row``,
+    over the obstacles of :func:`obstacle_boundaries` (``points``, ``starts``).
+
+    Per call: the squared distance to every boundary point, each obstacle's smallest
+    one (``np.minimum.reduceat``) and the point at that distance (the first in
+    row-major order when there are ties), then the sum of ``(q_i - z) / d_i^3``.
     """
-    to_goal = goal - z
-    return mu_a * to_goal / max(abs(to_goal), 1.0) ** 3
+    size, n = len(points), starts.size
+    if n == 0:
+        return lambda z: 0j
+    q = points[:, 1] + 1j * points[:, 0]
+    component = np.repeat(np.arange(n), np.diff(np.append(starts, size)))
+    index = np.arange(size)
+
+    def force(z: complex) -> complex:
+        to_obstacle = q - z
+        dc, dr = to_obstacle.real, to_obstacle.imag
+        d2 = dc * dc
+        d2 += dr * dr
+        if n == 1:
+            nearest = np.argmin(d2, keepdims=True)
+        else:
+            at_min = d2 == np.minimum.reduceat(d2, starts)[component]
+            nearest = np.flatnonzero(at_min)
+            if nearest.size != n:  # ties: the first point of each obstacle at its minimum
+                nearest = np.minimum.reduceat(np.where(at_min, index, size), starts)
+        weight = np.maximum(d2[nearest], 1.0) ** -1.5  # 1 / d_i^3, d_i clamped to >= 1 px
+        return mu_r * complex(to_obstacle[nearest] @ weight)
+
+    return force
 
 
-def repulsive_force(z: complex, points: np.ndarray, starts: np.ndarray, mu_r: float) -> complex:
+def repulsive_force(position: tuple[float, float], points: np.ndarray, starts: np.ndarray,
+                    mu_r: float) -> tuple[float, float]:
     """Eq. 13: ``F_r = mu_r * sum_i 1 / d_i^2 * (sin theta_i, cos theta_i)`` over the
-    obstacles ``o_i`` of :func:`obstacle_boundaries`, each at its nearest point;
-    ``d_i`` clamped to >= 1 px. Complex ``lateral + 1j * forward``, like ``z``.
-
-    The nearest point of every obstacle at once: non-negative IEEE doubles order like
-    their bit patterns, so each point's index is written into the lowest mantissa bits
-    of its distance (a relative change below 1e-11) and one ``np.minimum.reduceat``
-    returns each obstacle's smallest distance together with its index.
-    """
-    if starts.size == 0:
-        return 0j
-    to_obstacle = points - z
-    d = np.abs(to_obstacle)
-    low = (1 << max(1, int(d.size - 1).bit_length())) - 1
-    keys = (d.view(np.int64) & ~low) | np.arange(d.size)
-    nearest = np.minimum.reduceat(keys, starts) & low
-    d_i = np.maximum(d[nearest], 1.0)
-    return mu_r * complex(np.sum(to_obstacle[nearest] / d_i**3))
+    obstacles ``o_i`` of :func:`obstacle_boundaries`, each at its nearest pixel; ``d_i``
+    clamped to >= 1 px. An image vector ``(row, col)`` at ``position`` ``(row, col)``."""
+    f = _repulsion(points, starts, mu_r)(complex(position[1], position[0]))
+    return f.imag, f.real
 
 
 _DEFLECTIONS_DEG = np.array([15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0,
                              75.0, -75.0, 90.0, -90.0])
+# The turns of _DEFLECTIONS_DEG on complex col + 1j * row steps: +15 turns left (towards
+# decreasing column when moving up the image), which is clockwise in these coordinates.
+_TURNS = np.exp(-1j * np.radians(_DEFLECTIONS_DEG))
 
 
-def _footprint_test(road: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray):
-    """``collides(samples, margin=1) -> (m,) bool`` for complex pixel positions
-    ``col - 1j * row`` inside the image: does the footprint around the sample's nearest
-    pixel hold a non-road pixel?
+def _collision_test(road: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray):
+    """``collides(samples) -> (m,) bool`` for ``(m,)`` complex pixel positions
+    ``col + 1j * row`` inside the image: does the grown footprint
+    (:func:`grown_half_sides`) around the sample's nearest pixel hold a non-road pixel?
 
-    With ``margin=1`` the footprint is the largest of the sample's and its neighbouring
-    rows', grown by one pixel, so a free sample guarantees free pixels (in the inflated
-    map) for every point within 0.5 px of it (module docstring). One integral image,
-    padded so that no query needs clipping and flattened so that a query is one gather
-    of its four corners.
+    A footprint that is the same on every row: the inflated map of the grown footprint
+    by one ``cv2.dilate``, one look-up per sample. Otherwise one integral image, padded
+    so that no query needs clipping and flattened so that a query is one gather of its
+    four corners.
     """
     h, w = road.shape
+    obstacle = np.equal(road, 0).view(np.uint8)
+    g_rows, g_cols = grown_half_sides(k_rows), grown_half_sides(k_cols)
+    if (g_rows == g_rows[0]).all() and (g_cols == g_cols[0]).all():
+        kernel = np.ones((2 * int(g_rows[0]) + 1, 2 * int(g_cols[0]) + 1), np.uint8)
+        inflated = cv2.dilate(obstacle, kernel, borderType=cv2.BORDER_CONSTANT,
+                              borderValue=0).ravel()
+        flat = np.array([1.0, w])  # (col, row) -> row * w + col
 
-    def grown(k: np.ndarray) -> np.ndarray:
-        g = k.copy()
-        np.maximum(g[1:], k[:-1], out=g[1:])
-        np.maximum(g[:-1], k[1:], out=g[:-1])
-        return g + 1
+        def collides(samples: np.ndarray) -> np.ndarray:
+            pixels = np.rint(samples).view(np.float64).reshape(-1, 2) @ flat
+            return inflated[pixels.astype(np.intp)] != 0
 
-    pad = int(max(grown(k_rows).max(), grown(k_cols).max())) + 1
-    obstacle = cv2.copyMakeBorder((road == 0).view(np.uint8), pad, pad, pad, pad,
-                                  cv2.BORDER_CONSTANT, value=0)
-    table = cv2.integral(obstacle).ravel()
+        return collides
+
+    pad = int(max(g_rows.max(), g_cols.max())) + 1
+    table = cv2.integral(cv2.copyMakeBorder(obstacle, pad, pad, pad, pad, cv2.BORDER_CONSTANT,
+                                            value=0)).ravel()
     width = w + 2 * pad + 1
-
-    def corners(kr: np.ndarray, kc: np.ndarray) -> np.ndarray:
-        """``(h, 4)`` flat offsets of the four corners from a row's padded pixel."""
-        top, bottom, left, right = pad - kr, pad + kr + 1, pad - kc, pad + kc + 1
-        return np.stack([bottom * width + right, top * width + right,
-                         bottom * width + left, top * width + left], axis=1)
-
-    offsets = {0: corners(k_rows, k_cols), 1: corners(grown(k_rows), grown(k_cols))}
+    top, bottom, left, right = pad - g_rows, pad + g_rows + 1, pad - g_cols, pad + g_cols + 1
+    offsets = np.stack([bottom * width + right, top * width + right,
+                        bottom * width + left, top * width + left], axis=1)  # (h, 4)
     sign = np.array([1, -1, -1, 1])
 
-    def collides(samples: np.ndarray, margin: int = 1) -> np.ndarray:
-        rows = np.rint(-samples.imag).astype(np.intp)
+    def collides(samples: np.ndarray) -> np.ndarray:
+        rows = np.rint(samples.imag).astype(np.intp)
         centre = rows * width + np.rint(samples.real).astype(np.intp)
-        return table[centre[:, None] + offsets[margin][rows]] @ sign > 0
+        return table[centre[:, None] + offsets[rows]] @ sign > 0
 
     return collides
 
 
 def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: PlanningConfig,
-              ground: GroundModel | None = None, *, boundary_stride: int = 3,
-              window: int = 6) -> Plan:
+              ground: GroundModel | None = None, *, window: int = 6) -> Plan:
     """APF path from the robot's position to ``destination`` on the refined road map.
 
     ``road``: ``(H, W)`` ``uint8``, 1 = road. ``destination``: ``(row, col)`` or ``None``
@@ -305,42 +362,40 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
     if destination is None:
         return blocked_plan(road, cfg, ground)
     h, w = road.shape
-    collides = _footprint_test(road, *footprint_half_sides(h, cfg, ground))
+    k_rows, k_cols = footprint_half_sides(road.shape, cfg, ground)
     r0, c0 = robot_position(road.shape)
-    z = complex(c0, -r0)
-    if collides(np.array([z]), margin=0)[0]:  # the robot's own footprint holds an obstacle
-        path_m = None if ground is None else np.zeros((0, 2))
-        return Plan("blocked", (int(destination[0]), int(destination[1])), np.zeros((0, 2)),
-                    path_m, rotation_towards_more_road(road, cfg), 0)
-    points, starts = obstacle_boundaries(road, boundary_stride)
+    kr, kc = int(k_rows[r0]), int(k_cols[r0])
+    if not road[max(r0 - kr, 0):r0 + kr + 1, max(c0 - kc, 0):c0 + kc + 1].all():
+        return blocked_plan(road, cfg, ground, destination)  # the start's footprint collides
+    collides = _collision_test(road, k_rows, k_cols)
+    repulsive = _repulsion(*obstacle_boundaries(road), cfg.mu_r)
     step = float(cfg.step_px)
     t = np.linspace(0.0, 1.0, int(math.ceil(step)) + 1)  # samples <= 1 px apart
 
-    def inside(z: complex) -> bool:
-        return 0 <= -z.imag <= h - 1 and 0 <= z.real <= w - 1
-
     def free(z: complex, z_next: complex) -> bool:
-        """Is the step ``z -> z_next`` collision-free (module docstring)?"""
-        return inside(z_next) and not collides(z + (z_next - z) * t).any()
+        """Is the step ``z -> z_next`` (complex ``col + 1j * row``) collision-free?"""
+        return (0 <= z_next.imag <= h - 1 and 0 <= z_next.real <= w - 1
+                and not collides(z + (z_next - z) * t).any())
 
-    goal = complex(destination[1], -destination[0])
+    goal = complex(destination[1], destination[0])
+    z = complex(c0, r0)
     path = [z]
     status = "oscillating"  # unless reached or blocked within max_iters
     iterations = 0
     while iterations < cfg.max_iters:
-        d_g = abs(goal - z)
+        to_goal = goal - z
+        d_g = abs(to_goal)
         if d_g <= step:
             if d_g > 0 and free(z, goal):
                 path.append(goal)
             status = "reached"
             break
         iterations += 1
-        force_a = attractive_force(z, goal, cfg.mu_a)  # Eq. 14
-        force_r = repulsive_force(z, points, starts, cfg.mu_r)  # Eq. 13
-        force = force_a - force_r  # Eq. 15
+        force_a = cfg.mu_a / max(d_g, 1.0) ** 3 * to_goal  # Eq. 14
+        force = force_a - repulsive(z)  # Eq. 15, with F_r of Eq. 13
         if force == 0:
             break
-        z_next = z + step * force / abs(force)
+        z_next = z + step / abs(force) * force
         if not free(z, z_next):
             z_next = _deflected_step(z, z_next, goal, h, w, t, collides)
             if z_next is None:
@@ -351,7 +406,7 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
         if len(path) > window and abs(z - path[-1 - window]) < step:
             break  # oscillating: less than one step of progress in `window` steps
     path_c = np.asarray(path, np.complex128)
-    path_px = np.stack([-path_c.imag, path_c.real], axis=1)
+    path_px = np.stack([path_c.imag, path_c.real], axis=1)
     path_m = None
     if ground is not None:
         x, y = ground.pixel_to_ground(path_px[:, 0], path_px[:, 1])
@@ -365,9 +420,10 @@ def _deflected_step(z: complex, z_next: complex, goal: complex, h: int, w: int,
                     t: np.ndarray, collides) -> complex | None:
     """Ours (not in the paper): when the step along ``F`` collides, slide along the
     obstacle: turn the step by the smallest multiple of 15 deg (up to 90) that is free,
-    of the two sides the one ending nearer the goal. ``None`` when no turn is free."""
-    ends = z + (z_next - z) * np.exp(1j * np.radians(_DEFLECTIONS_DEG))
-    ok = (-ends.imag >= 0) & (-ends.imag <= h - 1) & (ends.real >= 0) & (ends.real <= w - 1)
+    of the two sides the one ending nearer the goal (the left one, ``+``, on a tie).
+    ``None`` when no turn is free."""
+    ends = z + (z_next - z) * _TURNS
+    ok = (ends.imag >= 0) & (ends.imag <= h - 1) & (ends.real >= 0) & (ends.real <= w - 1)
     samples = z + (np.where(ok, ends, z) - z)[:, None] * t  # outside ends: not tested
     ok &= ~collides(samples.ravel()).reshape(samples.shape).any(axis=1)
     if not ok.any():
