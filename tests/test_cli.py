@@ -15,3 +15,26 @@ def test_console_script_reports_version():
     r = subprocess.run([sys.executable, "-m", "smallobstacle.cli", "--version"],
                        capture_output=True, text=True, check=True)
     assert r.stdout.strip() == "smallobstacle 0.1.0"
+
+
+def test_backbone_weights_flag_initialises_both_stages_from_a_folder(tmp_path):
+    import argparse
+
+    import torch
+    import torchvision
+
+    from smallobstacle.cli import add_network_arguments, network_config
+    from smallobstacle.models.config import model_config
+    from smallobstacle.segmenter import build_two_stage
+
+    torch.manual_seed(0)
+    state = torchvision.models.resnet18(weights=None).state_dict()
+    torch.save(state, tmp_path / "resnet18-f37072fd.pth")  # torchvision's own file name
+    parser = argparse.ArgumentParser()
+    add_network_arguments(parser)
+    cfg = network_config(parser.parse_args(["--backbone-weights", str(tmp_path)]))
+    assert cfg["model"]["backbone_weights"] == str(tmp_path)
+    net = build_two_stage(model_config(cfg))
+    for stage in (net.stage1, net.stage2):
+        assert torch.equal(stage.encoder_rgb.state_dict()["layer1.0.conv1.weight"],
+                           state["layer1.0.conv1.weight"])

@@ -223,7 +223,7 @@ def test_bundled_model_sections_give_the_papers_and_the_compact_networks():
                                                                        (480, 640))
     assert (paper.stage1_classes, paper.stage2_classes) == (6, 3)
     assert paper.stage1.decoder_blocks == (6, 4, 3, 3, 3)
-    assert (compact.stage1.encoder, compact.size) == ("resnet18", (240, 320))
+    assert (compact.stage1.encoder, compact.size) == ("resnet18", (192, 256))
     assert n_params(paper.build_stage(2)) == 76_452_751
     stage1 = compact.build_stage(1)
     assert stage1.num_classes == 6 and stage1.channels == (64, 64, 128, 256, 512)
@@ -269,3 +269,13 @@ def test_mobilenet_backbone_weights_average_the_first_conv_for_depth(tmp_path):
         torch.testing.assert_close(v, state[k], rtol=0, atol=0)
     torch.testing.assert_close(model.encoder_depth.state_dict()["features.0.0.weight"],
                                state["features.0.0.weight"].mean(dim=1, keepdim=True))
+
+
+def test_backbone_weights_from_a_folder_of_torchvision_files(tmp_path, caplog):
+    state = fake_imagenet_state()
+    torch.save(state, tmp_path / "resnet18-f37072fd.pth")
+    model = rednet("resnet18", 6, backbone_weights=tmp_path)   # found by torchvision's name
+    assert_loaded(model, state)
+    with caplog.at_level(logging.WARNING):                     # no resnet34 file there
+        assert load_backbone_weights(RedNet("resnet34", 3), tmp_path) is False
+    assert "training from scratch" in caplog.text

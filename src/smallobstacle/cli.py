@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from smallobstacle import __version__
+from smallobstacle.config import DEFAULT_CONFIG
 from smallobstacle.frame import InputError
 
 COMMANDS: dict[str, str] = {
@@ -52,6 +53,28 @@ def output_dir(path: str | Path, config: dict | None = None) -> Path:
     except OSError as e:
         raise InputError(f"{out}: cannot write the output folder: {e.strerror}") from None
     return out
+
+
+def add_network_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--config``, ``--weights`` and ``--backbone-weights``, for every command that builds
+    the two-stage network; read them back with :func:`network_config`."""
+    parser.add_argument("--config", default=DEFAULT_CONFIG, help="bundled name or YAML path")
+    parser.add_argument("--weights", default=None,
+                        help="safetensors weights of the two-stage network (default: random)")
+    parser.add_argument("--backbone-weights", default=None, metavar="FILE|DIR|hub",
+                        help="ImageNet initialisation of the encoder branches: a torchvision "
+                             ".pth/.safetensors file, a folder of them under torchvision's "
+                             "names, or 'hub' (the torch hub cache); --weights load on top")
+
+
+def network_config(args: argparse.Namespace) -> dict:
+    """The config named by ``--config`` with ``--backbone-weights`` applied."""
+    from smallobstacle.config import load_config, set_key
+
+    cfg = load_config(args.config)
+    if args.backbone_weights is not None:
+        set_key(cfg, "model.backbone_weights", args.backbone_weights)
+    return cfg
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:

@@ -69,6 +69,17 @@ def load_config(name_or_path: str | Path = DEFAULT_CONFIG) -> dict:
     return data
 
 
+def set_key(cfg: dict, dotted: str, value) -> dict:
+    """Set ``cfg["a"]["b"] = value`` for ``dotted = "a.b"`` (creating sections); returns
+    ``cfg``. Command-line overrides go through here so the written config shows them."""
+    *path, last = dotted.split(".")
+    node = cfg
+    for key in path:
+        node = node.setdefault(key, {})
+    node[last] = value
+    return cfg
+
+
 def _section(cls, cfg: dict | None, key: str):
     values = (cfg or {}).get(key) or {}
     known = {f.name for f in dataclasses.fields(cls)}

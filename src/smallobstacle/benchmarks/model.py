@@ -18,15 +18,14 @@ import cv2
 import numpy as np
 import torch
 
-from smallobstacle.config import load_config
+from smallobstacle.cli import add_network_arguments, network_config
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.segmenter import PARTS, Segmenter
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", default="compact", help="bundled name or YAML path")
+    add_network_arguments(parser)
     parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
-    parser.add_argument("--weights", default=None, help="safetensors weights (default: random)")
     parser.add_argument("--runs", type=int, default=20, help="timed frames")
     parser.add_argument("--warmup", type=int, default=3, help="untimed frames first")
     parser.add_argument("--threads", type=int, default=2, help="torch / onnxruntime threads")
@@ -56,7 +55,7 @@ def run(args: argparse.Namespace) -> dict:
 
     torch.set_num_threads(args.threads)
     logging.getLogger("smallobstacle.segmenter").setLevel(logging.ERROR)  # random-init notice
-    cfg = load_config(args.config)
+    cfg = network_config(args)
     seg = Segmenter(cfg, weights=args.weights, backend=args.backend, device=args.device,
                     threads=args.threads)
     frames = synthetic_sequence(args.warmup + args.runs + 1, seg.size)

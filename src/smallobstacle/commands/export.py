@@ -10,25 +10,22 @@ from __future__ import annotations
 import argparse
 import logging
 
-from smallobstacle.cli import emit
+from smallobstacle.cli import add_network_arguments, emit, network_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", default="compact", help="bundled name or YAML path")
-    parser.add_argument("--weights", default=None,
-                        help="safetensors weights of the two-stage network (default: random)")
+    add_network_arguments(parser)
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
 
 
 def run(args: argparse.Namespace) -> int:
-    from smallobstacle.config import load_config
     from smallobstacle.export import export_onnx, parity
     from smallobstacle.models.config import model_config
     from smallobstacle.models.flow import flow_config
     from smallobstacle.segmenter import build_two_stage, load_weights
 
-    cfg = load_config(args.config)
+    cfg = network_config(args)
     mc = model_config(cfg)
     net = build_two_stage(mc, flow_config(mc.flow))
     if args.weights is None:

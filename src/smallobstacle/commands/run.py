@@ -20,17 +20,16 @@ from collections import Counter
 import numpy as np
 from tqdm import tqdm
 
-from smallobstacle.cli import emit, output_dir
-from smallobstacle.config import DEFAULT_CONFIG, load_config, planning_config, postprocess_config
+from smallobstacle.cli import add_network_arguments, emit, network_config, output_dir
+from smallobstacle.config import planning_config, postprocess_config
 from smallobstacle.frame import InputError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--source", required=True,
                         help="sim:indoor | sim:outdoor[:SEED[:SPLIT]] | a dataset folder")
-    parser.add_argument("--config", default=DEFAULT_CONFIG, help="bundled name or YAML path")
+    add_network_arguments(parser)
     parser.add_argument("--segmenter", choices=("network", "ground-truth"), default="network")
-    parser.add_argument("--weights", help="two-stage network weights (.safetensors)")
     parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
     parser.add_argument("--max-frames", type=int, default=None, help="stop after N frames")
     parser.add_argument("--out", default="runs/latest", help="output folder")
@@ -57,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError(f"--max-frames must be at least 1, got {args.max_frames}")
-    cfg = load_config(args.config)
+    cfg = network_config(args)
     frames = open_source(args.source, args.max_frames)
     pipeline = Pipeline(_segmenter(args, cfg),
                         BackHalf(postprocess_config(cfg), planning_config(cfg)))

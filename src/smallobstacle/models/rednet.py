@@ -381,10 +381,11 @@ def rednet(encoder: str = "resnet50", num_classes: int = 37, fusion: str = "sum"
 
 
 # ---------------------------------------------------------------- ImageNet initialisation
-def hub_weight_file(encoder: str) -> Path | None:
-    """The first of torchvision's ImageNet files for ``encoder`` present in the torch hub
-    cache (``torch.hub.get_dir()/checkpoints/<file name of the weights' url>``), or None."""
-    checkpoints = Path(torch.hub.get_dir()) / "checkpoints"
+def hub_weight_file(encoder: str, folder: str | Path | None = None) -> Path | None:
+    """The first of torchvision's ImageNet files for ``encoder`` (by the file name of the
+    weights' url, e.g. ``resnet50-0676ba61.pth``) present in ``folder``, by default the
+    torch hub cache (``torch.hub.get_dir()/checkpoints``), or None."""
+    checkpoints = Path(torch.hub.get_dir()) / "checkpoints" if folder is None else Path(folder)
     for weights in torchvision.models.get_model_weights(encoder):
         path = checkpoints / Path(weights.url).name
         if path.is_file():
@@ -413,20 +414,23 @@ def load_backbone_weights(model: RedNet, source: str | Path) -> bool:
     input channels to ``(64, 1, 7, 7)`` (as RedNet initialises its depth branch).
 
     Args:
-        source: a ``.pth``/``.safetensors`` file, or ``"hub"`` for the torch hub cache.
+        source: a ``.pth``/``.safetensors`` file; a folder holding torchvision's files
+            under their own names (one folder serves both stages of the paper config,
+            ResNet-50 and ResNet-34); or ``"hub"`` for the torch hub cache.
 
     Returns:
-        True if weights were loaded; False (with a one-line warning) when ``source="hub"``
-        and the cache has no file for this encoder.
+        True if weights were loaded; False (with a one-line warning) when ``source`` is
+        ``"hub"`` or a folder without a file for this encoder.
 
     Raises:
         InputError: a named file is missing, unreadable or not this encoder's state dict.
     """
-    if str(source) == "hub":
-        path = hub_weight_file(model.encoder_name)
+    if str(source) == "hub" or Path(source).is_dir():
+        folder = None if str(source) == "hub" else Path(source)
+        path = hub_weight_file(model.encoder_name, folder)
         if path is None:
             log.warning("no ImageNet weights for %s in %s; training from scratch",
-                        model.encoder_name, Path(torch.hub.get_dir()) / "checkpoints")
+                        model.encoder_name, folder or Path(torch.hub.get_dir()) / "checkpoints")
             return False
     else:
         path = Path(source)
