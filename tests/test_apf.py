@@ -99,6 +99,25 @@ def test_inflated_map_is_a_rectangle_dilation_of_non_road():
         np.testing.assert_array_equal(inflate_obstacles(road, k_rows, k_cols), expected == 1)
 
 
+@pytest.mark.parametrize("k_rows, k_cols", [(0, 3), (2, 5), (0, 40), (5, 40), ("varying", None)])
+def test_collision_test_is_a_lookup_in_the_inflated_map_of_the_grown_footprint(k_rows, k_cols):
+    from smallobstacle.planning.apf import _collision_test, grown_half_sides
+
+    rng = np.random.default_rng(8)
+    if k_rows == "varying":  # per row, as with a ground model (integral image; so is (5, 40))
+        k_rows, k_cols = np.arange(60) // 20, np.arange(60) // 6
+    k_rows, k_cols = (np.broadcast_to(k, (60,)).astype(np.int64) for k in (k_rows, k_cols))
+    g_rows, g_cols = grown_half_sides(k_rows), grown_half_sides(k_cols)
+    area = (2 * g_rows.mean() + 1) * (2 * g_cols.mean() + 1)
+    road = (rng.random((60, 80)) > 0.7 / area).astype(np.uint8)
+    collides = _collision_test((road == 0).view(np.uint8), g_rows, g_cols)
+    samples = rng.uniform(0, 79, 500) + 1j * rng.uniform(0, 59, 500)
+    rows, cols = np.rint(samples.imag).astype(int), np.rint(samples.real).astype(int)
+    expected = inflate_obstacles(road, g_rows, g_cols)[rows, cols]
+    assert 0.1 < expected.mean() < 1
+    np.testing.assert_array_equal(collides(samples), expected)
+
+
 def test_footprint_on_the_ground_is_the_robot_square_in_pixels():
     ground = GroundModel(CameraIntrinsics(525.0, 525.0, 319.5, 239.5), 1.2, 15.0)
     k_rows, k_cols = footprint_half_sides((480, 640), CFG, ground)

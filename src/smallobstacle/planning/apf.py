@@ -54,9 +54,11 @@ What the paper leaves open, fixed here:
   guarantees that every point of the segment, rounded to the nearest pixel, is
   free in the inflated map. Leaving the image counts as a collision; beyond the
   border nothing is assumed (footprints are clipped to the image). Nothing
-  full-resolution runs per step: a footprint that is the same on every row (the
-  image plane) is one ``cv2.dilate`` per plan and one look-up per sample; one that
-  varies per row is one integral image per plan and four look-ups per sample.
+  full-resolution runs per step: a small footprint that is the same on every row
+  (the image plane) is gathered pixel by pixel from the padded map, one that varies
+  per row is four look-ups in one integral image per plan. Most steps need neither:
+  Eq. 13 already gives the distance to the nearest obstacle pixel, and when that
+  exceeds the step plus the footprint's half-diagonal the step is free.
 * **Sliding** (ours): when the step along ``F`` would collide, the step turns by
   the smallest multiple of 15 deg, up to 90 deg, that is free (of the two sides,
   the one ending nearer the destination). It is rare with the default gains
@@ -82,14 +84,18 @@ pixels, the footprint tested by slicing the road image); the tests check that bo
 give the same path.
 
 Gains (``PlanningConfig``): on 120 refined sample maps with a destination
-(``samples.road_mask`` corridor / scattered / sidewalk, seeds 100-139,
-``robot_width_px = 20``, ``step_px = 8``, nearest points on every 3rd boundary
-pixel, the first version of this planner), ``mu_a / mu_r`` = 10, 30, 100, 300,
+(``samples.road_mask`` corridor / scattered / sidewalk, seeds 100-139, a 20 px
+robot, ``step_px = 8``; measured with the first version of this planner, which
+took the nearest of every 3rd boundary pixel), ``mu_a / mu_r`` = 10, 30, 100, 300,
 1000, 3000 reached 62, 88, 88, 86, 92, 89 %; the failures are local minima in
 front of wide obstacles (``"oscillating"``). Above 100 the repulsion acts only
 within a few pixels and the plans lean on sliding (2-5 % of steps), so the default
 is ``mu_r = 1, mu_a = 100``: the potential field does the avoiding. A wider robot,
-24 px, reached 86 %: the footprint no longer fits rows just ``T`` wide.
+24 px, reached 86 %: the footprint no longer fits rows just ``T`` wide. With the
+exact nearest pixel the paths move by a pixel or so and the statuses stay: seeds
+0-39 of the same kinds reach 104 of 120 either way (38 corridor, 34 scattered,
+32 sidewalk), and 94 of 120 at 320x240 with the robot width scaled to 10 px (57
+with the former fixed 20 px).
 """
 
 from __future__ import annotations
@@ -229,25 +235,32 @@ def obstacle_boundaries(road: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``(row, col)``, grouped by component and in row-major order within each, and
     ``starts``: ``(n,)`` int64, the index of each component's first point.
     """
-    h, w = road.shape
-    obstacle = np.equal(road, 0).view(np.uint8)
+    return _boundaries(np.equal(road, 0).view(np.uint8))
+
+
+def _boundaries(obstacle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`obstacle_boundaries` of the ``(H, W)`` uint8 map ``obstacle`` (1 = non-road)."""
+    h, w = obstacle.shape
     contours, hierarchy = cv2.findContours(obstacle, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return np.zeros((0, 2)), np.zeros(0, np.int64)
     parent = hierarchy[0, :, 3]
     component = np.where(parent < 0, np.arange(len(contours)), parent)  # hole -> its outer
-    xy = np.concatenate(contours)[:, 0, :].astype(np.int64)
-    label = np.repeat(component, [len(c) for c in contours])
-    # 0 where a pixel or one of its 4 neighbours is road; outside the image is obstacle.
+    xy = np.concatenate(contours).reshape(-1, 2)  # (col, row)
+    # A contour pixel has a non-obstacle 4-neighbour, counting the outside of the image;
+    # keep those with road there: the erosion is 0 there (outside counts as obstacle).
     inner = cv2.erode(obstacle, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=1)
-    touches_road = inner[xy[:, 1], xy[:, 0]] == 0
-    # One key per pixel: component, then row-major; sorted, without the pixels a contour
-    # visits twice (np.sort and a comparison: np.unique is ten times slower here).
-    key = np.sort((label[touches_road] * h + xy[touches_road, 1]) * w + xy[touches_road, 0])
-    key = key[np.concatenate(([True], key[1:] != key[:-1]))]
-    label, pixel = np.divmod(key, h * w)
-    points = np.stack(np.divmod(pixel, w), axis=1).astype(np.float64)
-    return points, np.flatnonzero(np.diff(label, prepend=-1))
+    touches_road = inner.ravel()[xy[:, 1] * w + xy[:, 0]] == 0
+    label = np.repeat(component, [len(c) for c in contours])[touches_road]
+    xy = xy[touches_road]
+    # Component, then row-major; without the pixels a contour visits twice.
+    key = (label.astype(np.int64) * h + xy[:, 1]) * w + xy[:, 0]
+    order = np.argsort(key)
+    key = key[order]
+    order = order[np.concatenate(([True], key[1:] != key[:-1]))]
+    label = label[order]
+    starts = np.concatenate(([True], label[1:] != label[:-1])).nonzero()[0]
+    return xy[order, ::-1].astype(np.float64), starts
 
 
 def attractive_force(position: tuple[float, float], destination: tuple[float, float],
@@ -260,8 +273,9 @@ def attractive_force(position: tuple[float, float], destination: tuple[float, fl
 
 
 def _repulsion(points: np.ndarray, starts: np.ndarray, mu_r: float):
-    """``force(z) -> complex``: Eq. 13 at ``z = col + 1j * row`` as ``F_col + 1j * F_row``,
-    over the obstacles of :func:`obstacle_boundaries` (``points``, ``starts``).
+    """``force(z) -> (F_r, clearance2)``: Eq. 13 at ``z = col + 1j * row`` as the complex
+    ``F_col + 1j * F_row``, over the obstacles of :func:`obstacle_boundaries` (``points``,
+    ``starts``), and the squared distance to the nearest obstacle pixel of all.
 
     Per call: the squared distance to every boundary point, each obstacle's smallest
     one (``np.minimum.reduceat``) and the point at that distance (the first in
@@ -269,25 +283,28 @@ def _repulsion(points: np.ndarray, starts: np.ndarray, mu_r: float):
     """
     size, n = len(points), starts.size
     if n == 0:
-        return lambda z: 0j
+        return lambda z: (0j, math.inf)
     q = points[:, 1] + 1j * points[:, 0]
     component = np.repeat(np.arange(n), np.diff(np.append(starts, size)))
     index = np.arange(size)
 
-    def force(z: complex) -> complex:
+    def force(z: complex) -> tuple[complex, float]:
         to_obstacle = q - z
         dc, dr = to_obstacle.real, to_obstacle.imag
         d2 = dc * dc
         d2 += dr * dr
         if n == 1:
-            nearest = np.argmin(d2, keepdims=True)
+            nearest = d2.argmin(keepdims=True)
+            d2_i = d2[nearest]
         else:
-            at_min = d2 == np.minimum.reduceat(d2, starts)[component]
-            nearest = np.flatnonzero(at_min)
+            d2_min = np.minimum.reduceat(d2, starts)
+            at_min = d2 == d2_min[component]
+            nearest = at_min.nonzero()[0]
             if nearest.size != n:  # ties: the first point of each obstacle at its minimum
                 nearest = np.minimum.reduceat(np.where(at_min, index, size), starts)
-        weight = np.maximum(d2[nearest], 1.0) ** -1.5  # 1 / d_i^3, d_i clamped to >= 1 px
-        return mu_r * complex(to_obstacle[nearest] @ weight)
+            d2_i = d2_min
+        weight = np.maximum(d2_i, 1.0) ** -1.5  # 1 / d_i^3, d_i clamped to >= 1 px
+        return mu_r * complex(to_obstacle[nearest] @ weight), float(d2_i.min())
 
     return force
 
@@ -297,7 +314,7 @@ def repulsive_force(position: tuple[float, float], points: np.ndarray, starts: n
     """Eq. 13: ``F_r = mu_r * sum_i 1 / d_i^2 * (sin theta_i, cos theta_i)`` over the
     obstacles ``o_i`` of :func:`obstacle_boundaries`, each at its nearest pixel; ``d_i``
     clamped to >= 1 px. An image vector ``(row, col)`` at ``position`` ``(row, col)``."""
-    f = _repulsion(points, starts, mu_r)(complex(position[1], position[0]))
+    f, _ = _repulsion(points, starts, mu_r)(complex(position[1], position[0]))
     return f.imag, f.real
 
 
@@ -308,44 +325,45 @@ _DEFLECTIONS_DEG = np.array([15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0,
 _TURNS = np.exp(-1j * np.radians(_DEFLECTIONS_DEG))
 
 
-def _collision_test(road: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray):
+def _collision_test(obstacle: np.ndarray, g_rows: np.ndarray, g_cols: np.ndarray):
     """``collides(samples) -> (m,) bool`` for ``(m,)`` complex pixel positions
-    ``col + 1j * row`` inside the image: does the grown footprint
-    (:func:`grown_half_sides`) around the sample's nearest pixel hold a non-road pixel?
+    ``col + 1j * row`` inside the image: does the footprint of half-sides
+    ``(g_rows[row], g_cols[row])`` (the grown ones, :func:`grown_half_sides`) around the
+    sample's nearest pixel hold a pixel of ``obstacle`` (``(H, W)`` uint8, 1 = non-road)?
 
-    A footprint that is the same on every row: the inflated map of the grown footprint
-    by one ``cv2.dilate``, one look-up per sample. Otherwise one integral image, padded
-    so that no query needs clipping and flattened so that a query is one gather of its
-    four corners.
+    The map is padded with non-obstacle so that no query needs clipping, and flattened.
+    A small footprint that is the same on every row (the image plane) is gathered
+    whole, pixel by pixel; any other is summed from an integral image, one gather of
+    its four corners.
     """
-    h, w = road.shape
-    obstacle = np.equal(road, 0).view(np.uint8)
-    g_rows, g_cols = grown_half_sides(k_rows), grown_half_sides(k_cols)
-    if (g_rows == g_rows[0]).all() and (g_cols == g_cols[0]).all():
-        kernel = np.ones((2 * int(g_rows[0]) + 1, 2 * int(g_cols[0]) + 1), np.uint8)
-        inflated = cv2.dilate(obstacle, kernel, borderType=cv2.BORDER_CONSTANT,
-                              borderValue=0).ravel()
-        flat = np.array([1.0, w])  # (col, row) -> row * w + col
-
-        def collides(samples: np.ndarray) -> np.ndarray:
-            pixels = np.rint(samples).view(np.float64).reshape(-1, 2) @ flat
-            return inflated[pixels.astype(np.intp)] != 0
-
-        return collides
-
+    h, w = obstacle.shape
     pad = int(max(g_rows.max(), g_cols.max())) + 1
-    table = cv2.integral(cv2.copyMakeBorder(obstacle, pad, pad, pad, pad, cv2.BORDER_CONSTANT,
-                                            value=0)).ravel()
-    width = w + 2 * pad + 1
-    top, bottom, left, right = pad - g_rows, pad + g_rows + 1, pad - g_cols, pad + g_cols + 1
-    offsets = np.stack([bottom * width + right, top * width + right,
-                        bottom * width + left, top * width + left], axis=1)  # (h, 4)
-    sign = np.array([1, -1, -1, 1])
+    padded = cv2.copyMakeBorder(obstacle, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    kr, kc = int(g_rows[0]), int(g_cols[0])
+    if (g_rows == kr).all() and (g_cols == kc).all() and (2 * kr + 1) * (2 * kc + 1) <= 1024:
+        width = w + 2 * pad
+        window = (np.arange(-kr, kr + 1)[:, None] * width + np.arange(-kc, kc + 1)).ravel()
+        table = padded.ravel()
+        origin = pad * width + pad
+    else:
+        width = w + 2 * pad + 1
+        top, bottom = pad - g_rows, pad + g_rows + 1
+        left, right = pad - g_cols, pad + g_cols + 1
+        corners = np.stack([bottom * width + right, top * width + right,
+                            bottom * width + left, top * width + left], axis=1)  # (h, 4)
+        sign = np.array([1, -1, -1, 1])
+        table = cv2.integral(padded).ravel()
+        origin = 0
+        window = None
+    flat = np.array([1.0, width])  # (col, row) -> row * width + col
 
     def collides(samples: np.ndarray) -> np.ndarray:
-        rows = np.rint(samples.imag).astype(np.intp)
-        centre = rows * width + np.rint(samples.real).astype(np.intp)
-        return table[centre[:, None] + offsets[rows]] @ sign > 0
+        pixels = np.rint(samples)
+        centre = (pixels.view(np.float64).reshape(-1, 2) @ flat).astype(np.intp) + origin
+        if window is not None:
+            return table[centre[:, None] + window].any(axis=1)
+        rows = pixels.imag.astype(np.intp)
+        return table[centre[:, None] + corners[rows]] @ sign > 0
 
     return collides
 
@@ -367,15 +385,22 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
     kr, kc = int(k_rows[r0]), int(k_cols[r0])
     if not road[max(r0 - kr, 0):r0 + kr + 1, max(c0 - kc, 0):c0 + kc + 1].all():
         return blocked_plan(road, cfg, ground, destination)  # the start's footprint collides
-    collides = _collision_test(road, k_rows, k_cols)
-    repulsive = _repulsion(*obstacle_boundaries(road), cfg.mu_r)
+    obstacle = np.equal(road, 0).view(np.uint8)
+    g_rows, g_cols = grown_half_sides(k_rows), grown_half_sides(k_cols)
+    collides = _collision_test(obstacle, g_rows, g_cols)
+    repulsive = _repulsion(*_boundaries(obstacle), cfg.mu_r)
     step = float(cfg.step_px)
     t = np.linspace(0.0, 1.0, int(math.ceil(step)) + 1)  # samples <= 1 px apart
+    # A step is free without testing its samples when the nearest obstacle pixel is
+    # farther than the step plus the largest footprint's half-diagonal (+0.5 px rounding).
+    reach = step + math.hypot(int(g_rows.max()) + 0.5, int(g_cols.max()) + 0.5)
+    reach2 = reach * reach
 
-    def free(z: complex, z_next: complex) -> bool:
-        """Is the step ``z -> z_next`` (complex ``col + 1j * row``) collision-free?"""
+    def free(z: complex, z_next: complex, clearance2: float = 0.0) -> bool:
+        """Is the step ``z -> z_next`` (complex ``col + 1j * row``) collision-free, with the
+        nearest obstacle pixel ``sqrt(clearance2)`` px from ``z``?"""
         return (0 <= z_next.imag <= h - 1 and 0 <= z_next.real <= w - 1
-                and not collides(z + (z_next - z) * t).any())
+                and (clearance2 > reach2 or not collides(z + (z_next - z) * t).any()))
 
     goal = complex(destination[1], destination[0])
     z = complex(c0, r0)
@@ -391,12 +416,12 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
             status = "reached"
             break
         iterations += 1
-        force_a = cfg.mu_a / max(d_g, 1.0) ** 3 * to_goal  # Eq. 14
-        force = force_a - repulsive(z)  # Eq. 15, with F_r of Eq. 13
+        force_r, clearance2 = repulsive(z)  # Eq. 13
+        force = cfg.mu_a / max(d_g, 1.0) ** 3 * to_goal - force_r  # Eq. 15, F_a of Eq. 14
         if force == 0:
             break
         z_next = z + step / abs(force) * force
-        if not free(z, z_next):
+        if not free(z, z_next, clearance2):
             z_next = _deflected_step(z, z_next, goal, h, w, t, collides)
             if z_next is None:
                 status = "blocked"
