@@ -62,7 +62,7 @@ What the paper leaves open, fixed here:
 * **Sliding** (ours): when the step along ``F`` would collide, the step turns by
   the smallest multiple of 15 deg, up to 90 deg, that is free (of the two sides,
   the one ending nearer the destination). It is rare with the default gains
-  (0.6 % of steps on the sample maps); without it a fixed-step APF stops at the
+  (0.5 % of steps on the sample maps); without it a fixed-step APF stops at the
   first graze.
 * **Status**: ``"reached"`` when the robot is within ``step_px`` of the
   destination (the destination is appended when that last segment is free);
@@ -93,9 +93,9 @@ within a few pixels and the plans lean on sliding (2-5 % of steps), so the defau
 is ``mu_r = 1, mu_a = 100``: the potential field does the avoiding. A wider robot,
 24 px, reached 86 %: the footprint no longer fits rows just ``T`` wide. With the
 exact nearest pixel the paths move by a pixel or so and the statuses stay: seeds
-0-39 of the same kinds reach 104 of 120 either way (38 corridor, 34 scattered,
-32 sidewalk), and 94 of 120 at 320x240 with the robot width scaled to 10 px (57
-with the former fixed 20 px).
+100-139 reach 107 of 120 (89 %), seeds 0-39 104 of 120 before and after (38
+corridor, 34 scattered, 32 sidewalk), and 94 of 120 at 320x240 with the robot
+width scaled to 10 px (57 with the former fixed 20 px).
 """
 
 from __future__ import annotations
@@ -403,11 +403,12 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
                 and (clearance2 > reach2 or not collides(z + (z_next - z) * t).any()))
 
     goal = complex(destination[1], destination[0])
+    mu_a, max_iters = float(cfg.mu_a), cfg.max_iters
     z = complex(c0, r0)
     path = [z]
     status = "oscillating"  # unless reached or blocked within max_iters
     iterations = 0
-    while iterations < cfg.max_iters:
+    while iterations < max_iters:
         to_goal = goal - z
         d_g = abs(to_goal)
         if d_g <= step:
@@ -417,7 +418,7 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
             break
         iterations += 1
         force_r, clearance2 = repulsive(z)  # Eq. 13
-        force = cfg.mu_a / max(d_g, 1.0) ** 3 * to_goal - force_r  # Eq. 15, F_a of Eq. 14
+        force = mu_a / max(d_g, 1.0) ** 3 * to_goal - force_r  # Eq. 15, F_a of Eq. 14
         if force == 0:
             break
         z_next = z + step / abs(force) * force

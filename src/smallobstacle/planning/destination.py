@@ -42,8 +42,10 @@ column ``(h - 1, w // 2)`` (docs/architecture.md).
 Vectorisation: ``d_i >= T`` holds exactly when row ``i`` contains ``ceil(T)``
 consecutive road pixels, i.e. when the erosion of row ``i`` by a ``1 x ceil(T)``
 segment (with non-road outside the image) is not empty. One OpenCV erosion and a
-row-wise maximum test every row at once; only the destination row's intervals
-are listed explicitly.
+row-wise maximum test every row at once (for the reachable rule only inside the
+bounding box of the reachable road, which the flood fill reports; rows outside it
+hold no reachable road); only the destination row's intervals are listed
+explicitly.
 """
 
 from __future__ import annotations
@@ -103,6 +105,12 @@ def reachable_road(road: np.ndarray, robot: tuple[int, int]) -> np.ndarray | Non
     If the robot's pixel is not road, the component of the nearest road pixel in
     the robot's row is taken (ties to the left); ``None`` when that row has no road.
     """
+    found = _reachable_road(road, robot)
+    return None if found is None else found[0]
+
+
+def _reachable_road(road: np.ndarray, robot: tuple[int, int]):
+    """:func:`reachable_road` and its bounding box ``(rows, cols)`` as two slices."""
     row, col = robot
     if not road[row, col]:
         cols = np.flatnonzero(road[row])
@@ -110,9 +118,10 @@ def reachable_road(road: np.ndarray, robot: tuple[int, int]) -> np.ndarray | Non
             return None
         col = int(cols[np.argmin(np.abs(cols - col))])
     mask = np.zeros((road.shape[0] + 2, road.shape[1] + 2), np.uint8)
-    cv2.floodFill(road, mask, (col, row), 1,
-                  flags=4 | cv2.FLOODFILL_MASK_ONLY | cv2.FLOODFILL_FIXED_RANGE | (1 << 8))
-    return mask[1:-1, 1:-1]
+    _, _, _, (x, y, w, h) = cv2.floodFill(
+        road, mask, (col, row), 1,
+        flags=4 | cv2.FLOODFILL_MASK_ONLY | cv2.FLOODFILL_FIXED_RANGE | (1 << 8))
+    return mask[1:-1, 1:-1], (slice(y, y + h), slice(x, x + w))
 
 
 def local_destination(road: np.ndarray, alpha: float = 1 / 24, rule: str = "reachable",
@@ -128,14 +137,17 @@ def local_destination(road: np.ndarray, alpha: float = 1 / 24, rule: str = "reac
         raise ValueError(f"unknown destination rule {rule!r}; expected one of {RULES}")
     h, w = road.shape
     road = np.not_equal(road, 0).view(np.uint8)
+    box = (slice(0, h), slice(0, w))
     if rule == "reachable":
         robot = robot or (h - 1, w // 2)
         if not (0 <= robot[0] < h and 0 <= robot[1] < w):
             raise ValueError(f"robot {robot} lies outside the {w}x{h} image")
-        road = reachable_road(road, robot)
-        if road is None:
+        found = _reachable_road(road, robot)
+        if found is None:
             return None
-    wide = wide_rows(road, alpha * w)  # Eq. 9, d_i >= T
+        road, box = found  # no road outside the reachable road's bounding box
+    wide = np.zeros(h, bool)
+    wide[box[0]] = wide_rows(road[box], alpha * w)  # Eq. 9, d_i >= T
     narrow = np.flatnonzero(~wide)
     if narrow.size and narrow[-1] == h - 1:
         return None
