@@ -37,8 +37,8 @@ class PlanningConfig:
     destination: str = "reachable"  # "reachable" (default) or "paper" (Eq. 11 literally)
     # Eqs. 13-14 in pixels; only mu_a / mu_r matters (the robot steps along F / |F|):
     # an obstacle deflects it within d_g * sqrt(mu_r / mu_a), 30 px at the start of a
-    # 300 px path. 100 reached 88 % of 120 sample maps with 0.6 % of steps needing a
-    # slide; 30-1000 reach 86-92 % (sweep in planning/apf.py's docstring).
+    # 300 px path. 100 reaches 89 % of 120 sample maps with 0.5 % of steps needing a
+    # slide; 30-1000 reached 86-92 % (sweep in planning/apf.py's docstring).
     mu_r: float = 1.0              # repulsive scaling factor of Eq. 13
     mu_a: float = 100.0            # attractive scaling factor of Eq. 14
     step_px: float = 8.0           # APF step length on the image plane, pixels
