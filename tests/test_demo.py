@@ -29,7 +29,7 @@ def test_demo_writes_panels_video_and_metrics(tmp_path, capsys):
     # The simulated walk has obstacles in view, and on the true road no path crosses one.
     assert metrics["obstacles"]["true_obstacles"] > 0
     assert 0 < metrics["obstacles"]["kept_by_morphology"] <= metrics["obstacles"]["true_obstacles"]
-    assert metrics["obstacles"]["frames_with_path_on_obstacle"] == 0
+    assert metrics["obstacles"]["frames_with_executed_steps_on_obstacle"] == 0
     assert (out / "config.yaml").exists()
 
 
@@ -40,10 +40,11 @@ def test_obstacle_record_counts_kept_obstacles_and_path_crossings():
     label[5:6, 2:3], instance[5:6, 2:3] = 1, 2        # one pixel, filled by the morphology
     refined = np.ones((20, 20), np.uint8)
     refined[5:8, 9:12] = 0
-    straight = np.array([[19.0, 10.0], [0.0, 10.0]])
+    straight = np.array([[19.0 - r, 10.0] for r in range(20)])
     record = obstacle_record(instance, label, refined, straight)
-    assert record == {"true_obstacles": 2, "kept_by_morphology": 1, "path_on_obstacle": True}
-    aside = np.array([[19.0, 16.0], [0.0, 16.0]])
+    assert record == {"true_obstacles": 2, "kept_by_morphology": 1, "path_on_obstacle": True,
+                      "executed_steps_on_obstacle": False}  # 5 steps: rows 19..14 only
+    aside = np.array([[19.0 - r, 16.0] for r in range(20)])
     assert obstacle_record(instance, label, refined, aside)["path_on_obstacle"] is False
 
 

@@ -43,23 +43,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
 
 
+EXECUTED_STEPS = 5  # "five steps calculated in one calculation" (Sec. 4.4), then re-plan
+
+
+def crosses_obstacle(label: np.ndarray, path_px: np.ndarray) -> bool:
+    """Whether the polyline ``path_px`` ((N, 2) rows, cols), sampled every pixel, touches a
+    true obstacle pixel of ``label``."""
+    if len(path_px) < 2:
+        return False
+    seg = np.diff(path_px, axis=0)
+    n = int(np.ceil(np.abs(seg).max())) + 1
+    t = np.linspace(0.0, 1.0, n)[:, None, None]
+    pts = np.rint(path_px[:-1] + t * seg).reshape(-1, 2).astype(np.int64)
+    return bool((label[pts[:, 0], pts[:, 1]] == 1).any())
+
+
 def obstacle_record(instance: np.ndarray, label: np.ndarray, refined: np.ndarray,
                     path_px: np.ndarray) -> dict:
     """Per frame: true obstacle instances in view, how many still show non-road pixels
-    after the morphology (the k1 trade-off of Sec. 3.3: the closing fills the smallest),
-    and whether the planned path (sampled every pixel) crosses a true obstacle pixel."""
+    after the morphology (the k1 trade-off of Sec. 3.3: the closing fills the smallest,
+    which at 640x480 are the far ones), and whether the planned path crosses a true
+    obstacle: anywhere, and within the steps the robot executes before re-planning."""
     ids = instance.astype(np.int64)
     true = np.unique(ids[ids > 0])
     kept = np.unique(ids[(ids > 0) & (refined == 0)])
-    on_obstacle = False
-    if len(path_px) > 1:
-        seg = np.diff(path_px, axis=0)
-        n = int(np.ceil(np.abs(seg).max())) + 1
-        t = np.linspace(0.0, 1.0, n)[:, None, None]
-        pts = np.rint(path_px[:-1] + t * seg).reshape(-1, 2).astype(np.int64)
-        on_obstacle = bool((label[pts[:, 0], pts[:, 1]] == 1).any())
     return {"true_obstacles": int(true.size), "kept_by_morphology": int(kept.size),
-            "path_on_obstacle": on_obstacle}
+            "path_on_obstacle": crosses_obstacle(label, path_px),
+            "executed_steps_on_obstacle": crosses_obstacle(label,
+                                                           path_px[:EXECUTED_STEPS + 1])}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -101,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
     obstacles = {key: sum(r[key] for r in records)
                  for key in ("true_obstacles", "kept_by_morphology")}
     obstacles["frames_with_path_on_obstacle"] = sum(r["path_on_obstacle"] for r in records)
+    obstacles["frames_with_executed_steps_on_obstacle"] = sum(
+        r["executed_steps_on_obstacle"] for r in records)
     metrics = {"frames": len(records), "scenario": args.scenario, "config": cfg.get("name"),
                "segmenter": f"ground truth with {args.speckle:.2%} speckle",
                "statuses": statuses, "obstacles": obstacles,
