@@ -1,6 +1,7 @@
 import subprocess
 import sys
 
+from smallobstacle import __version__
 from smallobstacle.cli import COMMANDS, main
 
 
@@ -14,7 +15,7 @@ def test_no_command_prints_help_and_exits_2(capsys):
 def test_console_script_reports_version():
     r = subprocess.run([sys.executable, "-m", "smallobstacle.cli", "--version"],
                        capture_output=True, text=True, check=True)
-    assert r.stdout.strip() == "smallobstacle 0.1.0"
+    assert r.stdout.strip() == f"smallobstacle {__version__}"
 
 
 def test_backbone_weights_flag_initialises_both_stages_from_a_folder(tmp_path):

@@ -9,11 +9,8 @@ import numpy as np
 import pytest
 
 from smallobstacle.cli import main
+from smallobstacle.sim.generate import SPLITS, generate
 from smallobstacle.sources.smallobs import SmallObsDataset
-
-pytest.importorskip("smallobstacle.sim.world")
-
-from smallobstacle.sim.generate import SPLITS, generate  # noqa: E402
 
 TINY = dict(scenario="indoor", sequences=2, frames=3, seed=3, width=160, height=120,
             workers=2, progress_bar=False)
@@ -143,3 +140,12 @@ def test_blurred_twin_has_the_same_world_and_nearly_the_same_ground_truth(tiny, 
         assert np.abs(a.frame.pose[:3, 3] - b.frame.pose[:3, 3]).max() < 1e-3
         assert (a.label == b.label).mean() > 0.99
         assert not np.array_equal(a.frame.rgb, b.frame.rgb)
+
+
+def test_run_forgets_the_previous_frame_at_each_new_sequence(tiny, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--source", str(tiny), "--out", str(out), "--no-images",
+                 "--json"]) == 0
+    plans = [json.loads(line) for line in (out / "plans.jsonl").read_text().splitlines()]
+    assert [p["name"].split("/")[0] for p in plans] == ["seq000"] * 3 + ["seq001"] * 3
+    assert [p["propagated"] for p in plans] == [False, True, True, False, True, True]

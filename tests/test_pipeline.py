@@ -6,7 +6,8 @@ import pytest
 from smallobstacle.backhalf import BackHalf
 from smallobstacle.cli import main
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.pipeline import GroundTruthSegmenter, Pipeline
+from smallobstacle.pipeline import Pipeline
+from smallobstacle.segmentation import GroundTruthSegmenter
 from smallobstacle.sources import open_source
 
 
@@ -46,7 +47,8 @@ def test_ground_truth_segmenter_needs_labels():
 @pytest.mark.parametrize("spec, message", [
     ("sim:", "expected sim:SCENARIO"),
     ("sim:indoor:x", "not an integer"),
-    ("sim:lunar", "unknown scenario"),
+    ("sim:lunar", "expected a scenario in indoor, outdoor"),
+    ("sim:indoor:0:val", "a split in train, test"),
     ("/nonexistent/folder", "no such file"),
 ])
 def test_bad_sources_are_clear_errors(spec, message):

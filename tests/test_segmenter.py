@@ -10,7 +10,8 @@ import yaml
 from smallobstacle.cli import main
 from smallobstacle.config import load_config
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.segmenter import PARTS, Segmenter, save_weights
+from smallobstacle.segmentation import PARTS
+from smallobstacle.segmenter import Segmenter, save_weights
 
 SIZE = (72, 96)  # network input (h, w): tiny, for speed
 

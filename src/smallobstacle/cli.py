@@ -23,7 +23,7 @@ from smallobstacle.frame import InputError
 
 COMMANDS: dict[str, str] = {
     "demo": "the main job on the shipped default, writes overlays, video and metrics",
-    "run": "the pipeline on a source (dataset dir, image folder, sim:indoor)",
+    "run": "the pipeline on a source (a dataset folder, sim:indoor, sim:outdoor)",
     "plan": "the back half alone on a binary road image",
     "generate": "write simulated RGB-D sequences in the dataset format",
     "export": "export the network to ONNX",

@@ -6,9 +6,9 @@
 The pipeline is stateful per stream (the segmenter keeps the previous frame's
 features); call :meth:`Pipeline.reset` between streams. Any object with
 ``step(frame) -> SegResult`` and ``reset()`` can be the segmenter: the two-stage
-network (:class:`smallobstacle.segmenter.Segmenter`) or :class:`GroundTruthSegmenter`,
-which reads the true labels a simulated or annotated source carries and so measures
-the back half alone.
+network (:class:`smallobstacle.segmenter.Segmenter`) or
+:class:`~smallobstacle.segmentation.GroundTruthSegmenter`, which reads the true labels
+a simulated or annotated source carries and so measures the back half alone.
 """
 
 from __future__ import annotations
@@ -18,12 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smallobstacle import labels
 from smallobstacle.backhalf import BackHalf
-from smallobstacle.frame import Frame, InputError
+from smallobstacle.frame import Frame
 from smallobstacle.planning.apf import Plan
 from smallobstacle.planning.ground import GroundModel
-from smallobstacle.segmenter import SegResult
+from smallobstacle.segmentation import SegResult
 
 
 @dataclass
@@ -36,41 +35,6 @@ class PipelineResult:
     seg: SegResult
     refined_road: np.ndarray
     timings_ms: dict[str, float]
-
-
-class GroundTruthSegmenter:
-    """A stand-in segmenter that returns the frame's true stage-2 labels
-    (``frame.extras["label"]``: 0 road, 1 obstacle, 2 others, 255 ignore).
-
-    ``speckle`` > 0 flips that fraction of the binary road image's pixels at random
-    (seeded by ``seed``), a crude stand-in for a network's scattered errors that gives
-    the morphology (Sec. 3.3) something to clean up.
-    """
-
-    def __init__(self, speckle: float = 0.0, seed: int = 0) -> None:
-        if not 0.0 <= speckle < 0.5:
-            raise InputError(f"speckle must lie in [0, 0.5), got {speckle}")
-        self.speckle = speckle
-        self._rng = np.random.default_rng(seed)
-        self._seed = seed
-
-    def reset(self) -> None:
-        """Restart the speckle stream, so a replayed stream gives the same results."""
-        self._rng = np.random.default_rng(self._seed)
-
-    def step(self, frame: Frame) -> SegResult:
-        label = frame.extras.get("label")
-        if label is None:
-            raise InputError(f"frame {frame.name or '?'}: the ground-truth segmenter needs "
-                             "labels, and this source has none (use --segmenter network)")
-        road = (label == labels.ROAD).astype(np.uint8)
-        if self.speckle:
-            road ^= (self._rng.random(road.shape) < self.speckle).view(np.uint8)
-        scene = frame.extras.get("scene")
-        return SegResult(scene=np.full(label.shape, labels.IGNORE, np.uint8)
-                         if scene is None else scene,
-                         roi=(label != labels.OTHERS).astype(np.uint8), stage2=label, road=road,
-                         timings_ms={"total": 0.0})
 
 
 def ground_model(frame: Frame) -> GroundModel | None:
@@ -102,3 +66,4 @@ class Pipeline:
         timings.update(segmentation=(t1 - t0) * 1e3, back_half=(t2 - t1) * 1e3,
                        total=(t2 - t0) * 1e3)
         return PipelineResult(plan, seg, refined, timings)
+

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -42,23 +41,9 @@ from smallobstacle.models.config import ModelConfig, model_config
 from smallobstacle.models.flow import FlowConfig, FlowNet, flow_config
 from smallobstacle.models.two_stage import TwoStageNet, binary_road, roi_mask, stage2_classes
 from smallobstacle.preprocess import to_tensors
+from smallobstacle.segmentation import SegResult
 
 log = logging.getLogger(__name__)
-
-PARTS = ("stage1", "flow", "roi", "stage2", "total")
-
-
-@dataclass
-class SegResult:
-    """One frame's segmentation, every map ``(H, W)`` uint8 at the input frame's size."""
-
-    scene: np.ndarray      # stage-1 scene classes (ModelConfig.scene_classes)
-    roi: np.ndarray        # Eq. 3 mask, 1 inside the filled road contour
-    stage2: np.ndarray     # stage-2 classes: 0 road, 1 obstacle, 2 others (others outside ROI)
-    road: np.ndarray       # the binarised road image: 1 road, 0 obstacle or others
-    timings_ms: dict = field(default_factory=dict)  # keys PARTS
-    propagated: bool = False  # stage 1 used the previous frame's propagated features
-
 
 def build_two_stage(mc: ModelConfig, fc: FlowConfig | None = None) -> TwoStageNet:
     """A fresh (randomly initialised) :class:`TwoStageNet` for a model config, in eval mode."""

@@ -20,7 +20,8 @@ import torch
 
 from smallobstacle.cli import add_network_arguments, network_config
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.segmenter import PARTS, Segmenter
+from smallobstacle.segmentation import PARTS
+from smallobstacle.segmenter import Segmenter
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -3,7 +3,7 @@
 A walk through a simulated world (:mod:`smallobstacle.sim`, the test split, so
 meshes and floors the training split never shows) goes frame by frame through the
 :class:`~smallobstacle.pipeline.Pipeline`. Until a trained model ships (the training
-issue), the segmenter is :class:`~smallobstacle.pipeline.GroundTruthSegmenter`: the
+issue), the segmenter is :class:`~smallobstacle.segmentation.GroundTruthSegmenter`: the
 world's true road with a little speckle, like a network's scattered errors, so the
 morphology has visible work. The back half (morphology, local destination, APF) is
 the real one. Each frame is drawn like the paper's last figure, one panel per frame
@@ -75,12 +75,15 @@ def obstacle_record(instance: np.ndarray, label: np.ndarray, refined: np.ndarray
 
 def run(args: argparse.Namespace) -> int:
     from smallobstacle.backhalf import BackHalf
-    from smallobstacle.pipeline import GroundTruthSegmenter, Pipeline
+    from smallobstacle.pipeline import Pipeline
+    from smallobstacle.segmentation import GroundTruthSegmenter
     from smallobstacle.sources import open_source
     from smallobstacle.viz import VideoWriter, draw_overlay, panel, road_mask_image, save_png
 
     if args.frames < 1:
         raise InputError(f"--frames must be at least 1, got {args.frames}")
+    if args.fps <= 0:
+        raise InputError(f"--fps must be positive, got {args.fps}")
     cfg = load_config(args.config)
     pipeline = Pipeline(GroundTruthSegmenter(args.speckle, args.seed),
                         BackHalf(postprocess_config(cfg), planning_config(cfg)))

@@ -1,7 +1,7 @@
 """``smallobstacle run --source SRC``: the pipeline on any source, frame by frame.
 
-Writes to ``--out``: ``plans.jsonl`` (one JSON object per frame: name, status,
-destination, rotate_deg, path_px, path_m, timings), ``overlay_NNNNNN.png`` (unless
+Writes to ``--out``: ``plans.jsonl`` (one JSON object per frame: frame, name,
+propagated, destination, status, rotate_deg, path_px, path_m, latency_ms), ``overlay_NNNNNN.png`` (unless
 ``--no-images``), ``run.mp4`` and the resolved ``config.yaml``; prints a summary and,
 with ``--json``, one JSON object last.
 
@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _segmenter(args: argparse.Namespace, cfg: dict):
     if args.segmenter == "ground-truth":
-        from smallobstacle.pipeline import GroundTruthSegmenter
+        from smallobstacle.segmentation import GroundTruthSegmenter
 
         return GroundTruthSegmenter()
     from smallobstacle.segmenter import Segmenter
@@ -62,13 +62,20 @@ def run(args: argparse.Namespace) -> int:
                         BackHalf(postprocess_config(cfg), planning_config(cfg)))
     out = output_dir(args.out, cfg)
 
+    if args.fps <= 0:
+        raise InputError(f"--fps must be positive, got {args.fps}")
     statuses: Counter[str] = Counter()
+    sequence = None
     totals: list[float] = []
     with open(out / "plans.jsonl", "w") as jsonl, VideoWriter(out / "run.mp4", args.fps) as video:
         for k, frame in enumerate(tqdm(frames, desc="run", unit="frame",
                                        total=args.max_frames, leave=False)):
+            if frame.extras.get("sequence") != sequence:  # a new stream: forget the last
+                sequence = frame.extras.get("sequence")
+                pipeline.reset()
             result = pipeline.step(frame)
-            record = {"frame": k, "name": frame.name, **result.plan.to_json(),
+            record = {"frame": k, "name": frame.name, "propagated": result.seg.propagated,
+                      **result.plan.to_json(),
                       "latency_ms": {key: round(v, 3) for key, v in result.timings_ms.items()}}
             jsonl.write(json.dumps(record) + "\n")
             statuses[result.plan.status] += 1

@@ -66,6 +66,11 @@ def open_source(spec: str, limit: int | None = None) -> Iterator[Frame]:
         except ValueError:
             raise InputError(f"source {spec!r}: seed {parts[1]!r} is not an integer") from None
         split = parts[2] if len(parts) > 2 else "test"
+        from smallobstacle.sim.scenes import SCENARIOS, SPLITS
+
+        if parts[0] not in SCENARIOS or split not in SPLITS:
+            raise InputError(f"source {spec!r}: expected a scenario in {', '.join(SCENARIOS)} "
+                             f"and a split in {', '.join(SPLITS)}")
         frames = sim_frames(parts[0], seed, split, limit or DEFAULT_SIM_FRAMES)
     else:
         path = Path(spec)
