@@ -1,9 +1,10 @@
 """``smallobstacle run --source SRC``: the pipeline on any source, frame by frame.
 
 Writes to ``--out``: ``plans.jsonl`` (one JSON object per frame: frame, name,
-propagated, destination, status, rotate_deg, path_px, path_m, latency_ms), ``overlay_NNNNNN.png`` (unless
-``--no-images``), ``run.mp4`` and the resolved ``config.yaml``; prints a summary and,
-with ``--json``, one JSON object last.
+propagated, destination, status, rotate_deg, path_px, path_m, latency_ms),
+``overlay_NNNNNN.png`` (unless ``--no-images``), ``run.mp4`` and the resolved
+``config.yaml``; prints a summary and, with ``--json``, one JSON object last. The
+pipeline is reset at the start of each sequence of a dataset.
 
 ``--segmenter network`` runs the two-stage network (``--weights`` a safetensors file;
 without one the network is randomly initialised and its plans mean nothing);
