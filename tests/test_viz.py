@@ -148,3 +148,16 @@ def test_mp4_of_five_frames_reads_back_with_even_size_and_frame_count(tmp_path, 
     with pytest.raises(InputError, match="differs"), VideoWriter(tmp_path / "b.mp4") as v:
         v.write(np.zeros((h, w, 3), np.uint8))
         v.write(np.zeros((h + 2, w, 3), np.uint8))
+
+
+def test_save_png_refuses_other_suffixes_and_folders(tmp_path):
+    import pytest
+
+    from smallobstacle.frame import InputError
+
+    img = np.zeros((4, 4, 3), np.uint8)
+    with pytest.raises(InputError, match="must end in .png"):
+        save_png(tmp_path / "overlay", img)
+    (tmp_path / "dir.png").mkdir()
+    with pytest.raises(InputError, match="could not write PNG"):
+        save_png(tmp_path / "dir.png", img)

@@ -190,11 +190,17 @@ def panel(images: list[np.ndarray], labels: list[str] | None = None, gap: int = 
 def save_png(path: str | Path, rgb: np.ndarray) -> Path:
     """Write an RGB (or 2-D grey) ``uint8`` image as PNG; creates parent folders."""
     path = Path(path)
+    if path.suffix.lower() != ".png":
+        raise InputError(f"{path}: an image path must end in .png")
     image = np.asarray(rgb)
     if image.ndim == 3:
         image = cv2.cvtColor(validate_rgb(image), cv2.COLOR_RGB2BGR)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), image):
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        written = cv2.imwrite(str(path), image)
+    except (OSError, cv2.error) as e:
+        raise InputError(f"{path}: could not write PNG: {e}".splitlines()[0]) from None
+    if not written:
         raise InputError(f"{path}: could not write PNG")
     return path
 
