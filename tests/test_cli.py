@@ -29,13 +29,18 @@ def test_backbone_weights_flag_initialises_both_stages_from_a_folder(tmp_path):
     from smallobstacle.segmenter import build_two_stage
 
     torch.manual_seed(0)
-    state = torchvision.models.resnet18(weights=None).state_dict()
-    torch.save(state, tmp_path / "resnet18-f37072fd.pth")  # torchvision's own file name
+    states = {}  # the compact config's two encoders, under torchvision's own file names
+    for encoder, name in [("mobilenet_v3_small", "mobilenet_v3_small-047dcff4.pth"),
+                          ("mobilenet_v3_large", "mobilenet_v3_large-8738ca79.pth")]:
+        states[encoder] = getattr(torchvision.models, encoder)(weights=None).state_dict()
+        torch.save(states[encoder], tmp_path / name)
     parser = argparse.ArgumentParser()
     add_network_arguments(parser)
     cfg = network_config(parser.parse_args(["--backbone-weights", str(tmp_path)]))
     assert cfg["model"]["backbone_weights"] == str(tmp_path)
     net = build_two_stage(model_config(cfg))
+    assert {net.stage1.encoder_name, net.stage2.encoder_name} == set(states)
     for stage in (net.stage1, net.stage2):
-        assert torch.equal(stage.encoder_rgb.state_dict()["layer1.0.conv1.weight"],
-                           state["layer1.0.conv1.weight"])
+        state = states[stage.encoder_name]
+        for key, value in stage.encoder_rgb.state_dict().items():
+            assert torch.equal(value, state[key]), key

@@ -19,7 +19,7 @@ SIZE = (96, 128)  # (h, w)
 
 
 def tiny_config() -> dict:
-    cfg = load_config("compact")  # resnet18 stages
+    cfg = load_config("compact")  # MobileNetV3-Small stage 1, -Large stage 2
     cfg["model"].update(width=SIZE[1], height=SIZE[0])
     return cfg
 

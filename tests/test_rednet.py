@@ -6,7 +6,7 @@ import torch.nn.functional as F
 import torchvision
 from safetensors.torch import save_file
 
-from smallobstacle.frame import InputError
+from smallobstacle.frame import CameraIntrinsics, InputError
 from smallobstacle.models.rednet import (
     FUSIONS,
     RedNet,
@@ -223,10 +223,17 @@ def test_bundled_model_sections_give_the_papers_and_the_compact_networks():
                                                                        (480, 640))
     assert (paper.stage1_classes, paper.stage2_classes) == (6, 3)
     assert paper.stage1.decoder_blocks == (6, 4, 3, 3, 3)
-    assert (compact.stage1.encoder, compact.size) == ("resnet18", (192, 256))
     assert n_params(paper.build_stage(2)) == 76_452_751
-    stage1 = compact.build_stage(1)
-    assert stage1.num_classes == 6 and stage1.channels == (64, 64, 128, 256, 512)
+    # compact: a lighter encoder for stage 1 (the road) than for stage 2 (the obstacles)
+    assert (compact.stage1.encoder, compact.stage2.encoder, compact.size) == (
+        "mobilenet_v3_small", "mobilenet_v3_large", (240, 320))
+    stage1, stage2 = compact.build_stage(1), compact.build_stage(2)
+    assert stage1.num_classes == 6 and stage1.channels == (16, 16, 24, 48, 576)
+    assert stage2.num_classes == 3 and stage2.channels == (16, 24, 40, 112, 960)
+    assert (n_params(stage1), n_params(stage2)) == (2_132_782, 6_262_743)
+    # a 5 cm obstacle 3 m away still covers several pixels at the compact resolution
+    fx = CameraIntrinsics.default(compact.width, compact.height).fx
+    assert fx * 0.05 / 3.0 == pytest.approx(4.375)
 
 
 def test_model_section_errors_are_input_errors():
