@@ -10,7 +10,7 @@ import torch
 
 from smallobstacle.cli import main
 from smallobstacle.config import load_config
-from smallobstacle.export import GRAPHS, OrtBackend, export_onnx, parity
+from smallobstacle.export import GRAPHS, OrtBackend, export_onnx, net_fingerprint, parity
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.models.config import model_config
 from smallobstacle.segmenter import Segmenter, build_two_stage, save_weights
@@ -75,6 +75,35 @@ def test_export_directory_must_match_the_config_size(exported):
         OrtBackend.from_net(net, (64, 64), onnx_dir=out)
     with pytest.raises(InputError, match="not an export directory"):
         OrtBackend(out / "missing")
+
+
+def test_export_directory_is_reused_only_for_the_network_it_was_exported_from(exported,
+                                                                              tmp_path):
+    net, out, manifest = exported
+    assert manifest["fingerprint"] == net_fingerprint(net, SIZE)
+    assert len(manifest["fingerprint"]) == 64
+    assert OrtBackend.from_net(net, SIZE, onnx_dir=out).manifest == manifest  # same net
+    other = build_two_stage(model_config(tiny_config()))
+    other.load_state_dict(net.state_dict())
+    assert net_fingerprint(other, SIZE) == manifest["fingerprint"]
+    with torch.no_grad():
+        next(other.parameters()).view(-1)[0] += 1e-3  # one weight differs
+    assert net_fingerprint(other, SIZE) != manifest["fingerprint"]
+    with pytest.raises(InputError, match="exported from another network"):
+        OrtBackend.from_net(other, SIZE, onnx_dir=out)
+    other.load_state_dict(net.state_dict())
+    other.road_class_ids = [0, 1]  # same weights, other road classes
+    with pytest.raises(InputError, match="exported from another network"):
+        OrtBackend.from_net(other, SIZE, onnx_dir=out)
+    old = tmp_path / "old"  # an export without a fingerprint (an older version's)
+    old.mkdir()
+    for name in GRAPHS:
+        (old / f"{name}.onnx").write_bytes((out / f"{name}.onnx").read_bytes())
+    (old / "manifest.json").write_text(json.dumps(
+        {k: v for k, v in manifest.items() if k != "fingerprint"}))
+    with pytest.raises(InputError, match="exported from another network"):
+        OrtBackend.from_net(net, SIZE, onnx_dir=old)
+    assert (old / "manifest.json").read_text().find("fingerprint") == -1  # left untouched
 
 
 def test_export_command_writes_graphs_and_reports_parity(tmp_path, capsys):

@@ -19,8 +19,12 @@ graph              inputs                              outputs
 ================== =================================== =====================================
 
 ``export_onnx(net, size, out_dir)`` writes them with a ``manifest.json`` (size, opset,
-input/output names, SHA-256 of each file); :class:`OrtBackend` loads a directory like
-that with ``CPUExecutionProvider`` and ``intra_op_num_threads`` threads. The graphs are
+input/output names, SHA-256 of each file, and the network's ``fingerprint``:
+:func:`net_fingerprint`, a SHA-256 over the weights, the road classes and the size);
+:class:`OrtBackend` loads a directory like that with ``CPUExecutionProvider`` and
+``intra_op_num_threads`` threads. :meth:`OrtBackend.from_net` reuses an export directory
+only when its fingerprint is the network's: graphs exported from other weights, other
+road classes or another size are an :class:`InputError`, never run silently. The graphs are
 exported with the TorchScript-based exporter (``dynamo=False``), which needs no
 ``onnxscript``.
 """
@@ -100,11 +104,30 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def net_fingerprint(net: TwoStageNet, size: tuple[int, int]) -> str:
+    """SHA-256 (hex) of what the exported graphs are made of: every state-dict entry in
+    key order (its name, dtype, shape and bytes), ``net.road_class_ids`` and ``size``.
+
+    Equal fingerprints mean the same weights, buffers and layer shapes for the same
+    input size; hyper-parameters that own no tensor (activation choices, padding rules)
+    are fixed by the code version, not covered.
+    """
+    digest = hashlib.sha256()
+    for key, tensor in net.state_dict().items():
+        t = tensor.detach().cpu().contiguous()
+        digest.update(f"{key}|{t.dtype}|{tuple(t.shape)}|".encode())
+        digest.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    digest.update(json.dumps({"road_class_ids": [int(i) for i in net.road_class_ids],
+                              "size": [int(size[0]), int(size[1])]}).encode())
+    return digest.hexdigest()
+
+
 def export_onnx(net: TwoStageNet, size: tuple[int, int], out_dir: str | Path) -> dict:
     """Write the four graphs and ``manifest.json`` for inputs of ``size = (h, w)``.
 
-    Returns the manifest: ``{"size", "opset", "graphs": {name: {"file", "inputs",
-    "outputs", "sha256"}}}``. The flow graph is absent when ``net.flow`` is None.
+    Returns the manifest: ``{"size", "opset", "road_class_ids", "fingerprint",
+    "graphs": {name: {"file", "inputs", "outputs", "sha256"}}}`` (``fingerprint``:
+    :func:`net_fingerprint`). The flow graph is absent when ``net.flow`` is None.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -125,7 +148,7 @@ def export_onnx(net: TwoStageNet, size: tuple[int, int], out_dir: str | Path) ->
     if net.flow is None:
         del specs["flow"]
     manifest = {"size": [h, w], "opset": OPSET, "road_class_ids": net.road_class_ids,
-                "graphs": {}}
+                "fingerprint": net_fingerprint(net, (h, w)), "graphs": {}}
     for name, (module, args, inputs, outputs) in specs.items():
         path = out / f"{name}.onnx"
         _export(module, args, path, inputs, outputs)
@@ -167,7 +190,14 @@ class OrtBackend:
     @classmethod
     def from_net(cls, net: TwoStageNet, size: tuple[int, int], threads: int = 2,
                  onnx_dir: str | Path | None = None) -> OrtBackend:
-        """Export ``net`` (to a temporary directory unless ``onnx_dir`` is given) and load it."""
+        """Export ``net`` and load it: to a temporary directory when ``onnx_dir`` is None;
+        into ``onnx_dir`` when it has no ``manifest.json`` yet; otherwise the graphs there,
+        if they were exported from this very network (:func:`net_fingerprint`).
+
+        An existing export of another input size, or from other weights or road classes
+        (or one without a fingerprint, from an older version), is an :class:`InputError`:
+        the directory is the user's, so it is not overwritten.
+        """
         if onnx_dir is None:
             tmp = tempfile.TemporaryDirectory(prefix="smallobstacle-onnx-")
             export_onnx(net, size, tmp.name)
@@ -179,6 +209,9 @@ class OrtBackend:
         backend = cls(onnx_dir, threads)
         if backend.size != tuple(size):
             raise InputError(f"{onnx_dir}: exported for {backend.size}, config wants {size}")
+        if backend.manifest.get("fingerprint") != net_fingerprint(net, size):
+            raise InputError(f"{onnx_dir}: exported from another network (weights or road "
+                             "classes differ); export again or choose another directory")
         return backend
 
     @property

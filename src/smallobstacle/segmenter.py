@@ -128,8 +128,10 @@ class Segmenter:
         device: torch device for the torch backend.
         threads: onnxruntime intra-op threads.
         onnx_dir: onnxruntime graphs written by ``smallobstacle export`` for this config
-            (exported there first if the directory has no ``manifest.json``); None
-            exports to a temporary directory.
+            and these weights (exported there first if the directory has no
+            ``manifest.json``; an export from another network is an :class:`InputError`,
+            see :meth:`smallobstacle.export.OrtBackend.from_net`); None exports to a
+            temporary directory.
     """
 
     def __init__(self, config: dict, weights: str | Path | None = None, backend: str = "torch",
