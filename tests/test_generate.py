@@ -149,3 +149,16 @@ def test_run_forgets_the_previous_frame_at_each_new_sequence(tiny, tmp_path, cap
     plans = [json.loads(line) for line in (out / "plans.jsonl").read_text().splitlines()]
     assert [p["name"].split("/")[0] for p in plans] == ["seq000"] * 3 + ["seq001"] * 3
     assert [p["propagated"] for p in plans] == [False, True, True, False, True, True]
+    capsys.readouterr()
+
+
+def test_run_on_ground_truth_reports_the_hausdorff_distance_to_the_true_route(tiny, tmp_path,
+                                                                            capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--source", str(tiny), "--segmenter", "ground-truth", "--out",
+                 str(out), "--no-images", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    plans = [json.loads(line) for line in (out / "plans.jsonl").read_text().splitlines()]
+    distances = [p["hausdorff_m"] for p in plans if "hausdorff_m" in p]
+    assert summary["hausdorff_m"]["frames"] == len(distances) > 0
+    assert all(0.0 <= d < 5.0 for d in distances)

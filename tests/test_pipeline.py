@@ -70,3 +70,25 @@ def test_run_command_on_the_simulated_world_writes_one_plan_per_frame(tmp_path, 
     assert sorted(q.name for q in out.glob("overlay_*.png")) == [
         "overlay_000000.png", "overlay_000001.png", "overlay_000002.png"]
     assert (out / "run.mp4").stat().st_size > 0
+
+
+def test_path_distance_compares_planned_and_true_paths_within_range_in_metres():
+    from types import SimpleNamespace
+
+    from smallobstacle.commands.run import path_distance_m
+    from smallobstacle.planning.ground import GroundModel
+
+    f = _frame(np.zeros((480, 640), np.uint8), camera_height_m=1.2, camera_pitch_deg=15.0)
+    ground = GroundModel(f.intrinsics, 1.2, 15.0)
+    rows = np.linspace(479, 200, 30)
+    cols = np.full_like(rows, 320.0)
+    x, y = ground.pixel_to_ground(rows, cols)
+    f.extras["path_mean"] = np.stack([rows, cols], axis=1)
+    same = SimpleNamespace(path_m=np.stack([x, y], axis=1))
+    assert path_distance_m(f, same) == pytest.approx(0.0, abs=1e-9)
+    beside = SimpleNamespace(path_m=np.stack([x, y + 0.3], axis=1))   # 0.3 m to the left
+    assert path_distance_m(f, beside) == pytest.approx(0.3, abs=0.011)
+    # Beyond the range the paths may part: cutting at 2 m ignores a far detour.
+    detour = np.stack([x, np.where(x > 2.0, y + 3.0, y)], axis=1)
+    assert path_distance_m(f, SimpleNamespace(path_m=detour), range_m=2.0) < 0.02
+    assert path_distance_m(f, SimpleNamespace(path_m=None)) is None

@@ -9,7 +9,10 @@ pipeline is reset at the start of each sequence of a dataset.
 ``--segmenter network`` runs the two-stage network (``--weights`` a safetensors file;
 without one the network is randomly initialised and its plans mean nothing);
 ``--segmenter ground-truth`` plans on the source's true labels (simulated worlds and
-annotated datasets), which measures the back half on its own.
+annotated datasets), which measures the back half on its own. Where the source has
+ground-truth walking routes (``path/``), each frame's record carries ``hausdorff_m``, the
+Hausdorff distance of the planned path from the route in metres (Table 3's measure),
+and the summary their median and mean.
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/latest", help="output folder")
     parser.add_argument("--no-images", action="store_true", help="write no overlay PNGs")
     parser.add_argument("--fps", type=float, default=15.0, help="video frame rate")
+    parser.add_argument("--path-range-m", type=float, default=5.0,
+                        help="compare planned and true paths up to this far ahead (metres)")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
 
 
@@ -49,6 +54,32 @@ def _segmenter(args: argparse.Namespace, cfg: dict):
     return Segmenter(cfg, weights=args.weights, backend=args.backend)
 
 
+def path_distance_m(frame, plan, range_m: float = 5.0) -> float | None:
+    """Hausdorff distance (metres, Table 3's measure) between the planned path and the
+    source's ground-truth walking route (``frame.extras["path_mean"]``, pixels projected
+    to the ground), both cut to the points at most ``range_m`` ahead; None when either is
+    missing or shorter than two points there, or the camera mounting is unknown.
+
+    The paper does not say how far its paths reach. A path to a destination near the
+    horizon ends tens of metres ahead, where one pixel spans metres of ground, so the
+    far end would dominate the distance; within the depth sensor's reliable range it
+    measures how the robot will actually walk."""
+    from smallobstacle.metrics import hausdorff_m
+    from smallobstacle.pipeline import ground_model
+
+    truth, ground = frame.extras.get("path_mean"), ground_model(frame)
+    if truth is None or ground is None or plan.path_m is None:
+        return None
+    x, y = ground.pixel_to_ground(truth[:, 0], truth[:, 1])
+    truth_m = np.stack([x, y], axis=1)
+    planned = plan.path_m
+    truth_m, planned = ([p for p in path if np.isfinite(p).all() and p[0] <= range_m]
+                        for path in (truth_m, planned))
+    if len(truth_m) < 2 or len(planned) < 2:
+        return None
+    return hausdorff_m(np.array(planned), np.array(truth_m))
+
+
 def run(args: argparse.Namespace) -> int:
     from smallobstacle.backhalf import BackHalf
     from smallobstacle.pipeline import Pipeline
@@ -57,17 +88,18 @@ def run(args: argparse.Namespace) -> int:
 
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError(f"--max-frames must be at least 1, got {args.max_frames}")
+    if args.fps <= 0:
+        raise InputError(f"--fps must be positive, got {args.fps}")
     cfg = network_config(args)
     frames = open_source(args.source, args.max_frames)
     pipeline = Pipeline(_segmenter(args, cfg),
                         BackHalf(postprocess_config(cfg), planning_config(cfg)))
     out = output_dir(args.out, cfg)
 
-    if args.fps <= 0:
-        raise InputError(f"--fps must be positive, got {args.fps}")
     statuses: Counter[str] = Counter()
     sequence = None
     totals: list[float] = []
+    distances: list[float] = []
     with open(out / "plans.jsonl", "w") as jsonl, VideoWriter(out / "run.mp4", args.fps) as video:
         for k, frame in enumerate(tqdm(frames, desc="run", unit="frame",
                                        total=args.max_frames, leave=False)):
@@ -78,6 +110,10 @@ def run(args: argparse.Namespace) -> int:
             record = {"frame": k, "name": frame.name, "propagated": result.seg.propagated,
                       **result.plan.to_json(),
                       "latency_ms": {key: round(v, 3) for key, v in result.timings_ms.items()}}
+            distance = path_distance_m(frame, result.plan, args.path_range_m)
+            if distance is not None:
+                record["hausdorff_m"] = round(distance, 4)
+                distances.append(distance)
             jsonl.write(json.dumps(record) + "\n")
             statuses[result.plan.status] += 1
             totals.append(result.timings_ms["total"])
@@ -89,6 +125,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"source {args.source!r} yielded no frames")
     emit({"source": args.source, "segmenter": args.segmenter, "frames": len(totals),
           "statuses": dict(statuses), "median_total_ms": round(float(np.median(totals)), 3),
+          "hausdorff_m": None if not distances else {
+              "frames": len(distances), "range_m": args.path_range_m,
+              "median": round(float(np.median(distances)), 4),
+              "mean": round(float(np.mean(distances)), 4)},
           "out": str(out), "plans": str(out / "plans.jsonl"), "video": str(out / "run.mp4")},
          args.json)
     return 0
