@@ -255,6 +255,7 @@ def random_maps(draw):
 def test_paths_never_enter_the_inflated_map(case, step, width, mu_a, metric):
     road, destination = case
     h, w = road.shape
+    width = width or 1e-12  # 0: a point robot (half-sides round to 0; the config wants > 0)
     cfg = dataclasses.replace(CFG, step_px=step, robot_width_fraction=width / w, mu_a=mu_a,
                               robot_width_m=0.02 * width, max_iters=150)
     ground = None
@@ -316,6 +317,7 @@ def test_path_equals_the_literal_reference_on_sample_maps(kind):
 def test_path_equals_the_literal_reference_on_random_maps(case, step, width, mu_a, metric):
     road, destination = case
     h, w = road.shape
+    width = width or 1e-12  # 0: a point robot (half-sides round to 0; the config wants > 0)
     cfg = dataclasses.replace(CFG, step_px=step, robot_width_fraction=width / w, mu_a=mu_a,
                               robot_width_m=0.02 * width, max_iters=150)
     ground = None

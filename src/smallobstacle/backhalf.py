@@ -21,7 +21,7 @@ import numpy as np
 from smallobstacle.config import PlanningConfig, PostprocessConfig
 from smallobstacle.frame import InputError
 from smallobstacle.planning.apf import Plan, plan_path
-from smallobstacle.planning.destination import RULES, local_destination
+from smallobstacle.planning.destination import local_destination
 from smallobstacle.planning.ground import GroundModel
 from smallobstacle.postprocess import refine_road
 
@@ -48,10 +48,7 @@ class BackHalf:
     def __init__(self, post_cfg: PostprocessConfig | None = None,
                  plan_cfg: PlanningConfig | None = None) -> None:
         self.post_cfg = post_cfg or PostprocessConfig()
-        self.plan_cfg = plan_cfg or PlanningConfig()
-        if self.plan_cfg.destination not in RULES:
-            raise InputError(f"config planning.destination: unknown rule "
-                             f"{self.plan_cfg.destination!r}, expected one of {', '.join(RULES)}")
+        self.plan_cfg = plan_cfg or PlanningConfig()  # its values checked on construction
 
     def run(self, raw_road: np.ndarray,
             ground: GroundModel | None = None) -> tuple[Plan, np.ndarray, dict[str, float]]:

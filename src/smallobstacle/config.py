@@ -4,11 +4,19 @@ A config is a nested mapping with one section per part of the system:
 ``postprocess`` (Sec. 3.3), ``planning`` (Sec. 3.4) and ``model`` (Sec. 3.1).
 ``load_config`` accepts a bundled name (``"paper"``, ``"compact"``) or a path, and
 ``postprocess_config`` / ``planning_config`` turn sections into typed dataclasses.
+
+Every section is read by :func:`config_section` (a mapping whose keys are the
+dataclass's fields; anything else is an :class:`InputError`), and every dataclass checks
+its values' types and ranges on construction (:func:`check_number`), so a bad value is
+a one-line error naming its key, not a traceback or a silently useless plan.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +26,52 @@ from smallobstacle.frame import InputError
 
 CONFIG_DIR = Path(__file__).parent / "configs"
 DEFAULT_CONFIG = "compact"
+# The local destination rules of planning/destination.py (Sec. 3.4.1), named here so that
+# a config can be checked without importing the planner.
+DESTINATION_RULES = ("reachable", "paper")
+
+
+def check_number(where: str, value, low: float | None = None, high: float | None = None, *,
+                 low_inclusive: bool = False, high_inclusive: bool = False,
+                 integer: bool = False) -> None:
+    """Raise :class:`InputError` ``"config WHERE: expected ..., got VALUE"`` unless ``value``
+    is a finite real number (an integer when ``integer``; never a bool) inside the
+    interval from ``low`` to ``high`` (open ends unless ``*_inclusive``; ``None``: unbounded).
+    """
+    kind = "an integer" if integer else "a number"
+    if high is None and low == 0 and not low_inclusive:
+        kind, interval = f"a positive {'integer' if integer else 'number'}", ""
+    elif high is None:
+        interval = "" if low is None else f" {'>=' if low_inclusive else '>'} {low:g}"
+    else:
+        interval = (f" in {'[' if low_inclusive else '('}{low:g}, {high:g}"
+                    f"{']' if high_inclusive else ')'}")
+    ok = (isinstance(value, numbers.Integral if integer else numbers.Real)
+          and not isinstance(value, bool) and math.isfinite(value)
+          and (low is None or (value >= low if low_inclusive else value > low))
+          and (high is None or (value <= high if high_inclusive else value < high)))
+    if not ok:
+        raise InputError(f"config {where}: expected {kind}{interval}, got {value!r}")
+
+
+def config_section(cls, mapping, where: str):
+    """The dataclass ``cls`` from one config section: ``cls(**mapping)``.
+
+    ``mapping``: the section's key/value mapping, or ``None`` for all defaults. A section
+    that is not a mapping, or has keys that are not fields of ``cls``, is an
+    :class:`InputError` naming ``where`` (e.g. ``"planning"``, ``"model.stage1"``); the
+    values are checked by ``cls`` itself.
+    """
+    if mapping is None:
+        mapping = {}
+    if not isinstance(mapping, Mapping):
+        raise InputError(f"config section {where!r}: expected a mapping of keys to values, "
+                         f"got {type(mapping).__name__} {mapping!r}")
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(str(k) for k in mapping if k not in known)
+    if unknown:
+        raise InputError(f"config section {where!r}: unknown keys {unknown}")
+    return cls(**mapping)
 
 
 @dataclass(frozen=True)
@@ -27,6 +81,10 @@ class PostprocessConfig:
     k1: float = 1 / 80  # closing: the largest obstacle we may fill in
     k2: float = 1 / 48  # erosion of road: groups obstacles closer than a2
     k3: float = 1 / 64  # dilation of road: k3 < k2, so obstacles grow by the robot's size
+
+    def __post_init__(self) -> None:
+        for key in ("k1", "k2", "k3"):
+            check_number(f"postprocess.{key}", getattr(self, key), 0, 1)
 
 
 @dataclass(frozen=True)
@@ -49,6 +107,17 @@ class PlanningConfig:
     # row just wide enough for Eq. 10 still fits the footprint plus a 1 px margin each side.
     robot_width_fraction: float = 1 / 32
     rotate_deg: float = 15.0       # recovery rotation when blocked (Sec. 3.4.2)
+
+    def __post_init__(self) -> None:
+        check_number("planning.alpha", self.alpha, 0, 1, high_inclusive=True)
+        if self.destination not in DESTINATION_RULES:
+            raise InputError(f"config planning.destination: unknown rule {self.destination!r}, "
+                             f"expected one of {', '.join(DESTINATION_RULES)}")
+        for key in ("mu_r", "mu_a", "step_px", "robot_width_m"):
+            check_number(f"planning.{key}", getattr(self, key), 0)
+        check_number("planning.max_iters", self.max_iters, 1, low_inclusive=True, integer=True)
+        check_number("planning.robot_width_fraction", self.robot_width_fraction, 0, 1)
+        check_number("planning.rotate_deg", self.rotate_deg, 0, 180, high_inclusive=True)
 
 
 def load_config(name_or_path: str | Path = DEFAULT_CONFIG) -> dict:
@@ -80,18 +149,11 @@ def set_key(cfg: dict, dotted: str, value) -> dict:
     return cfg
 
 
-def _section(cls, cfg: dict | None, key: str):
-    values = (cfg or {}).get(key) or {}
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(values) - known
-    if unknown:
-        raise InputError(f"config section {key!r}: unknown keys {sorted(unknown)}")
-    return cls(**values)
-
-
 def postprocess_config(cfg: dict | None = None) -> PostprocessConfig:
-    return _section(PostprocessConfig, cfg, "postprocess")
+    """The typed ``postprocess`` section of a loaded config (defaults where absent)."""
+    return config_section(PostprocessConfig, (cfg or {}).get("postprocess"), "postprocess")
 
 
 def planning_config(cfg: dict | None = None) -> PlanningConfig:
-    return _section(PlanningConfig, cfg, "planning")
+    """The typed ``planning`` section of a loaded config (defaults where absent)."""
+    return config_section(PlanningConfig, (cfg or {}).get("planning"), "planning")

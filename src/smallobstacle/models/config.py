@@ -17,8 +17,10 @@ model:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from smallobstacle.config import check_number, config_section
 from smallobstacle.frame import InputError
 from smallobstacle.labels import SCENE_CLASSES, STAGE2_CLASSES
 from smallobstacle.models.rednet import (
@@ -85,23 +87,19 @@ class ModelConfig:
                       decoder_channels=s.decoder_channels, decoder_blocks=s.decoder_blocks)
 
 
-def _fields(cls, values: dict, where: str) -> dict:
-    if not isinstance(values, dict):
-        raise InputError(f"config section {where!r}: expected a mapping")
-    unknown = set(values) - {f.name for f in dataclasses.fields(cls)}
-    if unknown:
-        raise InputError(f"config section {where!r}: unknown keys {sorted(unknown)}")
-    return dict(values)
-
-
-def _stage(values: dict, where: str) -> StageConfig:
-    v = _fields(StageConfig, values, where)
+def _stage(values: Mapping | None, where: str) -> StageConfig:
+    stage = config_section(StageConfig, values, where)
+    shapes = {}
     for key in ("decoder_channels", "decoder_blocks"):
-        if key in v:
-            v[key] = tuple(int(x) for x in v[key])
-            if len(v[key]) != 5:
-                raise InputError(f"config {where}.{key}: expected 5 numbers, got {len(v[key])}")
-    stage = StageConfig(**v)
+        v = getattr(stage, key)
+        if isinstance(v, str) or not isinstance(v, list | tuple):
+            raise InputError(f"config {where}.{key}: expected 5 numbers, got {v!r}")
+        for x in v:
+            check_number(f"{where}.{key}", x, 1, low_inclusive=True, integer=True)
+        if len(v) != 5:
+            raise InputError(f"config {where}.{key}: expected 5 numbers, got {len(v)}")
+        shapes[key] = tuple(int(x) for x in v)
+    stage = dataclasses.replace(stage, **shapes)
     if stage.encoder not in ENCODERS:
         raise InputError(f"config {where}.encoder {stage.encoder!r}: expected one of "
                          f"{', '.join(ENCODERS)}")
@@ -110,18 +108,24 @@ def _stage(values: dict, where: str) -> StageConfig:
 
 def model_config(cfg: dict | None = None) -> ModelConfig:
     """The typed ``model`` section of a loaded config (defaults: the paper's model)."""
-    v = _fields(ModelConfig, (cfg or {}).get("model") or {}, "model")
-    for key in ("stage1", "stage2"):
-        if key in v:
-            v[key] = _stage(v[key] or {}, f"model.{key}")
-    v["flow"] = dict(v.get("flow") or {})
-    m = ModelConfig(**v)
-    if m.scene not in SCENE_CLASSES:
+    m = config_section(ModelConfig, (cfg or {}).get("model"), "model")
+    stages = {key: _stage(getattr(m, key), f"model.{key}") for key in ("stage1", "stage2")
+              if not isinstance(getattr(m, key), StageConfig)}  # given in the section
+    flow = {} if m.flow is None else m.flow
+    if not isinstance(flow, Mapping):
+        raise InputError(f"config section 'model.flow': expected a mapping of keys to values, "
+                         f"got {type(flow).__name__} {flow!r}")
+    m = dataclasses.replace(m, **stages, flow=dict(flow))
+    if not isinstance(m.scene, str) or m.scene not in SCENE_CLASSES:
         raise InputError(f"config model.scene {m.scene!r}: expected one of "
                          f"{', '.join(SCENE_CLASSES)}")
-    if m.fusion not in FUSIONS:
+    if not isinstance(m.fusion, str) or m.fusion not in FUSIONS:
         raise InputError(f"config model.fusion {m.fusion!r}: expected one of "
                          f"{', '.join(FUSIONS)}")
-    if min(m.width, m.height) < 1 or not m.max_depth > 0:
-        raise InputError("config model: width, height and max_depth must be positive")
+    for key in ("width", "height"):
+        check_number(f"model.{key}", getattr(m, key), 1, low_inclusive=True, integer=True)
+    check_number("model.max_depth", m.max_depth, 0)
+    if m.backbone_weights is not None and not isinstance(m.backbone_weights, str):
+        raise InputError(f"config model.backbone_weights: expected null, a path or 'hub', "
+                         f"got {m.backbone_weights!r}")
     return m

@@ -36,12 +36,13 @@ Units and conventions, used by :func:`warp` and everything that calls it:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from smallobstacle.config import check_number, config_section
 from smallobstacle.frame import InputError
 
 
@@ -62,13 +63,12 @@ class FlowConfig:
 
 def flow_config(values: dict | None) -> FlowConfig:
     """Typed ``model.flow`` (``ModelConfig.flow``, a mapping); unknown keys are an error."""
-    values = dict(values or {})
-    unknown = set(values) - {f.name for f in fields(FlowConfig)}
-    if unknown:
-        raise InputError(f"config section 'model.flow': unknown keys {sorted(unknown)}")
-    cfg = FlowConfig(**values)
-    if cfg.width < 1 or not 0 < cfg.input_scale <= 1 or not cfg.scene_cut > 0:
-        raise InputError("config model.flow: width >= 1, 0 < input_scale <= 1, scene_cut > 0")
+    cfg = config_section(FlowConfig, values, "model.flow")
+    if not isinstance(cfg.enabled, bool):
+        raise InputError(f"config model.flow.enabled: expected true or false, got {cfg.enabled!r}")
+    check_number("model.flow.width", cfg.width, 1, low_inclusive=True, integer=True)
+    check_number("model.flow.input_scale", cfg.input_scale, 0, 1, high_inclusive=True)
+    check_number("model.flow.scene_cut", cfg.scene_cut, 0)
     return cfg
 
 

@@ -55,7 +55,9 @@ import math
 import cv2
 import numpy as np
 
-RULES = ("reachable", "paper")
+from smallobstacle.config import DESTINATION_RULES
+
+RULES = DESTINATION_RULES  # ("reachable", "paper"), checked by config.PlanningConfig too
 
 
 def road_intervals(row: np.ndarray) -> np.ndarray:
