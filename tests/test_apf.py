@@ -249,18 +249,28 @@ def random_maps(draw):
     return road, (int(free_rows[i]), int(free_cols[i]))
 
 
+def random_setting(shape: tuple[int, int], step: float, width: int, mu_a: float,
+                   metric: bool) -> tuple[PlanningConfig, GroundModel | None]:
+    """The planner settings a property test draws: step, robot ``width`` px (0: a point
+    robot, as a 1e-12 px width whose half-sides round to 0; the config wants > 0), mu_a,
+    and with ``metric`` a camera whose horizon lies inside the image (footprints vary
+    per row)."""
+    h, w = shape
+    width = width or 1e-12
+    cfg = dataclasses.replace(CFG, step_px=step, robot_width_fraction=width / w, mu_a=mu_a,
+                              robot_width_m=0.02 * width, max_iters=150)
+    ground = (GroundModel(CameraIntrinsics(w, w, (w - 1) / 2, (h - 1) / 2), 1.0, 20.0)
+              if metric else None)
+    return cfg, ground
+
+
 @settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(random_maps(), st.floats(1.0, 9.0), st.integers(0, 12), st.floats(1.0, 1000.0),
        st.booleans())
 def test_paths_never_enter_the_inflated_map(case, step, width, mu_a, metric):
     road, destination = case
     h, w = road.shape
-    width = width or 1e-12  # 0: a point robot (half-sides round to 0; the config wants > 0)
-    cfg = dataclasses.replace(CFG, step_px=step, robot_width_fraction=width / w, mu_a=mu_a,
-                              robot_width_m=0.02 * width, max_iters=150)
-    ground = None
-    if metric:  # a camera whose horizon lies inside the image: footprints vary per row
-        ground = GroundModel(CameraIntrinsics(w, w, (w - 1) / 2, (h - 1) / 2), 1.0, 20.0)
+    cfg, ground = random_setting(road.shape, step, width, mu_a, metric)
     plan = plan_path(road, destination, cfg, ground)
     assert plan.status in ("reached", "blocked", "oscillating")
     assert plan.path_px.ndim == 2 and plan.path_px.shape[1] == 2
@@ -316,13 +326,7 @@ def test_path_equals_the_literal_reference_on_sample_maps(kind):
        st.booleans())
 def test_path_equals_the_literal_reference_on_random_maps(case, step, width, mu_a, metric):
     road, destination = case
-    h, w = road.shape
-    width = width or 1e-12  # 0: a point robot (half-sides round to 0; the config wants > 0)
-    cfg = dataclasses.replace(CFG, step_px=step, robot_width_fraction=width / w, mu_a=mu_a,
-                              robot_width_m=0.02 * width, max_iters=150)
-    ground = None
-    if metric:
-        ground = GroundModel(CameraIntrinsics(w, w, (w - 1) / 2, (h - 1) / 2), 1.0, 20.0)
+    cfg, ground = random_setting(road.shape, step, width, mu_a, metric)
     same_plan(plan_path(road, destination, cfg, ground),
               plan_path_reference(road, destination, cfg, ground))
 

@@ -5,7 +5,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smallobstacle.planning.destination import local_destination, road_breadth, road_intervals
+from smallobstacle.planning import apf
+from smallobstacle.planning.destination import (
+    local_destination,
+    road_breadth,
+    road_intervals,
+    robot_position,
+)
 from smallobstacle.planning.reference import (
     local_destination_reference,
     row_intervals_reference,
@@ -136,3 +142,13 @@ def test_destination_equals_the_reference_on_realistic_masks(kind):
     road = refine_road(road_mask(kind, seed=1))
     for rule in RULES:
         assert local_destination(road, rule=rule) == local_destination_reference(road, rule=rule)
+
+
+def test_robot_position_is_the_bottom_centre_pixel_for_every_planning_step():
+    assert robot_position((480, 640)) == (479, 320) and robot_position((5, 7)) == (4, 3)
+    assert apf.robot_position is robot_position  # one definition, re-exported by apf
+    road = np.zeros((40, 60), np.uint8)
+    road[:, 25:35] = 1  # a corridor under the robot at column 30 ...
+    road[:, 0:20] = 1   # ... and a wider one the robot cannot reach
+    assert local_destination(road, 1 / 24) == (0, 29)  # from (39, 30): its own corridor
+    assert local_destination(road, 1 / 24, robot=(39, 5)) == (0, 9)  # tools may move it

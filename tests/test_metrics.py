@@ -10,6 +10,7 @@ from smallobstacle.metrics import (
     hausdorff_m,
     instance_scores,
     obstacle_instances,
+    polyline_touches,
     resample_polyline,
     temporal_consistency,
     warp_labels,
@@ -208,6 +209,18 @@ def test_hausdorff_matches_scipy_directed_hausdorff_on_resampled_paths():
         expected = max(directed_hausdorff(da, db)[0], directed_hausdorff(db, da)[0])
         assert hausdorff_m(a, b) == pytest.approx(expected, rel=1e-12)
         assert hausdorff_m(a, b) == pytest.approx(hausdorff_m(b, a), rel=1e-12)
+
+
+def test_polyline_touches_every_pixel_along_a_segment_not_only_its_vertices():
+    mask = np.zeros((20, 100), bool)
+    mask[5, 50] = True
+    assert polyline_touches(mask, np.array([[5.0, 0.0], [5.0, 99.0]]))  # one long segment
+    assert polyline_touches(mask, np.array([[0.0, 45.0], [10.0, 55.0]]))  # the diagonal
+    assert not polyline_touches(mask, np.array([[6.0, 0.0], [6.0, 99.0]]))  # a row below
+    assert not polyline_touches(mask, np.array([[0.0, 44.0], [10.0, 54.0]]))  # beside it
+    assert polyline_touches(mask, np.array([[5.2, 49.7]]))  # one point: its own pixel
+    assert not polyline_touches(mask, np.zeros((0, 2)))
+    assert polyline_touches(mask, np.array([[5.0, 50.0], [-3.0, 50.0]]))  # clipped, no error
 
 
 def test_hausdorff_rejects_bad_paths():

@@ -10,7 +10,14 @@ import pytest
 
 from smallobstacle import labels
 from smallobstacle.frame import Frame, InputError
-from smallobstacle.sim.camera import CameraModel, back_project, look_pose, project
+from smallobstacle.sim.camera import (
+    CameraModel,
+    back_project,
+    exposure_poses,
+    interpolate_pose,
+    look_pose,
+    project,
+)
 from smallobstacle.sim.flow import flow_from_depth
 from smallobstacle.sim.scenes import build_scene
 from smallobstacle.sim.sensor import DepthSensor
@@ -238,3 +245,20 @@ def test_wood_texture_builds_for_every_plank_count():
     for seed in range(40):
         img = texture("wood", np.random.default_rng(seed))
         assert img.shape == (SIZE, SIZE, 3) and img.dtype == np.uint8
+
+
+def test_exposure_poses_span_the_exposure_centred_on_the_frame():
+    prev, pose, nxt = (look_pose((x, 0.0, 1.2), yaw_deg=yaw) for x, yaw in
+                       ((0.0, 0.0), (1.0, 10.0), (2.0, 30.0)))
+    start, end = exposure_poses(prev, pose, nxt, 0.5)
+    np.testing.assert_allclose(start[:3, 3], [0.75, 0, 1.2], atol=1e-12)
+    np.testing.assert_allclose(end[:3, 3], [1.25, 0, 1.2], atol=1e-12)
+    np.testing.assert_allclose(start[:3, :3], look_pose((0, 0, 1.2), yaw_deg=7.5)[:3, :3],
+                               atol=1e-9)  # a quarter of the way back to the previous yaw
+    np.testing.assert_allclose(end[:3, :3], look_pose((0, 0, 1.2), yaw_deg=15.0)[:3, :3],
+                               atol=1e-9)
+    mid = interpolate_pose(start, end, 0.5)  # what render_blurred renders depth at
+    np.testing.assert_allclose(mid[:3, 3], pose[:3, 3], atol=1e-12)
+    zero = exposure_poses(prev, pose, nxt, 0.0)
+    np.testing.assert_allclose(zero[0], pose, atol=1e-12)
+    np.testing.assert_allclose(zero[1], pose, atol=1e-12)

@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 from smallobstacle.frame import CameraIntrinsics, InputError, depth_from_mm, depth_to_mm
 from smallobstacle.sources.smallobs import (
     FORMAT,
+    Sample,
     SmallObsDataset,
     SmallObsWriter,
     complete_frames,
@@ -241,3 +242,15 @@ def test_too_few_poses_is_an_input_error(tmp_path):
     (seq / "poses.txt").write_text("# empty\n")
     with pytest.raises(InputError, match="0 poses for 1 frames"):
         SmallObsDataset(tmp_path)
+
+
+def test_obstacle_instances_of_a_given_map_are_renumbered_for_the_metrics():
+    label = np.zeros((6, 8), np.uint8)
+    instance = np.zeros((6, 8), np.uint16)
+    label[1:3, 1:3], instance[1:3, 1:3] = 1, 300  # dataset ids need not run 1..n
+    label[4, 5:7], instance[4, 5:7] = 1, 7
+    s = Sample(None, label, None, instance, None, None, None, None, "seq000", 0)
+    ids = s.obstacle_instances()
+    assert ids.dtype == np.int32 and ids[1, 1] == 2 and ids[4, 5] == 1 and ids.max() == 2
+    s.instance = None  # without a map: the 8-connected components of label == 1
+    np.testing.assert_array_equal(np.unique(s.obstacle_instances()), [0, 1, 2])

@@ -9,11 +9,18 @@ the road ROI. 255 is "ignore" everywhere (not counted by losses or mIoU).
   the same rule door/picture/whiteboard → wall, curtain → window); the rest are
   furniture (large, not easily moved) or objects (small, easily carried).
 * Outdoor (Cityscapes): the dataset's own categories, flat … vehicle; void → ignore.
+
+Obstacle instances of a stage-2 label map (:func:`obstacle_instances`: the dataset's
+instance map renumbered, or the 8-connected components of ``label == OBSTACLE``) are
+defined here once, for the dataset reader and the metrics alike.
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
+
+from smallobstacle.frame import InputError
 
 IGNORE = 255
 
@@ -67,3 +74,28 @@ def road_class_ids(scene_classes: tuple[str, ...] | list[str],
                    road_classes: tuple[str, ...] | list[str]) -> list[int]:
     """Indices of ``road_classes`` in ``scene_classes``; raises ValueError if one is absent."""
     return [list(scene_classes).index(c) for c in road_classes]
+
+
+def obstacle_instances(label_or_mask: np.ndarray,
+                       instance: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+    """GT obstacle instances: ``(int32 (H, W) ids, n)``, ids ``1..n``, ``0`` = no obstacle.
+
+    Without ``instance``: the 8-connected components of ``label_or_mask == OBSTACLE``
+    (a stage-2 label map, or a 0/1 or bool obstacle mask). With ``instance`` (the
+    dataset's 16-bit map, 0 = none): its nonzero ids, renumbered ``1..n`` in
+    increasing order.
+    """
+    if instance is not None:
+        instance = np.asarray(instance)
+        if instance.ndim != 2:
+            raise InputError(f"instance map must be 2-D, got shape {instance.shape}")
+        ids, inverse = np.unique(instance, return_inverse=True)
+        offset = 1 if ids[0] != 0 else 0  # keep id 0 = none
+        return (inverse.reshape(instance.shape) + offset).astype(np.int32), int(
+            len(ids) - 1 + offset)
+    mask = np.asarray(label_or_mask)
+    if mask.ndim != 2:
+        raise InputError(f"label map must be 2-D, got shape {mask.shape}")
+    n, ids = cv2.connectedComponents((mask == OBSTACLE).astype(np.uint8), connectivity=8,
+                                     ltype=cv2.CV_32S)
+    return ids, int(n - 1)

@@ -5,7 +5,8 @@
   non-obstacle false positives, NOFP = FPI_obs / TF (Eq. 17), with ODR broken down
   by obstacle size.
 * Path: symmetric Hausdorff distance between planned and ground-truth paths in
-  metres, on densely resampled polylines (Table 3).
+  metres, on densely resampled polylines (Table 3); whether a pixel path touches a
+  mask (:func:`polyline_touches`, e.g. a true obstacle), on the same resampling.
 * Temporal consistency: IoU of consecutive predictions after warping the previous
   one into the current frame by the optical flow (the stability of Fig. "cons").
 
@@ -40,7 +41,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from smallobstacle.frame import InputError
-from smallobstacle.labels import IGNORE, OBSTACLE
+from smallobstacle.labels import IGNORE
+from smallobstacle.labels import obstacle_instances as obstacle_instances  # re-exported
 
 # ODR-by-size bins, [lo, hi): GT instance area in pixels (default), or physical size
 # in metres when per-instance sizes are given (ObstacleScore(unit="m")).
@@ -105,31 +107,6 @@ class ConfusionMatrix:
 
 
 # ------------------------------------------------------------------------ instance level
-
-
-def obstacle_instances(label_or_mask: np.ndarray,
-                       instance: np.ndarray | None = None) -> tuple[np.ndarray, int]:
-    """GT obstacle instances: ``(int32 (H, W) ids, n)``, ids ``1..n``, ``0`` = no obstacle.
-
-    Without ``instance``: the 8-connected components of ``label_or_mask == OBSTACLE``
-    (a stage-2 label map, or a 0/1 or bool obstacle mask). With ``instance`` (the
-    dataset's 16-bit map, 0 = none): its nonzero ids, renumbered ``1..n`` in
-    increasing order.
-    """
-    if instance is not None:
-        instance = np.asarray(instance)
-        if instance.ndim != 2:
-            raise InputError(f"instance map must be 2-D, got shape {instance.shape}")
-        ids, inverse = np.unique(instance, return_inverse=True)
-        offset = 1 if ids[0] != 0 else 0  # keep id 0 = none
-        return (inverse.reshape(instance.shape) + offset).astype(np.int32), int(
-            len(ids) - 1 + offset)
-    mask = np.asarray(label_or_mask)
-    if mask.ndim != 2:
-        raise InputError(f"label map must be 2-D, got shape {mask.shape}")
-    n, ids = cv2.connectedComponents((mask == OBSTACLE).astype(np.uint8), connectivity=8,
-                                     ltype=cv2.CV_32S)
-    return ids, int(n - 1)
 
 
 def instance_scores(pred_obstacle_mask: np.ndarray, gt_instances: np.ndarray,
@@ -285,6 +262,24 @@ def resample_polyline(path: np.ndarray, spacing: float) -> np.ndarray:
     k = np.repeat(np.arange(len(seg)), pieces)                       # segment of each point
     t = (np.arange(pieces.sum()) - np.repeat(np.cumsum(pieces) - pieces, pieces)) / pieces[k]
     return np.concatenate([p[k] + t[:, None] * seg[k], p[-1:]])
+
+
+def polyline_touches(mask: np.ndarray, path_px: np.ndarray) -> bool:
+    """Whether the polyline ``path_px`` (``(N, 2)`` float ``(row, col)`` pixels) touches a
+    nonzero pixel of ``mask`` (``(H, W)``) anywhere along its length.
+
+    The polyline is sampled at most half a pixel apart (:func:`resample_polyline`, every
+    vertex kept) and each sample rounded to its pixel, clipped to the image. An empty path
+    touches nothing; a single point touches its own pixel.
+    """
+    mask = np.asarray(mask)
+    path = np.asarray(path_px, np.float64)
+    if len(path) == 0:
+        return False
+    pixels = np.rint(resample_polyline(path, 0.5)).astype(np.intp)
+    rows = pixels[:, 0].clip(0, mask.shape[0] - 1)
+    cols = pixels[:, 1].clip(0, mask.shape[1] - 1)
+    return bool(mask[rows, cols].any())
 
 
 def hausdorff_m(path_a: np.ndarray, path_b: np.ndarray, spacing: float = 0.01) -> float:

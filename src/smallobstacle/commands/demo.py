@@ -28,6 +28,8 @@ from tqdm import tqdm
 from smallobstacle.cli import emit, output_dir
 from smallobstacle.config import DEFAULT_CONFIG, load_config, planning_config, postprocess_config
 from smallobstacle.frame import InputError
+from smallobstacle.labels import OBSTACLE
+from smallobstacle.metrics import polyline_touches
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,18 +48,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 EXECUTED_STEPS = 5  # "five steps calculated in one calculation" (Sec. 4.4), then re-plan
 
 
-def crosses_obstacle(label: np.ndarray, path_px: np.ndarray) -> bool:
-    """Whether the polyline ``path_px`` ((N, 2) rows, cols), sampled every pixel, touches a
-    true obstacle pixel of ``label``."""
-    if len(path_px) < 2:
-        return False
-    seg = np.diff(path_px, axis=0)
-    n = int(np.ceil(np.abs(seg).max())) + 1
-    t = np.linspace(0.0, 1.0, n)[:, None, None]
-    pts = np.rint(path_px[:-1] + t * seg).reshape(-1, 2).astype(np.int64)
-    return bool((label[pts[:, 0], pts[:, 1]] == 1).any())
-
-
 def obstacle_record(instance: np.ndarray, label: np.ndarray, refined: np.ndarray,
                     path_px: np.ndarray) -> dict:
     """Per frame: true obstacle instances in view, how many still show non-road pixels
@@ -68,8 +58,8 @@ def obstacle_record(instance: np.ndarray, label: np.ndarray, refined: np.ndarray
     true = np.unique(ids[ids > 0])
     kept = np.unique(ids[(ids > 0) & (refined == 0)])
     return {"true_obstacles": int(true.size), "kept_by_morphology": int(kept.size),
-            "path_on_obstacle": crosses_obstacle(label, path_px),
-            "executed_steps_on_obstacle": crosses_obstacle(label,
+            "path_on_obstacle": polyline_touches(label == OBSTACLE, path_px),
+            "executed_steps_on_obstacle": polyline_touches(label == OBSTACLE,
                                                            path_px[:EXECUTED_STEPS + 1])}
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from smallobstacle.cli import emit
+from smallobstacle.cli import emit, output_dir
 from smallobstacle.config import DEFAULT_CONFIG, load_config, planning_config, postprocess_config
 from smallobstacle.frame import InputError
 
@@ -92,16 +92,12 @@ def resolved_config(cfg: dict, post_cfg, plan_cfg) -> dict:
 
 def write_overlay(path: str | Path, raw_road: np.ndarray, road: np.ndarray, plan,
                   config: dict) -> None:
-    """The overlay PNG at ``path`` and the resolved ``config`` as ``config.yaml`` beside it."""
-    import yaml
-
+    """The overlay PNG at ``path`` and the resolved ``config`` as ``config.yaml`` beside it
+    (:func:`smallobstacle.cli.output_dir`, as every command that writes a folder)."""
     from smallobstacle.viz import draw_overlay, road_mask_image, save_png
 
-    try:
-        save_png(path, draw_overlay(road_mask_image(raw_road), road, plan))
-        (Path(path).parent / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
-    except OSError as e:
-        raise InputError(f"{path}: cannot write overlay: {e.strerror or e}") from None
+    save_png(path, draw_overlay(road_mask_image(raw_road), road, plan))  # creates the folder
+    output_dir(Path(path).parent, config)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -107,6 +107,7 @@ import cv2
 import numpy as np
 
 from smallobstacle.config import PlanningConfig
+from smallobstacle.planning.destination import robot_position
 from smallobstacle.planning.ground import GroundModel
 
 STATUSES = ("reached", "blocked", "oscillating")
@@ -140,11 +141,6 @@ class Plan:
             "path_px": points(self.path_px, 2),
             "path_m": None if self.path_m is None else points(self.path_m, 3),
         }
-
-
-def robot_position(shape: tuple[int, int]) -> tuple[int, int]:
-    """The robot's pixel ``(row, col)``: bottom row, centre column."""
-    return shape[0] - 1, shape[1] // 2
 
 
 def footprint_half_sides(shape: tuple[int, int], cfg: PlanningConfig,

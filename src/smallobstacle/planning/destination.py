@@ -36,8 +36,10 @@ Rules (``rule=``):
   corner. When the robot's own pixel is not road, the component nearest to it in
   its row is used (ties to the left); when that row has no road at all, ``None``.
 
-The robot stands at ``robot = (row, col)``, by default the bottom row, centre
-column ``(h - 1, w // 2)`` (docs/architecture.md).
+The robot stands at :func:`robot_position`, the bottom row, centre column
+``(h - 1, w // 2)`` (docs/architecture.md): the pipeline (``BackHalf``, ``plan_path``,
+the simulator's routes) always plans from there. ``local_destination(robot=...)`` takes
+another pixel for tests and tools only; nothing in the pipeline passes one.
 
 Vectorisation: ``d_i >= T`` holds exactly when row ``i`` contains ``ceil(T)``
 consecutive road pixels, i.e. when the erosion of row ``i`` by a ``1 x ceil(T)``
@@ -58,6 +60,12 @@ import numpy as np
 from smallobstacle.config import DESTINATION_RULES
 
 RULES = DESTINATION_RULES  # ("reachable", "paper"), checked by config.PlanningConfig too
+
+
+def robot_position(shape: tuple[int, int]) -> tuple[int, int]:
+    """The robot's pixel ``(row, col)`` in an ``(H, W)`` image: bottom row, centre column
+    ``(H - 1, W // 2)``, where every planning step starts."""
+    return shape[0] - 1, shape[1] // 2
 
 
 def road_intervals(row: np.ndarray) -> np.ndarray:
@@ -132,8 +140,9 @@ def local_destination(road: np.ndarray, alpha: float = 1 / 24, rule: str = "reac
 
     ``road``: ``(H, W)`` binary road image, nonzero = road (the refined one).
     ``alpha``: the breadth coefficient, ``T = alpha * w``. ``rule``: ``"reachable"``
-    or ``"paper"`` (module docstring). ``robot``: ``(row, col)``, default
-    ``(h - 1, w // 2)``. Returns integer pixel ``(row, col)``.
+    or ``"paper"`` (module docstring). ``robot``: ``(row, col)`` for the reachable rule,
+    default :func:`robot_position` (the pipeline's; another one is for tests and tools).
+    Returns integer pixel ``(row, col)``.
     """
     if rule not in RULES:
         raise ValueError(f"unknown destination rule {rule!r}; expected one of {RULES}")
@@ -141,7 +150,7 @@ def local_destination(road: np.ndarray, alpha: float = 1 / 24, rule: str = "reac
     road = np.not_equal(road, 0).view(np.uint8)
     box = (slice(0, h), slice(0, w))
     if rule == "reachable":
-        robot = robot or (h - 1, w // 2)
+        robot = robot or robot_position(road.shape)
         if not (0 <= robot[0] < h and 0 <= robot[1] < w):
             raise ValueError(f"robot {robot} lies outside the {w}x{h} image")
         found = _reachable_road(road, robot)

@@ -44,6 +44,7 @@ from scipy import ndimage
 
 from smallobstacle.config import PlanningConfig, PostprocessConfig
 from smallobstacle.planning.apf import Plan, footprint_half_sides
+from smallobstacle.planning.destination import robot_position
 from smallobstacle.planning.ground import GroundModel
 from smallobstacle.postprocess import element_sizes
 
@@ -122,7 +123,7 @@ def local_destination_reference(road: np.ndarray, alpha: float = 1 / 24,
     road = (np.asarray(road) != 0).astype(np.uint8)
     h, w = road.shape
     if rule == "reachable":
-        road = reachable_road_reference(road, robot or (h - 1, w // 2))
+        road = reachable_road_reference(road, robot or robot_position(road.shape))
         if road is None:
             return None
     elif rule != "paper":
@@ -164,8 +165,9 @@ def plan_path_reference(road: np.ndarray, destination: tuple[int, int] | None,
         return bool(road[max(row - k_row, 0):row + k_row + 1,
                          max(col - k_col, 0):col + k_col + 1].all())
 
-    row, col = float(h - 1), float(w // 2)  # the robot: bottom row, centre column
-    if not footprint_free(h - 1, w // 2, int(k_rows[h - 1]), int(k_cols[h - 1])):
+    r0, c0 = robot_position(road.shape)  # bottom row, centre column
+    row, col = float(r0), float(c0)
+    if not footprint_free(r0, c0, int(k_rows[r0]), int(k_cols[r0])):
         return Plan("blocked", destination, no_path, None if ground is None else no_path,
                     rotate, 0)
     # A step's samples use the footprint of their row and its two neighbours, plus 1 px.

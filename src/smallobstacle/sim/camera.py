@@ -70,6 +70,17 @@ def interpolate_pose(pose_a: np.ndarray, pose_b: np.ndarray, t: float) -> np.nda
     return out
 
 
+def exposure_poses(pose_prev: np.ndarray, pose: np.ndarray, pose_next: np.ndarray,
+                   exposure: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(pose_start, pose_end)`` of an exposure centred on a frame's ``pose`` that lasts
+    ``exposure`` of the frame interval: ``exposure / 2`` of the way back towards the
+    previous frame's pose and forward towards the next one's (what
+    ``World.render_blurred`` takes; its mid-exposure pose is
+    ``interpolate_pose(pose_start, pose_end, 0.5)``)."""
+    e = 0.5 * exposure
+    return interpolate_pose(pose, pose_prev, e), interpolate_pose(pose, pose_next, e)
+
+
 @dataclass(frozen=True)
 class Shake:
     """Camera shake of a walking robot: smooth random rotation plus high-frequency jitter

@@ -71,6 +71,8 @@ import numpy as np
 from smallobstacle import __version__
 from smallobstacle.frame import InputError
 from smallobstacle.labels import ROAD_SCENE_CLASSES, SCENE_CLASSES
+from smallobstacle.sim.scenes import SCENARIOS
+from smallobstacle.sim.scenes import SPLITS as WORLD_SPLITS
 from smallobstacle.sources.smallobs import (
     FORMAT,
     SmallObsWriter,
@@ -78,8 +80,6 @@ from smallobstacle.sources.smallobs import (
     remove_partials,
 )
 
-SCENARIOS = ("indoor", "outdoor")
-WORLD_SPLITS = ("train", "test")
 FPS = 15.0            # frame rate of the walk
 SPEED_M_S = 0.8       # walking speed
 EXPOSURE = 0.5        # blurred splits: exposure as a fraction of the frame interval
@@ -215,7 +215,7 @@ def generate_sequence(job: _SequenceJob, progress=None) -> dict[str, float]:
 
     ``progress``: optional callable ``(n_frames_done)`` called after each written frame.
     """
-    from smallobstacle.sim.camera import CameraModel, interpolate_pose
+    from smallobstacle.sim.camera import CameraModel, exposure_poses
     from smallobstacle.sim.flow import flow_from_depth
     from smallobstacle.sim.routes import walking_route
     from smallobstacle.sim.world import World
@@ -236,9 +236,7 @@ def generate_sequence(job: _SequenceJob, progress=None) -> dict[str, float]:
             pose = poses[k + 1]
             if not job.blur:
                 return world.render(pose, noise_rng=noise)
-            e = 0.5 * EXPOSURE  # exposure centred on the frame's pose, as World.walk
-            return world.render_blurred(interpolate_pose(pose, poses[k], e),
-                                        interpolate_pose(pose, poses[k + 2], e),
+            return world.render_blurred(*exposure_poses(poses[k], pose, poses[k + 2], EXPOSURE),
                                         n_sub=BLUR_SUBFRAMES, noise_rng=noise)
 
         if job.start == 0 or not (writer.sequence_dir(name) / "poses.txt").exists():
@@ -274,11 +272,9 @@ def render_pose(pose: np.ndarray, job: _SequenceJob, poses: list[np.ndarray],
     the mid-exposure pose that ``World.render_blurred`` renders depth and labels at."""
     if not job.blur:
         return pose
-    from smallobstacle.sim.camera import interpolate_pose
+    from smallobstacle.sim.camera import exposure_poses, interpolate_pose
 
-    e = 0.5 * EXPOSURE
-    return interpolate_pose(interpolate_pose(pose, poses[i], e),
-                            interpolate_pose(pose, poses[i + 2], e), 0.5)
+    return interpolate_pose(*exposure_poses(poses[i], pose, poses[i + 2], EXPOSURE), 0.5)
 
 
 def scene_length_m(frames: int) -> float:

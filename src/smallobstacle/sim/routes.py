@@ -47,7 +47,8 @@ import numpy as np
 from skimage.graph import MCP_Geometric
 
 from smallobstacle.labels import ROAD
-from smallobstacle.planning.destination import local_destination
+from smallobstacle.metrics import polyline_touches
+from smallobstacle.planning.destination import local_destination, robot_position
 
 CLEARANCE_PX = (2.0, 4.0, 8.0, 14.0, 24.0)  # w_k, in coarse cells of ~w/160 px
 NOISE_SIGMA = 0.25    # sigma: strength of each annotator's smooth cost noise
@@ -72,19 +73,6 @@ def resample(route: np.ndarray, n_points: int) -> np.ndarray:
     return np.stack([np.interp(t, s, route[:, 0]), np.interp(t, s, route[:, 1])], axis=1)
 
 
-def _on_road(points: np.ndarray, road: np.ndarray) -> bool:
-    """Whether the polyline through ``points`` ``(N, 2)`` [row, col] stays on road pixels."""
-    dense = resample(points, max(2, int(np.ceil(_length(points))) * 2 + 1))
-    rc = np.rint(dense).astype(int)
-    rc[:, 0] = rc[:, 0].clip(0, road.shape[0] - 1)
-    rc[:, 1] = rc[:, 1].clip(0, road.shape[1] - 1)
-    return bool(road[rc[:, 0], rc[:, 1]].all())
-
-
-def _length(points: np.ndarray) -> float:
-    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
-
-
 def majority_mean(routes: list[np.ndarray], road: np.ndarray) -> np.ndarray:
     """Point-wise mean of ``routes`` (each ``(n, 2)``), or of the largest majority whose
     mean stays on ``road`` (module docstring); all of them when no subset does."""
@@ -93,7 +81,7 @@ def majority_mean(routes: list[np.ndarray], road: np.ndarray) -> np.ndarray:
     for size in range(k, k // 2, -1):
         for subset in combinations(range(k), size):
             mean = stack[list(subset)].mean(axis=0)
-            if _on_road(mean, road):
+            if not polyline_touches(road == 0, mean):  # the mean stays on the road
                 return mean
     return stack.mean(axis=0)
 
@@ -113,9 +101,9 @@ def walking_route(label: np.ndarray, seed: int = 0, alpha: float = 1 / 24,
     """
     road = (np.asarray(label) == ROAD).view(np.uint8)
     h, w = road.shape
-    robot = (h - 1, w // 2)
+    robot = robot_position(road.shape)
     if destination is None:
-        destination = local_destination(road, alpha, rule="reachable", robot=robot)
+        destination = local_destination(road, alpha, rule="reachable")  # from `robot`
     if destination is None:
         return None
     cell = cell_px or max(1, round(w / 160))

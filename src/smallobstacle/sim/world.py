@@ -32,7 +32,7 @@ import numpy as np
 from smallobstacle import labels
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.roi import road_roi
-from smallobstacle.sim.camera import CameraModel, interpolate_pose
+from smallobstacle.sim.camera import CameraModel, exposure_poses, interpolate_pose
 from smallobstacle.sim.flow import flow_from_depth
 from smallobstacle.sim.scenes import SCENARIOS, SPLITS, Part, Scene, build_scene
 from smallobstacle.sim.sensor import DepthSensor
@@ -296,9 +296,8 @@ class World:
         for k in range(1, n_frames + 1):
             pose = poses[k]
             if blur_exposure > 0:
-                e = 0.5 * blur_exposure
-                obs = self.render_blurred(interpolate_pose(pose, poses[k - 1], e),
-                                          interpolate_pose(pose, poses[k + 1], e), n_sub)
+                obs = self.render_blurred(*exposure_poses(poses[k - 1], pose, poses[k + 1],
+                                                          blur_exposure), n_sub)
             else:
                 obs = self.render(pose)
             if prev is not None:

@@ -59,7 +59,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError, depth_from_mm, depth_to_mm
-from smallobstacle.labels import IGNORE, OBSTACLE
+from smallobstacle.labels import IGNORE, obstacle_instances
 
 FORMAT = "smallobstacle-v1"
 FLO_MAGIC = np.float32(202021.25)
@@ -310,13 +310,11 @@ class Sample:
     index: int
 
     def obstacle_instances(self) -> np.ndarray:
-        """``(H, W)`` int32 obstacle instance ids: ``instance`` if present, else the
-        8-connected components of ``label == 1`` (docs/dataset-format.md)."""
-        if self.instance is not None:
-            return self.instance.astype(np.int32)
-        _, ids = cv2.connectedComponents((self.label == OBSTACLE).view(np.uint8),
-                                         connectivity=8, ltype=cv2.CV_32S)
-        return ids
+        """``(H, W)`` int32 obstacle instance ids ``1..n`` (0 = none): ``instance``'s ids
+        renumbered in increasing order if present, else the 8-connected components of
+        ``label == 1`` (docs/dataset-format.md); :func:`smallobstacle.labels.
+        obstacle_instances`, the form ``metrics.instance_scores`` takes."""
+        return obstacle_instances(self.label, self.instance)[0]
 
 
 def _read_json(path: Path) -> dict:
