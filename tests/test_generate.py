@@ -90,12 +90,13 @@ def test_cli_json_report(tiny, capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--scenario", "moon"], "unknown scenario 'moon'"),
+    (["--scenario", "moon"], "unknown scenario 'moon'; expected one of indoor, outdoor\n"),
     (["--split", "sim-mars-test"], "unknown split 'sim-mars-test'"),
     (["--scenario", "indoor", "--width", "16"], "width must be an integer in 32..4096"),
     (["--scenario", "indoor", "--height", "5000"], "height must be an integer in 32..4096"),
     (["--scenario", "indoor", "--frames", "0"], "frames must be an integer in 1.."),
-    (["--scenario", "indoor", "--world-split", "val"], "unknown world split 'val'"),
+    (["--scenario", "indoor", "--world-split", "val"],
+     "unknown world split 'val'; expected one of train, test\n"),
     (["--split", "sim-indoor-test", "--frames", "3"], "--split fixes its own settings"),
     ([], "give --split NAME or --scenario"),
 ])

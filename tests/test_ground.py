@@ -20,14 +20,22 @@ def test_level_camera_gives_x_equal_h_fy_over_row_offset():
     np.testing.assert_allclose(y, [0.0, -1.2], rtol=0, atol=1e-12)
 
 
-def test_camera_looking_straight_down_maps_the_image_onto_the_ground():
-    ground = GroundModel(K, 1.2, 90.0)
-    # x = -h v, y = -h u: 52.5 px above centre is 0.1 h forward, 105 px right is 0.2 h right.
-    x, y = ground.pixel_to_ground(239.5 - 52.5, 319.5 + 105.0)
-    assert x == pytest.approx(0.12, abs=1e-12)
-    assert y == pytest.approx(-0.24, abs=1e-12)
-    r, c = ground.ground_to_pixel(0.12, -0.24)
-    assert (r, c) == (pytest.approx(187.0, abs=1e-9), pytest.approx(424.5, abs=1e-9))
+def test_camera_pitched_45_degrees_sees_its_optical_axis_meet_the_ground_h_ahead():
+    ground = GroundModel(K, 1.2, 45.0)
+    # The optical axis, 45 deg down from 1.2 m, meets the ground 1.2 m ahead, after
+    # 1.2 * sqrt(2) m along the axis; 105 px right (u = 0.2) is 0.2 * 1.2 * sqrt(2) m right.
+    x, y = ground.pixel_to_ground(239.5, 319.5 + 105.0)
+    assert x == pytest.approx(1.2, abs=1e-12)
+    assert y == pytest.approx(-0.2 * 1.2 * math.sqrt(2), abs=1e-12)
+    r, c = ground.ground_to_pixel(1.2, -0.2 * 1.2 * math.sqrt(2))
+    assert (r, c) == (pytest.approx(239.5, abs=1e-9), pytest.approx(424.5, abs=1e-9))
+
+
+@pytest.mark.parametrize("pitch", [90.0, -90.0, float("nan")])
+def test_pitch_must_lie_strictly_between_minus_90_and_90_like_frame_and_camera(pitch):
+    with pytest.raises(InputError, match=r"\(-90, 90\)"):
+        GroundModel(K, 1.2, pitch)
+    assert GroundModel(K, 1.2, 89.9).horizon_row < -200_000  # far above the image
 
 
 def test_bottom_centre_pixel_is_ahead_on_the_centre_line():

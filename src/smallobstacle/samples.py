@@ -1,4 +1,6 @@
-"""Deterministic road masks that look like stage 2's output, for bench, tests and the demo.
+"""Deterministic road masks that look like stage 2's output, for ``bench planning`` and tests.
+
+(The demo walks through the simulator, :mod:`smallobstacle.sim`, instead.)
 
 ``road_mask(kind, width, height, seed)`` draws a binary road image (``uint8``,
 ``1`` = road) as a forward-looking camera sees it: the road is a perspective

@@ -13,9 +13,18 @@ Reads top to bottom like the paper's figure:
    four stages of transposed-convolution residual blocks each double the resolution and
    add a 1x1-squeezed skip from the encoder (element-wise sum); a last stage of residual
    blocks and a 2x2 transposed convolution give the full-resolution score map.
-3. **Side outputs**: a 1x1 convolution on each up-sampling stage's output (before its
-   skip is added) gives score maps at 1/16, 1/8, 1/4 and 1/2 of the input, used by the
-   pyramid loss of Eq. 2 (:func:`smallobstacle.training.losses.pyramid_loss`).
+3. **Side outputs**: a 1x1 convolution on each up-sampling stage's output gives score
+   maps at 1/16, 1/8, 1/4 and 1/2 of the input, used by the pyramid loss of Eq. 2
+   (:func:`smallobstacle.training.losses.pyramid_loss`). The 1x1 convolution reads the
+   stage's output **before** the skip is added, as the public RedNet does
+   (``out5 = self.out5_conv(x)`` precedes ``x = x + self.agant3(fuse3)`` in
+   JindongJiang/RedNet's ``forward_upsample``). The paper's text (Sec. 3.1) says the
+   *fused* maps, after the propagated skip is summed in, feed the 1x1 convolutions.
+   This module keeps the public RedNet's order: a side output never sees its scale's
+   skip (propagated or not), which reaches the losses only through the next stage and
+   the final output. Both orders have the same layers and parameter count (the sum
+   does not change the width), so the parameter check below holds either way; moving
+   the tap would change what the side losses train, not the architecture's size.
 
 Skip connections and Fig. 4: :meth:`RedNet.decode` takes the skip inputs either from the
 current frame's own fused features or, when ``skips`` is given, from those tensors
@@ -338,7 +347,7 @@ class RedNet(nn.Module):
         sides = []
         for k, up in enumerate(self.up):  # strides 32 -> 16 -> 8 -> 4 -> 2
             x = up(x)
-            if side_outputs:
+            if side_outputs:  # before the skip sum, as the public RedNet (module docstring)
                 sides.append(self.side[k](x))
             x = x + self.agant[3 - k](skips[3 - k])
         final = self.final_up(self.final(x))

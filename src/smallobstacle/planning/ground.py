@@ -36,7 +36,9 @@ from smallobstacle.frame import CameraIntrinsics, InputError
 @dataclass(frozen=True)
 class GroundModel:
     """A pinhole camera at height ``camera_height_m`` (metres) pitched down by
-    ``camera_pitch_deg`` (degrees, in ``(-90, 90]``) over a flat ground."""
+    ``camera_pitch_deg`` (degrees, in ``(-90, 90)`` like ``Frame`` and the simulator's
+    ``CameraModel``: a camera looking straight down has no horizon and no "ahead" for
+    the planner, whose robot stands at the bottom row) over a flat ground."""
 
     intrinsics: CameraIntrinsics
     camera_height_m: float
@@ -47,8 +49,8 @@ class GroundModel:
             raise InputError("ground model: intrinsics must be a CameraIntrinsics")
         if not (math.isfinite(self.camera_height_m) and self.camera_height_m > 0):
             raise InputError(f"camera_height_m must be positive, got {self.camera_height_m}")
-        if not (math.isfinite(self.camera_pitch_deg) and -90 < self.camera_pitch_deg <= 90):
-            raise InputError(f"camera_pitch_deg must lie in (-90, 90], got "
+        if not (math.isfinite(self.camera_pitch_deg) and -90 < self.camera_pitch_deg < 90):
+            raise InputError(f"camera_pitch_deg must lie in (-90, 90), got "
                              f"{self.camera_pitch_deg}")
 
     @classmethod

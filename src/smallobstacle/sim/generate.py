@@ -134,10 +134,11 @@ def check_args(scenario: str, sequences: int, frames: int, seed: int, world_spli
                width: int, height: int, workers: int) -> None:
     """Raise :class:`InputError` for an unknown scenario/world split or impossible sizes."""
     if scenario not in SCENARIOS:
-        raise InputError(f"unknown scenario {scenario!r}; expected one of {SCENARIOS}")
+        raise InputError(f"unknown scenario {scenario!r}; expected one of "
+                         f"{', '.join(SCENARIOS)}")
     if world_split not in WORLD_SPLITS:
         raise InputError(f"unknown world split {world_split!r}; expected one of "
-                         f"{WORLD_SPLITS}")
+                         f"{', '.join(WORLD_SPLITS)}")
     for name, value in (("width", width), ("height", height)):
         if not isinstance(value, int | np.integer) or not MIN_SIZE <= value <= MAX_SIZE:
             raise InputError(f"{name} must be an integer in {MIN_SIZE}..{MAX_SIZE} pixels, "

@@ -13,10 +13,12 @@ Here each person is a planner on the **true** obstacle map:
 
       c_k(p) = (1 + w_k / (D(p) + eps)) * exp(sigma * n_k(p))
 
-  with ``D`` the distance to the nearest blocked pixel (``cv2.distanceTransform``),
-  ``w_k`` the annotator's clearance preference (``CLEARANCE_PX``: from "cut close" to
-  "keep well clear") and ``n_k`` a smooth unit-variance noise field of its own (hand
-  tremor and taste), so the five routes differ a little and none touches an obstacle;
+  with ``D`` the distance to the nearest blocked cell (``cv2.distanceTransform`` on the
+  coarse planning grid below, so in cells of ``cell_px`` pixels), ``w_k`` the
+  annotator's clearance preference in the same cells (``CLEARANCE_CELLS``: from "cut
+  close" to "keep well clear"), ``eps`` = ``EPS`` cells, and ``n_k`` a smooth
+  unit-variance noise field of its own (hand tremor and taste), so the five routes
+  differ a little and none touches an obstacle;
 * each route is resampled to ``n_points`` points equally spaced in arc length, from the
   robot to the destination, and the ground truth is their point-wise mean (equal
   arc-length fractions).
@@ -50,7 +52,7 @@ from smallobstacle.labels import ROAD
 from smallobstacle.metrics import polyline_touches
 from smallobstacle.planning.destination import local_destination, robot_position
 
-CLEARANCE_PX = (2.0, 4.0, 8.0, 14.0, 24.0)  # w_k, in coarse cells of ~w/160 px
+CLEARANCE_CELLS = (2.0, 4.0, 8.0, 14.0, 24.0)  # w_k, in coarse cells of cell_px (~w/160) px
 NOISE_SIGMA = 0.25    # sigma: strength of each annotator's smooth cost noise
 NOISE_SCALE = 0.06    # correlation length of that noise, as a fraction of the width
 EPS = 0.5             # eps of the clearance cost, cells
@@ -88,13 +90,15 @@ def majority_mean(routes: list[np.ndarray], road: np.ndarray) -> np.ndarray:
 
 def walking_route(label: np.ndarray, seed: int = 0, alpha: float = 1 / 24,
                   n_points: int = 32, destination: tuple[int, int] | None = None,
-                  clearance: tuple[float, ...] = CLEARANCE_PX,
+                  clearance: tuple[float, ...] = CLEARANCE_CELLS,
                   cell_px: int | None = None) -> dict | None:
     """The ground-truth walking route of one frame, as ``path/NNNNNN.json`` content.
 
     ``label``: ``(H, W)`` uint8 stage-2 labels (0 road). ``seed`` fixes the annotators'
     noise. ``alpha``: T = alpha * w of Eq. 10. ``destination``: ``(row, col)``, default the
-    reachable local destination of the true road. Returns ``{"annotators": [route_k],
+    reachable local destination of the true road. ``clearance``: the annotators' ``w_k``,
+    in coarse cells; ``cell_px``: the coarse cell's side in pixels (default
+    ``round(w / 160)``, at least 1). Returns ``{"annotators": [route_k],
     "mean": route}`` with routes as lists of ``[row, col]`` floats (rounded to 0.01 px),
     ``n_points`` each from the robot ``(h - 1, w // 2)`` to the destination, or ``None``
     when there is no destination or it cannot be reached.
