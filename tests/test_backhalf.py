@@ -16,8 +16,10 @@ def test_run_returns_plan_refined_road_and_step_timings():
     raw = road_mask("scattered", seed=2)
     plan, road, timings = BackHalf().run(raw)
     np.testing.assert_array_equal(road, refine_road(raw))
-    assert plan.destination == local_destination(road)
-    assert plan.status in ("reached", "blocked", "oscillating")
+    assert plan.destination == local_destination(road) == (187, 316)
+    # a wide floor with small obstacles: the APF gets there in 36 steps, no rotation
+    assert (plan.status, plan.iterations, plan.rotate_deg) == ("reached", 36, 0.0)
+    np.testing.assert_allclose(plan.path_px[-1], [187, 316])
     assert tuple(timings) == STEPS == ("morphology", "destination", "apf", "total")
     assert all(v > 0 for v in timings.values())
     parts = timings["morphology"] + timings["destination"] + timings["apf"]

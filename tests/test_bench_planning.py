@@ -22,17 +22,25 @@ def test_defaults():
 
 
 def test_report_keys_and_values_on_a_short_run():
-    report = planning.run(args("--runs", "3", "--reference-runs", "1"))
-    assert report["resolution"] == [640, 480] and report["runs"] == 9
+    report = planning.run(args("--runs", "5", "--reference-runs", "1"))
+    assert report["resolution"] == [640, 480] and report["runs"] == 15
     assert list(report["median_ms"]) == STEPS and report["median_ms"]["total"] > 0
     assert list(report["reference_median_ms"]) == STEPS
-    assert report["speedup_vs_reference"] > 1 and report["reference_agrees"] is True
-    assert list(report["speedup_per_step"]) == STEPS[:3]
-    assert all(v > 1 for v in report["speedup_per_step"].values())
-    ref = report["reference_median_ms"]
-    assert report["speedup_vs_reference"] == round(ref["total"] / report["median_ms"]["total"], 1)
+    assert report["reference_agrees"] is True  # deterministic: equal plans, every mask
     assert list(report["per_mask"]) == ["corridor", "scattered", "blocked"]
-    assert report["per_mask"]["blocked"]["statuses"] == {"blocked": 3}
+    assert report["per_mask"]["blocked"]["statuses"] == {"blocked": 5}
+    # Deterministic: the speedups are the ratios of the medians the report gives.
+    fast, ref = report["median_ms"], report["reference_median_ms"]
+    assert report["speedup_vs_reference"] == round(ref["total"] / fast["total"], 1)
+    assert list(report["speedup_per_step"]) == STEPS[:3]
+    for step in STEPS[:3]:
+        assert report["speedup_per_step"][step] == round(ref[step] / fast[step], 1)
+    # Timing, kept loose so that load cannot flip it: measured speedups are 29x
+    # (destination) to 130x (morphology) on the shared 2-core machine, and each fast
+    # median pools 15 runs, so more than half of them would have to stall for longer
+    # than the reference's whole median (8-34 ms) to bring a ratio under 1.
+    assert report["speedup_vs_reference"] > 1
+    assert all(v > 1 for v in report["speedup_per_step"].values())
 
 
 def test_runs_must_be_positive():

@@ -15,7 +15,7 @@ def test_demo_writes_panels_video_and_metrics(tmp_path, capsys):
     assert set(result) >= {"out", "frames", "statuses", "obstacles", "median_latency_ms",
                            "video", "metrics"}
     assert result["frames"] == 3 and sum(result["statuses"].values()) == 3
-    assert set(result["statuses"]) <= {"reached", "blocked", "oscillating"}
+    assert result["statuses"] == {"reached": 3}  # the test-split walk, seed 0: open floor
     assert {"morphology", "destination", "apf", "back_half"} == set(result["median_latency_ms"])
     for k in range(3):
         strip = cv2.imread(str(out / f"frame_{k:06d}.png"))

@@ -88,3 +88,52 @@ def test_photometric_error_is_zero_for_a_flow_that_explains_the_motion():
     err = photometric_error(moved, img, flow).item()
     assert err < 0.125 * 0.5  # at most 4/32 of the pixels, |difference| < 1 but mostly < 0.5
     assert err < photometric_error(moved, img, torch.zeros(1, 2, 32, 32)).item() / 3
+
+
+def test_sim_ground_truth_flow_warps_the_previous_frame_like_warp_labels_and_remap():
+    """sim.flow, metrics.warp_labels / cv2.remap and models.flow.warp share one convention:
+    flow current -> previous, [dx, dy] pixels, current x shows previous x + F(x)."""
+    import cv2
+    import numpy as np
+
+    from smallobstacle.metrics import warp_labels
+    from smallobstacle.sim.camera import CameraModel
+    from smallobstacle.sim.world import World
+
+    with World("indoor", seed=3, camera=CameraModel(width=160, height=120)) as world:
+        # 3 frames/s: 27 cm between frames, flows of up to ~23 px (median ~5 px)
+        (_, prev), (_, cur) = list(world.walk(2, np.random.default_rng(0), fps=3.0))
+    flow, valid = cur.flow, cur.flow_valid
+    assert valid.mean() > 0.9 and np.abs(flow[valid]).max() > 10
+    h, w = flow.shape[:2]
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    x, y = u + flow[..., 0], v + flow[..., 1]
+    inside = valid & (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+
+    def warped(image: np.ndarray) -> np.ndarray:  # (H, W, C) -> models.flow.warp, (H, W, C)
+        f = torch.from_numpy(np.ascontiguousarray(image, np.float32)).permute(2, 0, 1)[None]
+        return warp(f, torch.from_numpy(flow).permute(2, 0, 1)[None])[0].permute(1, 2, 0).numpy()
+
+    # RGB: the same bilinear sample as cv2.remap (within its interpolation precision) ...
+    rgb = warped(prev.rgb)
+    remapped = cv2.remap(prev.rgb.astype(np.float32), x, y, cv2.INTER_LINEAR)
+    assert np.abs(rgb - remapped)[inside].max() < 0.05
+    # ... and it reproduces the current frame, which a wrong convention does not.
+    assert np.abs(rgb - cur.rgb)[inside].mean() < 3.0
+    negated = cv2.remap(prev.rgb.astype(np.float32), u - flow[..., 0], v - flow[..., 1],
+                        cv2.INTER_LINEAR)
+    assert np.abs(negated - cur.rgb)[inside].mean() > 3 * np.abs(rgb - cur.rgb)[inside].mean()
+
+    # Labels: where the 2x2 bilinear neighbourhood holds one class, the bilinear warp is
+    # that class exactly, and warp_labels (nearest) gives the same.
+    labels = warped(prev.label[..., None])[..., 0]
+    nearest, mapped = warp_labels(prev.label, flow)
+    x0 = np.clip(np.floor(x).astype(int), 0, w - 2)
+    y0 = np.clip(np.floor(y).astype(int), 0, h - 2)
+    p = prev.label
+    uniform = ((p[y0, x0] == p[y0, x0 + 1]) & (p[y0, x0] == p[y0 + 1, x0])
+               & (p[y0, x0] == p[y0 + 1, x0 + 1]))
+    keep = valid & mapped & uniform
+    assert keep.sum() > 0.9 * valid.sum()
+    np.testing.assert_allclose(labels[keep], nearest[keep], rtol=0, atol=1e-4)
+    assert (nearest[keep] == cur.label[keep]).mean() > 0.999

@@ -65,7 +65,12 @@ def test_run_command_on_the_simulated_world_writes_one_plan_per_frame(tmp_path, 
     assert summary["frames"] == 3 and sum(summary["statuses"].values()) == 3
     plans = [json.loads(line) for line in (out / "plans.jsonl").read_text().splitlines()]
     assert [p["frame"] for p in plans] == [0, 1, 2]
-    assert all(p["status"] in ("reached", "blocked", "oscillating") for p in plans)
+    # Pinned: in this world a box stands just left of the robot's line to the destination;
+    # with the 0.5 m metric footprint (62 px half-width at row 404) the APF stops in front
+    # of it, pushed to and fro (the paper's APF has no way round a local minimum), and
+    # recovers by rotating +15 deg. With the image-plane footprint it reaches.
+    assert [(p["status"], p["rotate_deg"]) for p in plans] == [("oscillating", 15.0)] * 3
+    assert [p["destination"] for p in plans] == [[116, 277], [115, 276], [112, 284]]
     assert all(p["path_m"] is not None for p in plans)  # the sim knows its mounting
     assert sorted(q.name for q in out.glob("overlay_*.png")) == [
         "overlay_000000.png", "overlay_000001.png", "overlay_000002.png"]
