@@ -9,8 +9,9 @@ previous frame's encoder features to the current frame:
 with ``B`` the bilinear kernel and ``S_c→p`` a per-pixel, per-channel scale function.
 
 :class:`FlowNet` is a light FlowNetS-style encoder–decoder sized for two CPU cores
-(0.46 M parameters and 0.7 GFLOP with ResNet-18 skips at 320×240, about 12 ms there
-on two cores with PyTorch): the two RGB frames,
+(0.45 M parameters with the compact config's MobileNetV3-Small skips, 0.46 M with
+ResNet-18's; 0.7 GFLOP at 320×240, about 12 ms there on two cores with PyTorch, measured
+with ResNet-18 skips): the two RGB frames,
 stacked to 6 channels, are read at ``input_scale`` (1/2) of the frame; four stride-2
 stages reach 1/32 of the frame, and a decoder refines the flow coarse-to-fine (each
 level predicts a residual on the upsampled coarser flow, as FlowNetS's refinement) up
@@ -222,8 +223,3 @@ class FlowNet(nn.Module):
             scales.append(torch.exp(head(feat)))
         return flow, scales
 
-
-def flownet(scale_channels: Sequence[int] = (), width: int = 24,
-            input_scale: float = 0.5) -> FlowNet:
-    """Builder, like ``rednet(...)``: ``flownet(scale_channels=[64, 64, 128, 256])``."""
-    return FlowNet(scale_channels, width=width, input_scale=input_scale)
