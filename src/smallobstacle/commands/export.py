@@ -22,12 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from smallobstacle.export import export_onnx, parity
     from smallobstacle.models.config import model_config
-    from smallobstacle.models.flow import flow_config
     from smallobstacle.segmenter import build_two_stage, load_weights
 
     cfg = network_config(args)
     mc = model_config(cfg)
-    net = build_two_stage(mc, flow_config(mc.flow))
+    net = build_two_stage(mc)
     if args.weights is None:
         logging.getLogger(__name__).warning("no --weights: exporting a randomly initialised "
                                             "network")
