@@ -76,6 +76,13 @@ def frame_name(index: int, ext: str = "png") -> str:
     return f"{index:06d}.{ext}"
 
 
+def frame_file(sequence_dir: Path, sub: str, index: int) -> Path:
+    """``sequence_dir/sub/NNNNNN.ext``: ``.flo`` for ``flow``, ``.json`` for ``path``, else
+    ``.png``."""
+    ext = {"flow": "flo", "path": "json"}.get(sub, "png")
+    return Path(sequence_dir) / sub / frame_name(index, ext)
+
+
 # ----------------------------------------------------------------------------- atomic I/O
 
 
@@ -242,10 +249,9 @@ class SmallObsWriter:
             files.append(("path", (json.dumps(path, separators=(",", ":")) + "\n").encode()))
         files.append(("label", _encode_png(np.asarray(label, np.uint8), "label")))  # last
         for sub, data in files:
-            ext = {"flow": "flo", "path": "json"}.get(sub, "png")
-            folder = seq / sub
-            folder.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(folder / frame_name(index, ext), data)
+            target = frame_file(seq, sub, index)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(target, data)
 
     def write_poses(self, sequence: str, timestamps: np.ndarray, poses: np.ndarray) -> None:
         seq = self.sequence_dir(sequence)
@@ -420,8 +426,7 @@ class Sequence:
                       self.name, index)
 
     def _file(self, sub: str, index: int) -> Path:
-        ext = {"flow": "flo", "path": "json"}.get(sub, "png")
-        return self.dir / sub / frame_name(index, ext)
+        return frame_file(self.dir, sub, index)
 
     def _image(self, sub: str, index: int, dtype, channels: int,
                shape: tuple[int, int]) -> np.ndarray:
