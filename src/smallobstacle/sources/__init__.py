@@ -46,8 +46,7 @@ def dataset_frames(root: str | Path) -> Iterator[Frame]:
     from smallobstacle.sources.smallobs import SmallObsDataset
 
     for sample in SmallObsDataset(root):
-        frame = sample.frame
-        frame.name = frame.name or f"{sample.sequence}/{sample.index:06d}"
+        frame = sample.frame  # named SEQUENCE/NNNNNN by the reader
         frame.extras.update(label=sample.label, scene=sample.scene,
                             instance=sample.obstacle_instances(), flow=sample.flow,
                             flow_valid=sample.flow_valid, path_mean=sample.path_mean,
