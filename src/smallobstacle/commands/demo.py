@@ -57,9 +57,10 @@ def obstacle_record(instance: np.ndarray, label: np.ndarray, refined: np.ndarray
     ids = instance.astype(np.int64)
     true = np.unique(ids[ids > 0])
     kept = np.unique(ids[(ids > 0) & (refined == 0)])
+    obstacle = label == OBSTACLE
     return {"true_obstacles": int(true.size), "kept_by_morphology": int(kept.size),
-            "path_on_obstacle": polyline_touches(label == OBSTACLE, path_px),
-            "executed_steps_on_obstacle": polyline_touches(label == OBSTACLE,
+            "path_on_obstacle": polyline_touches(obstacle, path_px),
+            "executed_steps_on_obstacle": polyline_touches(obstacle,
                                                            path_px[:EXECUTED_STEPS + 1])}
 
 
