@@ -45,6 +45,7 @@ from smallobstacle.segmentation import SegResult
 
 log = logging.getLogger(__name__)
 
+
 def build_two_stage(mc: ModelConfig, fc: FlowConfig | None = None) -> TwoStageNet:
     """A fresh (randomly initialised) :class:`TwoStageNet` for a model config, in eval mode."""
     fc = flow_config(mc.flow) if fc is None else fc
