@@ -241,22 +241,23 @@ def _boundaries(obstacle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if not contours:
         return np.zeros((0, 2)), np.zeros(0, np.int64)
     parent = hierarchy[0, :, 3]
-    component = np.where(parent < 0, np.arange(len(contours)), parent)  # hole -> its outer
-    xy = np.concatenate(contours).reshape(-1, 2)  # (col, row)
+    component = np.where(parent < 0, np.arange(parent.size), parent)  # hole -> its outer
+    pixel = np.concatenate(contours).reshape(-1, 2) @ np.array([1, w])  # row * w + col
     # A contour pixel has a non-obstacle 4-neighbour, counting the outside of the image;
     # keep those with road there: the erosion is 0 there (outside counts as obstacle).
     inner = cv2.erode(obstacle, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=1)
-    touches_road = inner.ravel()[xy[:, 1] * w + xy[:, 0]] == 0
-    label = np.repeat(component, [len(c) for c in contours])[touches_road]
-    xy = xy[touches_road]
-    # Component, then row-major; without the pixels a contour visits twice.
-    key = (label.astype(np.int64) * h + xy[:, 1]) * w + xy[:, 0]
-    order = np.argsort(key)
-    key = key[order]
-    order = order[np.concatenate(([True], key[1:] != key[:-1]))]
-    label = label[order]
+    touches_road = inner.ravel().take(pixel) == 0
+    # Sort by component, then row-major, and drop the pixels a contour visits twice.
+    key = np.repeat(component * (h * w), [len(c) for c in contours])
+    key += pixel
+    key = key[touches_road]
+    key.sort()
+    key = key[np.concatenate(([True], key[1:] != key[:-1]))]
+    label, pixel = np.divmod(key, h * w)
     starts = np.concatenate(([True], label[1:] != label[:-1])).nonzero()[0]
-    return xy[order, ::-1].astype(np.float64), starts
+    points = np.empty((key.size, 2))
+    points[:, 0], points[:, 1] = np.divmod(pixel, w)
+    return points, starts
 
 
 def attractive_force(position: tuple[float, float], destination: tuple[float, float],
@@ -276,31 +277,37 @@ def _repulsion(points: np.ndarray, starts: np.ndarray, mu_r: float):
     Per call: the squared distance to every boundary point, each obstacle's smallest
     one (``np.minimum.reduceat``) and the point at that distance (the first in
     row-major order when there are ties), then the sum of ``(q_i - z) / d_i^3``.
+    All in buffers allocated once per plan.
     """
     size, n = len(points), starts.size
     if n == 0:
         return lambda z: (0j, math.inf)
-    q = points[:, 1] + 1j * points[:, 0]
-    component = np.repeat(np.arange(n), np.diff(np.append(starts, size)))
-    index = np.arange(size)
+    counts = np.diff(starts, append=size)
+    q_row, q_col = points.T.copy()
+    to_obstacle = np.empty((2, size))  # per-call buffers: (row, col) from the robot, ...
+    d_row, d_col = to_obstacle
+    d2, square = np.empty((2, size))  # ... the squared distance
+    at_min = np.empty(size, bool)
 
     def force(z: complex) -> tuple[complex, float]:
-        to_obstacle = q - z
-        dc, dr = to_obstacle.real, to_obstacle.imag
-        d2 = dc * dc
-        d2 += dr * dr
+        np.subtract(q_row, z.imag, out=d_row)
+        np.subtract(q_col, z.real, out=d_col)
+        np.multiply(d_col, d_col, out=d2)
+        np.multiply(d_row, d_row, out=square)
+        np.add(d2, square, out=d2)
         if n == 1:
-            nearest = d2.argmin(keepdims=True)
-            d2_i = d2[nearest]
-        else:
-            d2_min = np.minimum.reduceat(d2, starts)
-            at_min = d2 == d2_min[component]
-            nearest = at_min.nonzero()[0]
-            if nearest.size != n:  # ties: the first point of each obstacle at its minimum
-                nearest = np.minimum.reduceat(np.where(at_min, index, size), starts)
-            d2_i = d2_min
+            nearest = int(d2.argmin())
+            d2_1 = float(d2[nearest])
+            weight = mu_r * max(d2_1, 1.0) ** -1.5  # mu_r / d_1^3, d_1 clamped to >= 1 px
+            return complex(weight * d_col[nearest], weight * d_row[nearest]), d2_1
+        d2_i = np.minimum.reduceat(d2, starts)
+        np.equal(d2, d2_i.repeat(counts), out=at_min)
+        nearest = at_min.nonzero()[0]
+        if nearest.size != n:  # ties: the first point of each obstacle at its minimum
+            nearest = np.minimum.reduceat(np.where(at_min, np.arange(size), size), starts)
         weight = np.maximum(d2_i, 1.0) ** -1.5  # 1 / d_i^3, d_i clamped to >= 1 px
-        return mu_r * complex(to_obstacle[nearest] @ weight), float(d2_i.min())
+        f_row, f_col = (to_obstacle.take(nearest, axis=1) @ weight).tolist()
+        return complex(mu_r * f_col, mu_r * f_row), float(np.minimum.reduce(d2_i))
 
     return force
 
@@ -382,11 +389,13 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
     if not road[max(r0 - kr, 0):r0 + kr + 1, max(c0 - kc, 0):c0 + kc + 1].all():
         return blocked_plan(road, cfg, ground, destination)  # the start's footprint collides
     obstacle = np.equal(road, 0).view(np.uint8)
+    repulsive = _repulsion(*_boundaries(obstacle), cfg.mu_r)
     g_rows, g_cols = grown_half_sides(k_rows), grown_half_sides(k_cols)
     collides = _collision_test(obstacle, g_rows, g_cols)
-    repulsive = _repulsion(*_boundaries(obstacle), cfg.mu_r)
     step = float(cfg.step_px)
-    t = np.linspace(0.0, 1.0, int(math.ceil(step)) + 1)  # samples <= 1 px apart
+    samples = int(math.ceil(step))
+    t = np.arange(samples + 1) * (1.0 / samples)  # samples <= 1 px apart (np.linspace)
+    t[-1] = 1.0
     # A step is free without testing its samples when the nearest obstacle pixel is
     # farther than the step plus the largest footprint's half-diagonal (+0.5 px rounding).
     reach = step + math.hypot(int(g_rows.max()) + 0.5, int(g_cols.max()) + 0.5)
