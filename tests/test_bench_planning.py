@@ -41,6 +41,18 @@ def test_report_keys_and_values_on_a_short_run():
     # than the reference's whole median (8-34 ms) to bring a ratio under 1.
     assert report["speedup_vs_reference"] > 1
     assert all(v > 1 for v in report["speedup_per_step"].values())
+    # The metric block: the same masks planned with the 0.5 m robot on the ground.
+    metric = report["metric"]
+    assert list(metric) == ["median_ms", "reference_median_ms", "speedup_vs_reference",
+                            "reference_agrees", "statuses"]
+    assert list(metric["median_ms"]) == STEPS and list(metric["reference_median_ms"]) == STEPS
+    assert metric["reference_agrees"] is True
+    assert metric["speedup_vs_reference"] == round(
+        metric["reference_median_ms"]["total"] / metric["median_ms"]["total"], 1)
+    # Deterministic: the timed runs plan seeds 1, 2, 3, 0, 1 of each kind; with the robot
+    # 153 px wide at the start, corridor 1 and 3 and scattered 1 oscillate, the others
+    # are blocked (at the start, or when no turn up to 90 deg is free).
+    assert metric["statuses"] == {"blocked": 10, "oscillating": 5}
 
 
 def test_runs_must_be_positive():

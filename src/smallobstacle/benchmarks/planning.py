@@ -28,6 +28,15 @@ path within 1e-6 px) are checked against the fast path's (``reference_agrees``).
 ``speedup_vs_reference`` = reference total median / fast total median, for the
 configured destination rule; ``speedup_per_step`` the same ratio for each step's
 median; ``speedup_paper_rule`` the total ratio with the paper's rule on both sides.
+
+``metric`` repeats the configured rule's timings and reference check with the
+robot's ``robot_width_m`` square on the ground (``GROUND``: fx = fy = 525 px at
+640x480, camera 1.2 m high, pitched 15 deg down; ``plan_path_reference`` takes the
+same ground model), as the pipeline plans on frames with a known mounting:
+``median_ms``, ``reference_median_ms``, ``speedup_vs_reference`` (total medians),
+``reference_agrees`` and ``statuses`` (plan statuses of the timed runs, all kinds).
+The footprint is then 0.5 m wide at the bottom row (153 px), wider than the road
+at the start of most sample masks, so many of these plans are ``blocked`` at once.
 Timings are wall-clock on whatever else the machine is running:
 ``load_average_1min`` says how busy it was.
 """
@@ -48,6 +57,14 @@ WIDTH, HEIGHT = 640, 480
 WARMUP = 5
 
 
+def _ground():
+    """The ground model of the ``metric`` block (module docstring)."""
+    from smallobstacle.frame import CameraIntrinsics
+    from smallobstacle.planning.ground import GroundModel
+
+    return GroundModel(CameraIntrinsics(525.0, 525.0, 319.5, 239.5), 1.2, 15.0)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=200,
                         help="timed runs per mask kind (default 200)")
@@ -62,7 +79,7 @@ def _median(values) -> float:
     return round(float(np.median(values)), 4)
 
 
-def _reference_back_half(raw: np.ndarray, post_cfg, plan_cfg):
+def _reference_back_half(raw: np.ndarray, post_cfg, plan_cfg, ground=None):
     """One run of the literal references; returns (plan, timings_ms per step)."""
     from smallobstacle.planning.reference import (
         local_destination_reference,
@@ -75,7 +92,7 @@ def _reference_back_half(raw: np.ndarray, post_cfg, plan_cfg):
     t1 = time.perf_counter()
     destination = local_destination_reference(road, plan_cfg.alpha, plan_cfg.destination)
     t2 = time.perf_counter()
-    plan = plan_path_reference(road, destination, plan_cfg)
+    plan = plan_path_reference(road, destination, plan_cfg, ground)
     t3 = time.perf_counter()
     return plan, {"morphology": (t1 - t0) * 1e3, "destination": (t2 - t1) * 1e3,
                   "apf": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3}
@@ -103,7 +120,7 @@ def run(args: argparse.Namespace) -> dict:
     paper_cfg = replace(plan_cfg, destination="paper")
     masks = {kind: [road_mask(kind, WIDTH, HEIGHT, args.seed + i) for i in range(MASKS_PER_KIND)]
              for kind in KINDS}
-    total_steps = len(KINDS) * (2 * (args.runs + WARMUP) + 2 * args.reference_runs)
+    total_steps = len(KINDS) * (3 * (args.runs + WARMUP) + 3 * args.reference_runs)
     progress = tqdm(total=total_steps, desc="bench planning", unit="run", leave=False)
 
     timings = {rule: {kind: [] for kind in KINDS} for rule in ("configured", "paper")}
@@ -126,6 +143,23 @@ def run(args: argparse.Namespace) -> dict:
                 agrees &= _same_plan(plan, back_half.run(raw)[0])
                 reference[rule][kind].append(t)
                 progress.update()
+    ground = _ground()
+    metric, metric_ref, metric_statuses = [], [], {}
+    metric_agrees = True
+    back_half = BackHalf(post_cfg, plan_cfg)
+    for kind in KINDS:
+        for i in range(WARMUP + args.runs):
+            plan, _, t = back_half.run(masks[kind][i % MASKS_PER_KIND], ground)
+            progress.update()
+            if i >= WARMUP:
+                metric.append(t)
+                metric_statuses[plan.status] = metric_statuses.get(plan.status, 0) + 1
+        for i in range(args.reference_runs):
+            raw = masks[kind][i % MASKS_PER_KIND]
+            plan, t = _reference_back_half(raw, post_cfg, plan_cfg, ground)
+            metric_agrees &= _same_plan(plan, back_half.run(raw, ground)[0])
+            metric_ref.append(t)
+            progress.update()
     progress.close()
 
     def medians(runs: list[dict]) -> dict:
@@ -151,6 +185,11 @@ def run(args: argparse.Namespace) -> dict:
         "per_mask": {kind: {"median_ms": medians(timings["configured"][kind]),
                             "reference_median_ms": medians(reference["configured"][kind]),
                             "statuses": statuses[kind]} for kind in KINDS},
+        "metric": {"median_ms": medians(metric), "reference_median_ms": medians(metric_ref),
+                   "speedup_vs_reference": round(medians(metric_ref)["total"]
+                                                 / medians(metric)["total"], 1),
+                   "reference_agrees": bool(metric_agrees),
+                   "statuses": dict(sorted(metric_statuses.items()))},
         "config": cfg.get("name"),
         "cpu_count": os.cpu_count(),
         "load_average_1min": round(os.getloadavg()[0], 2),
