@@ -58,7 +58,12 @@ What the paper leaves open, fixed here:
   (the image plane) is gathered pixel by pixel from the padded map, one that varies
   per row is four look-ups in one integral image per plan. Most steps need neither:
   Eq. 13 already gives the distance to the nearest obstacle pixel, and when that
-  exceeds the step plus the footprint's half-diagonal the step is free.
+  exceeds the step plus the half-diagonal of the largest footprint on the rows the
+  step can reach the step is free; with a ground model, whose footprint is a wide
+  rectangle (155 x 109 px at the bottom of a 640x480 image), one more box sum
+  first, over a rectangle holding all the step's footprints, often frees it too.
+  The footprint's tables depend only on the image shape, the config and the ground
+  model, and are kept for the next plan.
 * **Sliding** (ours): when the step along ``F`` would collide, the step turns by
   the smallest multiple of 15 deg, up to 90 deg, that is free (of the two sides,
   the one ending nearer the destination). It is rare with the default gains
@@ -100,11 +105,14 @@ width scaled to 10 px (57 with the former fixed 20 px).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
+from scipy.ndimage import maximum_filter1d
 
 from smallobstacle.config import PlanningConfig
 from smallobstacle.planning.destination import robot_position
@@ -328,47 +336,115 @@ _DEFLECTIONS_DEG = np.array([15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0,
 _TURNS = np.exp(-1j * np.radians(_DEFLECTIONS_DEG))
 
 
+class _Layout(NamedTuple):
+    """Where :func:`_collision_tests` looks (:func:`_layout`; the arrays are read-only)."""
+
+    pad: int            # the obstacle map's padding, pixels on every side
+    width: int          # row length of the flattened table (padded map or integral image)
+    window: np.ndarray | None   # image plane: flat offsets of the footprint's pixels
+    corners: np.ndarray | None  # otherwise: (H, 4) flat offsets of each row's corners
+    m_rows: list | None  # and the largest grown half-sides within span rows (box_free)
+    m_cols: list | None
+
+
+def _layout(width: int, g_rows: np.ndarray, g_cols: np.ndarray, span: int) -> _Layout:
+    """The :class:`_Layout` for images ``width`` wide and the grown half-sides ``(H,)``."""
+    pad = int(max(g_rows.max(), g_cols.max())) + 1
+    kr, kc = int(g_rows[0]), int(g_cols[0])
+    if (g_rows == kr).all() and (g_cols == kc).all() and (2 * kr + 1) * (2 * kc + 1) <= 1024:
+        width += 2 * pad
+        window = (np.arange(-kr, kr + 1)[:, None] * width + np.arange(-kc, kc + 1)).ravel()
+        window.setflags(write=False)
+        return _Layout(pad, width, window, None, None, None)
+    width += 2 * pad + 1
+    top, bottom = pad - g_rows, pad + g_rows + 1
+    left, right = pad - g_cols, pad + g_cols + 1
+    corners = np.stack([bottom * width + right, top * width + right,
+                        bottom * width + left, top * width + left], axis=1)  # (h, 4)
+    corners.setflags(write=False)
+    m_rows = maximum_filter1d(g_rows, 2 * span + 1, mode="nearest").tolist()
+    m_cols = maximum_filter1d(g_cols, 2 * span + 1, mode="nearest").tolist()
+    return _Layout(pad, width, None, corners, m_rows, m_cols)
+
+
+class _Footprint(NamedTuple):
+    """The footprint's tables for one image shape, config and ground model."""
+
+    k_rows: np.ndarray  # (H,) int64, footprint_half_sides (read-only)
+    k_cols: np.ndarray
+    reach2: list        # (H,) float, _reach2 of the grown half-sides
+    layout: _Layout
+
+
+@functools.lru_cache(maxsize=16)
+def _footprint(shape: tuple[int, int], cfg: PlanningConfig, ground: GroundModel | None,
+               span: int) -> _Footprint:
+    """The :class:`_Footprint` of ``(H, W)`` images; cached, as the pipeline plans frame
+    after frame with the same ones (``span``: see :func:`_collision_tests`)."""
+    k_rows, k_cols = footprint_half_sides(shape, cfg, ground)
+    g_rows, g_cols = grown_half_sides(k_rows), grown_half_sides(k_cols)
+    k_rows.setflags(write=False)
+    k_cols.setflags(write=False)
+    return _Footprint(k_rows, k_cols, _reach2(g_rows, g_cols, float(cfg.step_px)).tolist(),
+                      _layout(shape[1], g_rows, g_cols, span))
+
+
 def _collision_test(obstacle: np.ndarray, g_rows: np.ndarray, g_cols: np.ndarray):
-    """``collides(samples) -> (m,) bool`` for ``(m,)`` complex pixel positions
-    ``col + 1j * row`` inside the image: does the footprint of half-sides
-    ``(g_rows[row], g_cols[row])`` (the grown ones, :func:`grown_half_sides`) around the
-    sample's nearest pixel hold a pixel of ``obstacle`` (``(H, W)`` uint8, 1 = non-road)?
+    """``collides`` of :func:`_collision_tests` for the grown half-sides ``(H,)``."""
+    return _collision_tests(obstacle, _layout(obstacle.shape[1], g_rows, g_cols, 1))[0]
+
+
+def _collision_tests(obstacle: np.ndarray, layout: _Layout):
+    """``(collides, box_free)``. ``collides(samples) -> (m,) bool`` for ``(m,)`` complex
+    pixel positions ``col + 1j * row`` inside the image: does the footprint of the grown
+    half-sides (:func:`grown_half_sides`) of the sample's row around its nearest pixel
+    hold a pixel of ``obstacle`` (``(H, W)`` uint8, 1 = non-road)?
+    ``box_free(z, z_next) -> bool``, for a step whose rows lie within ``span`` rows of
+    ``int(z.imag)`` (:func:`_layout`): True when no obstacle pixel lies in one
+    rectangle that holds every footprint ``collides`` would test on the step's samples
+    (then none collides); always False on the image plane.
 
     The map is padded with non-obstacle so that no query needs clipping, and flattened.
     A small footprint that is the same on every row (the image plane) is gathered
     whole, pixel by pixel; any other is summed from an integral image, one gather of
-    its four corners.
+    its four corners (``box_free``: four look-ups, with the largest half-sides of the
+    rows within ``span``).
     """
-    h, w = obstacle.shape
-    pad = int(max(g_rows.max(), g_cols.max())) + 1
+    pad, width, window, corners, m_rows, m_cols = layout
     padded = cv2.copyMakeBorder(obstacle, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
-    kr, kc = int(g_rows[0]), int(g_cols[0])
-    if (g_rows == kr).all() and (g_cols == kc).all() and (2 * kr + 1) * (2 * kc + 1) <= 1024:
-        width = w + 2 * pad
-        window = (np.arange(-kr, kr + 1)[:, None] * width + np.arange(-kc, kc + 1)).ravel()
+    flat = np.array([1.0, width])  # (col, row) -> row * width + col
+    if window is not None:
         table = padded.ravel()
         origin = pad * width + pad
-    else:
-        width = w + 2 * pad + 1
-        top, bottom = pad - g_rows, pad + g_rows + 1
-        left, right = pad - g_cols, pad + g_cols + 1
-        corners = np.stack([bottom * width + right, top * width + right,
-                            bottom * width + left, top * width + left], axis=1)  # (h, 4)
-        sign = np.array([1, -1, -1, 1])
-        table = cv2.integral(padded).ravel()
-        origin = 0
-        window = None
-    flat = np.array([1.0, width])  # (col, row) -> row * width + col
+
+        def collides(samples: np.ndarray) -> np.ndarray:
+            pixels = np.rint(samples)
+            centre = (pixels.view(np.float64).reshape(-1, 2) @ flat).astype(np.intp) + origin
+            return table[centre[:, None] + window].any(axis=1)
+
+        return collides, lambda z, z_next: False
+
+    integral = cv2.integral(padded)
+    table, look = integral.ravel(), integral.item
+    sign = np.array([1, -1, -1, 1])
 
     def collides(samples: np.ndarray) -> np.ndarray:
         pixels = np.rint(samples)
-        centre = (pixels.view(np.float64).reshape(-1, 2) @ flat).astype(np.intp) + origin
-        if window is not None:
-            return table[centre[:, None] + window].any(axis=1)
+        centre = (pixels.view(np.float64).reshape(-1, 2) @ flat).astype(np.intp)
         rows = pixels.imag.astype(np.intp)
         return table[centre[:, None] + corners[rows]] @ sign > 0
 
-    return collides
+    def box_free(z: complex, z_next: complex) -> bool:
+        # Samples round to rows floor(min) .. ceil(max), likewise columns.
+        row = int(z.imag)
+        kr, kc = m_rows[row], m_cols[row]
+        r0 = math.floor(min(z.imag, z_next.imag)) - kr + pad
+        r1 = math.ceil(max(z.imag, z_next.imag)) + kr + pad + 1
+        c0 = math.floor(min(z.real, z_next.real)) - kc + pad
+        c1 = math.ceil(max(z.real, z_next.real)) + kc + pad + 1
+        return look(r1, c1) - look(r0, c1) - look(r1, c0) + look(r0, c0) == 0
+
+    return collides, box_free
 
 
 def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: PlanningConfig,
@@ -383,29 +459,28 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
     if destination is None:
         return blocked_plan(road, cfg, ground)
     h, w = road.shape
-    k_rows, k_cols = footprint_half_sides(road.shape, cfg, ground)
+    step = float(cfg.step_px)
+    span = int(math.ceil(step)) + 1  # a step's samples round to rows within span of z's
+    footprint = _footprint(road.shape, cfg, ground, span)
+    k_rows, k_cols = footprint.k_rows, footprint.k_cols
     r0, c0 = robot_position(road.shape)
     kr, kc = int(k_rows[r0]), int(k_cols[r0])
     if not road[max(r0 - kr, 0):r0 + kr + 1, max(c0 - kc, 0):c0 + kc + 1].all():
         return blocked_plan(road, cfg, ground, destination)  # the start's footprint collides
     obstacle = np.equal(road, 0).view(np.uint8)
     repulsive = _repulsion(*_boundaries(obstacle), cfg.mu_r)
-    g_rows, g_cols = grown_half_sides(k_rows), grown_half_sides(k_cols)
-    collides = _collision_test(obstacle, g_rows, g_cols)
-    step = float(cfg.step_px)
+    collides, box_free = _collision_tests(obstacle, footprint.layout)
     samples = int(math.ceil(step))
     t = np.arange(samples + 1) * (1.0 / samples)  # samples <= 1 px apart (np.linspace)
     t[-1] = 1.0
-    # A step is free without testing its samples when the nearest obstacle pixel is
-    # farther than the step plus the largest footprint's half-diagonal (+0.5 px rounding).
-    reach = step + math.hypot(int(g_rows.max()) + 0.5, int(g_cols.max()) + 0.5)
-    reach2 = reach * reach
+    reach2 = footprint.reach2
 
     def free(z: complex, z_next: complex, clearance2: float = 0.0) -> bool:
         """Is the step ``z -> z_next`` (complex ``col + 1j * row``) collision-free, with the
         nearest obstacle pixel ``sqrt(clearance2)`` px from ``z``?"""
         return (0 <= z_next.imag <= h - 1 and 0 <= z_next.real <= w - 1
-                and (clearance2 > reach2 or not collides(z + (z_next - z) * t).any()))
+                and (clearance2 > reach2[int(z.imag)] or box_free(z, z_next)
+                     or not collides(z + (z_next - z) * t).any()))
 
     goal = complex(destination[1], destination[0])
     mu_a, max_iters = float(cfg.mu_a), cfg.max_iters
@@ -445,6 +520,19 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
     rotate = 0.0 if status == "reached" else rotation_towards_more_road(road, cfg)
     dest = (int(destination[0]), int(destination[1]))
     return Plan(status, dest, path_px, path_m, rotate, iterations)
+
+
+def _reach2(g_rows: np.ndarray, g_cols: np.ndarray, step: float) -> np.ndarray:
+    """``(H,)`` float64: a step of length ``step`` from a position on row ``r`` (floored)
+    is free without testing its samples when the nearest obstacle pixel lies farther
+    than ``sqrt(reach2[r])``: the step plus the half-diagonal of the largest grown
+    footprint (+0.5 px rounding) on the rows its samples can round to, ``r - s .. r + s``
+    with ``s = ceil(step) + 1``. Per row because a metric footprint is several times
+    larger at the bottom of the image than ahead."""
+    size = 2 * (int(math.ceil(step)) + 1) + 1
+    reach = step + np.hypot(maximum_filter1d(g_rows, size, mode="nearest") + 0.5,
+                            maximum_filter1d(g_cols, size, mode="nearest") + 0.5)
+    return reach * reach
 
 
 def _deflected_step(z: complex, z_next: complex, goal: complex, h: int, w: int,
