@@ -22,8 +22,8 @@ from smallobstacle.planning.apf import (
 )
 from smallobstacle.planning.destination import local_destination
 from smallobstacle.planning.ground import GroundModel
+from smallobstacle.planning.morphology import refine_road
 from smallobstacle.planning.reference import plan_path_reference
-from smallobstacle.postprocess import refine_road
 from smallobstacle.samples import road_mask
 
 CFG = PlanningConfig()

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from smallobstacle.backhalf import STEPS, BackHalf, validate_road
 from smallobstacle.config import PlanningConfig
 from smallobstacle.frame import CameraIntrinsics, InputError
+from smallobstacle.planning.backhalf import STEPS, BackHalf, validate_road
 from smallobstacle.planning.destination import local_destination
 from smallobstacle.planning.ground import GroundModel
-from smallobstacle.postprocess import refine_road
+from smallobstacle.planning.morphology import refine_road
 from smallobstacle.samples import road_mask
 
 

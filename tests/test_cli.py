@@ -24,9 +24,9 @@ def test_backbone_weights_flag_initialises_both_stages_from_a_folder(tmp_path):
     import torch
     import torchvision
 
-    from smallobstacle.cli import add_network_arguments, network_config
+    from smallobstacle.commands._common import add_network_arguments, network_config
     from smallobstacle.models.config import model_config
-    from smallobstacle.segmenter import build_two_stage
+    from smallobstacle.segmenters.network import build_two_stage
 
     torch.manual_seed(0)
     states = {}  # the compact config's two encoders, under torchvision's own file names

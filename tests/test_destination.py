@@ -12,11 +12,11 @@ from smallobstacle.planning.destination import (
     road_intervals,
     robot_position,
 )
+from smallobstacle.planning.morphology import refine_road
 from smallobstacle.planning.reference import (
     local_destination_reference,
     row_intervals_reference,
 )
-from smallobstacle.postprocess import refine_road
 from smallobstacle.samples import KINDS, road_mask
 
 RULES = ("paper", "reachable")

@@ -13,7 +13,7 @@ from smallobstacle.config import load_config
 from smallobstacle.export import GRAPHS, OrtBackend, export_onnx, net_fingerprint, parity
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.models.config import model_config
-from smallobstacle.segmenter import Segmenter, build_two_stage, save_weights
+from smallobstacle.segmenters.network import NetworkSegmenter, build_two_stage, save_weights
 
 SIZE = (96, 128)  # (h, w)
 
@@ -55,8 +55,8 @@ def test_onnxruntime_segmenter_matches_torch_frame_by_frame(exported, tmp_path):
     net, out, _ = exported
     weights = tmp_path / "w.safetensors"
     save_weights(net, weights)
-    by_torch = Segmenter(tiny_config(), weights=weights)
-    by_ort = Segmenter(tiny_config(), weights=weights, backend="onnxruntime", onnx_dir=out)
+    by_torch = NetworkSegmenter(tiny_config(), weights=weights)
+    by_ort = NetworkSegmenter(tiny_config(), weights=weights, backend="onnxruntime", onnx_dir=out)
     rng = np.random.default_rng(0)  # a smooth scene: panning it is not a scene cut
     base = cv2.resize(rng.integers(0, 256, (12, 18, 3), dtype=np.uint8), (144, 96))
     depth = rng.uniform(0.5, 5, (96, 128)).astype(np.float32)

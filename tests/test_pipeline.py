@@ -3,11 +3,11 @@ import json
 import numpy as np
 import pytest
 
-from smallobstacle.backhalf import BackHalf
 from smallobstacle.cli import main
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.pipeline import Pipeline
-from smallobstacle.segmentation import GroundTruthSegmenter
+from smallobstacle.planning.backhalf import BackHalf
+from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
 from smallobstacle.sources import open_source
 
 

@@ -6,12 +6,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from smallobstacle.config import PostprocessConfig, load_config, postprocess_config
+from smallobstacle.planning.morphology import element_sizes, odd_size, refine_road
 from smallobstacle.planning.reference import (
     refine_road_reference,
     refine_road_scipy,
     square_filter_reference,
 )
-from smallobstacle.postprocess import element_sizes, odd_size, refine_road
 
 
 @pytest.mark.parametrize("x, expected", [(0, 1), (1, 1), (2, 3), (6, 7), (7.5, 7), (10, 11),

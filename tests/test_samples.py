@@ -5,7 +5,7 @@ import pytest
 
 from smallobstacle.frame import InputError
 from smallobstacle.planning.destination import local_destination, road_breadth
-from smallobstacle.postprocess import refine_road
+from smallobstacle.planning.morphology import refine_road
 from smallobstacle.samples import KINDS, road_mask
 
 

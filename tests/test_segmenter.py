@@ -10,8 +10,8 @@ import yaml
 from smallobstacle.cli import main
 from smallobstacle.config import load_config
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.segmentation import PARTS
-from smallobstacle.segmenter import Segmenter, save_weights
+from smallobstacle.segmenters.base import PARTS
+from smallobstacle.segmenters.network import NetworkSegmenter, save_weights
 
 SIZE = (72, 96)  # network input (h, w): tiny, for speed
 
@@ -34,7 +34,7 @@ def frame(seed: int = 0, shift: int = 0, size=(90, 120)) -> Frame:
 
 @pytest.fixture(scope="module")
 def seg():
-    return Segmenter(tiny_config())
+    return NetworkSegmenter(tiny_config())
 
 
 def test_results_are_uint8_maps_at_the_frame_size_with_timings(seg):
@@ -66,7 +66,7 @@ def test_propagation_state_first_frame_reset_scene_cut_and_size_change(seg):
 def test_weights_round_trip_through_safetensors(tmp_path, seg):
     path = tmp_path / "two_stage.safetensors"
     save_weights(seg.net, path)
-    other = Segmenter(tiny_config(), weights=path)
+    other = NetworkSegmenter(tiny_config(), weights=path)
     seg.reset()
     a, b = seg.step(frame()), other.step(frame())
     np.testing.assert_array_equal(a.scene, b.scene)
@@ -78,11 +78,11 @@ def test_weights_round_trip_through_safetensors(tmp_path, seg):
 
 def test_missing_or_foreign_weights_are_input_errors(tmp_path):
     with pytest.raises(InputError, match="no such weights file"):
-        Segmenter(tiny_config(), weights=tmp_path / "nope.safetensors")
+        NetworkSegmenter(tiny_config(), weights=tmp_path / "nope.safetensors")
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"not safetensors")
     with pytest.raises(InputError, match="cannot read"):
-        Segmenter(tiny_config(), weights=bad)
+        NetworkSegmenter(tiny_config(), weights=bad)
 
 
 def test_bad_input_is_rejected_before_any_tensor_work(seg):
@@ -94,7 +94,7 @@ def test_bad_input_is_rejected_before_any_tensor_work(seg):
     with pytest.raises(InputError, match="expected a Frame"):
         seg.step((rgb, np.ones((90, 120), np.float32)))
     with pytest.raises(InputError, match="backend"):
-        Segmenter(tiny_config(), backend="tensorrt")
+        NetworkSegmenter(tiny_config(), backend="tensorrt")
 
 
 def test_bench_model_reports_every_part(tmp_path, capsys):
@@ -109,4 +109,5 @@ def test_bench_model_reports_every_part(tmp_path, capsys):
     assert set(report["median_ms"]) == set(PARTS) and report["median_ms"]["flow"] > 0
     p = report["params"]
     assert p["total"] == p["stage1"] + p["flow"] + p["stage2"] and p["flow"] > 0
-    assert report["fps"] == pytest.approx(1000 / report["median_ms"]["total"], rel=0.01)
+    # fps is rounded to 2 decimals in the report
+    assert report["fps"] == pytest.approx(1000 / report["median_ms"]["total"], rel=0.01, abs=0.006)

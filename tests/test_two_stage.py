@@ -8,7 +8,7 @@ from smallobstacle.config import load_config
 from smallobstacle.labels import OBSTACLE, OTHERS, ROAD
 from smallobstacle.models.config import model_config
 from smallobstacle.models.two_stage import apply_roi, binary_road, roi_mask, stage2_classes
-from smallobstacle.segmenter import build_two_stage
+from smallobstacle.segmenters.network import build_two_stage
 
 FLOOR, WALL, OBJECTS = 0, 1, 5  # indoor scene classes
 

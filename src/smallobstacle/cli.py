@@ -6,19 +6,18 @@ so ``smallobstacle plan`` does not pay for importing torch. Errors a user can fi
 (:class:`~smallobstacle.frame.InputError`) print one line and exit with code 2.
 
 Commands that report take ``--json`` and then print exactly one JSON object as the
-last line of stdout; :func:`emit` does that.
+last line of stdout (:func:`smallobstacle.commands._common.emit`). Helpers the
+sub-commands share live in :mod:`smallobstacle.commands._common`; nothing imports this
+module but the console script.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
-from pathlib import Path
 
 from smallobstacle import __version__
-from smallobstacle.config import DEFAULT_CONFIG
 from smallobstacle.frame import InputError
 
 COMMANDS: dict[str, str] = {
@@ -29,52 +28,6 @@ COMMANDS: dict[str, str] = {
     "export": "export the network to ONNX",
     "bench": "latency benchmarks (planning, model)",
 }
-
-
-def emit(result: dict, as_json: bool) -> None:
-    """Print ``result``: one JSON line when ``as_json``, else ``key: value`` lines."""
-    if as_json:
-        print(json.dumps(result, separators=(",", ":")))
-        return
-    for key, value in result.items():
-        print(f"{key}: {json.dumps(value) if isinstance(value, (list, dict)) else value}")
-
-
-def output_dir(path: str | Path, config: dict | None = None) -> Path:
-    """Create the output folder ``path`` (clear :class:`InputError` if it cannot be) and,
-    given the resolved ``config``, write it beside the outputs as ``config.yaml``."""
-    out = Path(path)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        if config is not None:
-            import yaml
-
-            (out / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
-    except OSError as e:
-        raise InputError(f"{out}: cannot write the output folder: {e.strerror}") from None
-    return out
-
-
-def add_network_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--config``, ``--weights`` and ``--backbone-weights``, for every command that builds
-    the two-stage network; read them back with :func:`network_config`."""
-    parser.add_argument("--config", default=DEFAULT_CONFIG, help="bundled name or YAML path")
-    parser.add_argument("--weights", default=None,
-                        help="safetensors weights of the two-stage network (default: random)")
-    parser.add_argument("--backbone-weights", default=None, metavar="FILE|DIR|hub",
-                        help="ImageNet initialisation of the encoder branches: a torchvision "
-                             ".pth/.safetensors file, a folder of them under torchvision's "
-                             "names, or 'hub' (the torch hub cache); --weights load on top")
-
-
-def network_config(args: argparse.Namespace) -> dict:
-    """The config named by ``--config`` with ``--backbone-weights`` applied."""
-    from smallobstacle.config import load_config, set_key
-
-    cfg = load_config(args.config)
-    if args.backbone_weights is not None:
-        set_key(cfg, "model.backbone_weights", args.backbone_weights)
-    return cfg
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:

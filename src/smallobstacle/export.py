@@ -1,8 +1,8 @@
-"""ONNX export of the two-stage network and the onnxruntime backend of the Segmenter.
+"""ONNX export of the two-stage network and the onnxruntime backend of the NetworkSegmenter.
 
 Four graphs, fixed to the config's network input size ``(h, w)`` (batch 1), opset 17,
 so that onnxruntime can carry the previous frame's features between frames exactly as
-the torch backend does (:mod:`smallobstacle.segmenter`):
+the torch backend does (:mod:`smallobstacle.segmenters.network`):
 
 ================== =================================== =====================================
 graph              inputs                              outputs
@@ -159,10 +159,10 @@ def export_onnx(net: TwoStageNet, size: tuple[int, int], out_dir: str | Path) ->
 
 
 class OrtBackend:
-    """The Segmenter's four parts on onnxruntime (CPUExecutionProvider).
+    """The NetworkSegmenter's four parts on onnxruntime (CPUExecutionProvider).
 
     Features are numpy arrays; ``encode``/``propagate``/``decode``/``segment2`` have the
-    same meaning as :class:`smallobstacle.segmenter.TorchBackend`'s.
+    same meaning as :class:`smallobstacle.segmenters.network.TorchBackend`'s.
     """
 
     def __init__(self, onnx_dir: str | Path, threads: int = 2) -> None:

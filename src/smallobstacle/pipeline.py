@@ -4,11 +4,12 @@
           ──▶ back half (closing, erosion, dilation; destination; APF) ──▶ Plan
 
 The pipeline is stateful per stream (the segmenter keeps the previous frame's
-features); call :meth:`Pipeline.reset` between streams. Any object with
-``step(frame) -> SegResult`` and ``reset()`` can be the segmenter: the two-stage
-network (:class:`smallobstacle.segmenter.Segmenter`) or
-:class:`~smallobstacle.segmentation.GroundTruthSegmenter`, which reads the true labels
-a simulated or annotated source carries and so measures the back half alone.
+features); call :meth:`Pipeline.reset` between streams. Any
+:class:`~smallobstacle.segmenters.base.Segmenter` (``step(frame) -> SegResult``,
+``reset()``) can be the segmenter: the two-stage network
+(:class:`smallobstacle.segmenters.network.NetworkSegmenter`) or
+:class:`~smallobstacle.segmenters.ground_truth.GroundTruthSegmenter`, which reads the true
+labels a simulated or annotated source carries and so measures the back half alone.
 """
 
 from __future__ import annotations
@@ -18,11 +19,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smallobstacle.backhalf import BackHalf
 from smallobstacle.frame import Frame
 from smallobstacle.planning.apf import Plan
+from smallobstacle.planning.backhalf import BackHalf
 from smallobstacle.planning.ground import GroundModel
-from smallobstacle.segmentation import SegResult
+from smallobstacle.segmenters.base import Segmenter, SegResult
 
 
 @dataclass
@@ -47,7 +48,7 @@ def ground_model(frame: Frame) -> GroundModel | None:
 class Pipeline:
     """Segmenter → back half, one frame at a time."""
 
-    def __init__(self, segmenter, back_half: BackHalf) -> None:
+    def __init__(self, segmenter: Segmenter, back_half: BackHalf) -> None:
         self.segmenter = segmenter
         self.back_half = back_half
 

@@ -1,10 +1,10 @@
 """``smallobstacle bench model``: per-part latency of the two-stage network, FPS, parameters.
 
-Runs :class:`smallobstacle.segmenter.Segmenter` (randomly initialised unless ``--weights``:
-latency does not depend on the weights) on a synthetic sequence at the config's network
-resolution whose frames move by two pixels each, so every timed frame after the first
-propagates the previous frame's features (stage 1, flow + warp, ROI, stage 2). Reports
-the median of ``--runs`` timed steps after ``--warmup`` untimed ones.
+Runs :class:`smallobstacle.segmenters.network.NetworkSegmenter` (randomly initialised
+unless ``--weights``: latency does not depend on the weights) on a synthetic sequence at
+the config's network resolution whose frames move by two pixels each, so every timed
+frame after the first propagates the previous frame's features (stage 1, flow + warp,
+ROI, stage 2). Reports the median of ``--runs`` timed steps after ``--warmup`` untimed ones.
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ import cv2
 import numpy as np
 import torch
 
-from smallobstacle.cli import add_network_arguments, network_config
+from smallobstacle.commands._common import add_network_arguments, network_config
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.segmentation import PARTS
-from smallobstacle.segmenter import Segmenter
+from smallobstacle.segmenters.base import PARTS
+from smallobstacle.segmenters.network import NetworkSegmenter
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,9 +55,10 @@ def run(args: argparse.Namespace) -> dict:
     from tqdm import tqdm
 
     torch.set_num_threads(args.threads)
-    logging.getLogger("smallobstacle.segmenter").setLevel(logging.ERROR)  # random-init notice
+    # no random-init notice
+    logging.getLogger("smallobstacle.segmenters.network").setLevel(logging.ERROR)
     cfg = network_config(args)
-    seg = Segmenter(cfg, weights=args.weights, backend=args.backend, device=args.device,
+    seg = NetworkSegmenter(cfg, weights=args.weights, backend=args.backend, device=args.device,
                     threads=args.threads)
     frames = synthetic_sequence(args.warmup + args.runs + 1, seg.size)
     seg.step(frames[0])  # the first frame has nothing to propagate

@@ -2,7 +2,7 @@
 
 Masks: ``samples.road_mask`` of the kinds ``corridor``, ``scattered`` and
 ``blocked`` (``MASKS_PER_KIND`` seeds each, cycled). Every run times
-:class:`~smallobstacle.backhalf.BackHalf` (morphology, destination, APF, total;
+:class:`~smallobstacle.planning.backhalf.BackHalf` (morphology, destination, APF, total;
 ``time.perf_counter``) after a short warm-up; ``median_ms`` pools all runs of all
 kinds (a third of them are ``blocked`` masks, whose APF step is nearly free),
 ``per_mask`` gives each kind's medians and plan statuses.
@@ -49,7 +49,8 @@ import time
 
 import numpy as np
 
-from smallobstacle.config import DEFAULT_CONFIG, load_config, planning_config, postprocess_config
+from smallobstacle.commands._common import add_config_argument
+from smallobstacle.config import load_config, planning_config, postprocess_config
 
 KINDS = ("corridor", "scattered", "blocked")
 MASKS_PER_KIND = 4
@@ -71,8 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reference-runs", type=int, default=10,
                         help="timed runs of the reference per mask kind (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="first seed of the masks")
-    parser.add_argument("--config", default=DEFAULT_CONFIG, metavar="NAME|PATH",
-                        help=f"bundled config name or YAML path (default: {DEFAULT_CONFIG})")
+    add_config_argument(parser)
 
 
 def _median(values) -> float:
@@ -109,8 +109,8 @@ def run(args: argparse.Namespace) -> dict:
 
     from tqdm import tqdm
 
-    from smallobstacle.backhalf import STEPS, BackHalf
     from smallobstacle.frame import InputError
+    from smallobstacle.planning.backhalf import STEPS, BackHalf
     from smallobstacle.samples import road_mask
 
     if args.runs < 1 or args.reference_runs < 1:

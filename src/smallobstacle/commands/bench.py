@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-from smallobstacle.cli import emit
+from smallobstacle.commands._common import emit
 
 TARGETS = {
     "planning": "the back half (morphology, destination, APF) at 640x480",

@@ -3,7 +3,7 @@
 A walk through a simulated world (:mod:`smallobstacle.sim`, the test split, so
 meshes and floors the training split never shows) goes frame by frame through the
 :class:`~smallobstacle.pipeline.Pipeline`. Until a trained model ships (the training
-issue), the segmenter is :class:`~smallobstacle.segmentation.GroundTruthSegmenter`: the
+issue), the segmenter is :class:`~smallobstacle.segmenters.ground_truth.GroundTruthSegmenter`: the
 world's true road with a little speckle, like a network's scattered errors, so the
 morphology has visible work. The back half (morphology, local destination, APF) is
 the real one. Each frame is drawn like the paper's last figure, one panel per frame
@@ -25,8 +25,8 @@ from collections import Counter
 import numpy as np
 from tqdm import tqdm
 
-from smallobstacle.cli import emit, output_dir
-from smallobstacle.config import DEFAULT_CONFIG, load_config, planning_config, postprocess_config
+from smallobstacle.commands._common import add_config_argument, emit, output_dir
+from smallobstacle.config import load_config, planning_config, postprocess_config
 from smallobstacle.frame import InputError
 from smallobstacle.labels import OBSTACLE
 from smallobstacle.metrics import polyline_touches
@@ -36,8 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
     parser.add_argument("--frames", type=int, default=12, help="frames to run (default: 12)")
     parser.add_argument("--scenario", choices=("indoor", "outdoor"), default="indoor")
-    parser.add_argument("--config", default=DEFAULT_CONFIG,
-                        help=f"bundled config name or YAML path (default: {DEFAULT_CONFIG})")
+    add_config_argument(parser)
     parser.add_argument("--seed", type=int, default=0, help="world and speckle seed")
     parser.add_argument("--speckle", type=float, default=0.002,
                         help="fraction of segmentation pixels flipped (default: 0.002)")
@@ -65,9 +64,9 @@ def obstacle_record(instance: np.ndarray, label: np.ndarray, refined: np.ndarray
 
 
 def run(args: argparse.Namespace) -> int:
-    from smallobstacle.backhalf import BackHalf
     from smallobstacle.pipeline import Pipeline
-    from smallobstacle.segmentation import GroundTruthSegmenter
+    from smallobstacle.planning.backhalf import BackHalf
+    from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
     from smallobstacle.sources import open_source
     from smallobstacle.viz import VideoWriter, draw_overlay, panel, road_mask_image, save_png
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from smallobstacle.cli import add_network_arguments, emit, network_config
+from smallobstacle.commands._common import add_network_arguments, emit, network_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from smallobstacle.export import export_onnx, parity
     from smallobstacle.models.config import model_config
-    from smallobstacle.segmenter import build_two_stage, load_weights
+    from smallobstacle.segmenters.network import build_two_stage, load_weights
 
     cfg = network_config(args)
     mc = model_config(cfg)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from smallobstacle.cli import emit
+from smallobstacle.commands._common import emit
 from smallobstacle.frame import InputError
 
 FREE_FORM = ("scenario", "sequences", "frames", "seed", "width", "height", "world_split",

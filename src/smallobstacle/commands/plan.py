@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from smallobstacle.cli import emit, output_dir
-from smallobstacle.config import DEFAULT_CONFIG, load_config, planning_config, postprocess_config
+from smallobstacle.commands._common import add_config_argument, emit, output_dir
+from smallobstacle.config import load_config, planning_config, postprocess_config
 from smallobstacle.frame import InputError
 
 
@@ -38,8 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--meta", metavar="JSON",
                         help="dataset meta.json with intrinsics, camera_height_m, "
                              "camera_pitch_deg, for the path in metres")
-    parser.add_argument("--config", default=DEFAULT_CONFIG, metavar="NAME|PATH",
-                        help=f"bundled config name or YAML path (default: {DEFAULT_CONFIG})")
+    add_config_argument(parser)
     parser.add_argument("--out", metavar="PNG", help="write the overlay image here")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
 
@@ -48,7 +47,7 @@ def read_road_mask(path: str | Path) -> np.ndarray:
     """The road image at ``path``: ``(H, W)`` ``uint8``; :class:`InputError` naming the file."""
     import cv2
 
-    from smallobstacle.backhalf import validate_road
+    from smallobstacle.planning.backhalf import validate_road
 
     p = Path(path)
     if not p.is_file():
@@ -93,7 +92,7 @@ def resolved_config(cfg: dict, post_cfg, plan_cfg) -> dict:
 def write_overlay(path: str | Path, raw_road: np.ndarray, road: np.ndarray, plan,
                   config: dict) -> None:
     """The overlay PNG at ``path`` and the resolved ``config`` as ``config.yaml`` beside it
-    (:func:`smallobstacle.cli.output_dir`, as every command that writes a folder)."""
+    (:func:`smallobstacle.commands._common.output_dir`, as every command that writes a folder)."""
     from smallobstacle.viz import draw_overlay, road_mask_image, save_png
 
     save_png(path, draw_overlay(road_mask_image(raw_road), road, plan))  # creates the folder
@@ -101,8 +100,8 @@ def write_overlay(path: str | Path, raw_road: np.ndarray, road: np.ndarray, plan
 
 
 def run(args: argparse.Namespace) -> int:
-    from smallobstacle.backhalf import BackHalf
-    from smallobstacle.postprocess import element_sizes
+    from smallobstacle.planning.backhalf import BackHalf
+    from smallobstacle.planning.morphology import element_sizes
 
     cfg = load_config(args.config)
     post_cfg, plan_cfg = postprocess_config(cfg), planning_config(cfg)

@@ -24,7 +24,7 @@ from collections import Counter
 import numpy as np
 from tqdm import tqdm
 
-from smallobstacle.cli import add_network_arguments, emit, network_config, output_dir
+from smallobstacle.commands._common import add_network_arguments, emit, network_config, output_dir
 from smallobstacle.config import planning_config, postprocess_config
 from smallobstacle.frame import InputError
 
@@ -46,12 +46,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _segmenter(args: argparse.Namespace, cfg: dict):
     if args.segmenter == "ground-truth":
-        from smallobstacle.segmentation import GroundTruthSegmenter
+        from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
 
         return GroundTruthSegmenter()
-    from smallobstacle.segmenter import Segmenter
+    from smallobstacle.segmenters.network import NetworkSegmenter
 
-    return Segmenter(cfg, weights=args.weights, backend=args.backend)
+    return NetworkSegmenter(cfg, weights=args.weights, backend=args.backend)
 
 
 def path_distance_m(frame, plan, range_m: float = 5.0) -> float | None:
@@ -81,9 +81,10 @@ def path_distance_m(frame, plan, range_m: float = 5.0) -> float | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from smallobstacle.backhalf import BackHalf
     from smallobstacle.pipeline import Pipeline
+    from smallobstacle.planning.backhalf import BackHalf
     from smallobstacle.sources import open_source
+    from smallobstacle.sources.base import with_sequence_starts
     from smallobstacle.viz import VideoWriter, draw_overlay, save_png
 
     if args.max_frames is not None and args.max_frames < 1:
@@ -91,20 +92,19 @@ def run(args: argparse.Namespace) -> int:
     if args.fps <= 0:
         raise InputError(f"--fps must be positive, got {args.fps}")
     cfg = network_config(args)
-    frames = open_source(args.source, args.max_frames)
+    source = open_source(args.source, args.max_frames)
     pipeline = Pipeline(_segmenter(args, cfg),
                         BackHalf(postprocess_config(cfg), planning_config(cfg)))
     out = output_dir(args.out, cfg)
 
     statuses: Counter[str] = Counter()
-    sequence = None
     totals: list[float] = []
     distances: list[float] = []
     with open(out / "plans.jsonl", "w") as jsonl, VideoWriter(out / "run.mp4", args.fps) as video:
-        for k, frame in enumerate(tqdm(frames, desc="run", unit="frame",
-                                       total=args.max_frames, leave=False)):
-            if frame.extras.get("sequence") != sequence:  # a new stream: forget the last
-                sequence = frame.extras.get("sequence")
+        frames = with_sequence_starts(source)
+        for k, (starts, frame) in enumerate(tqdm(frames, desc="run", unit="frame",
+                                                 total=args.max_frames, leave=False)):
+            if starts:  # a new sequence: forget the last one's frames
                 pipeline.reset()
             result = pipeline.step(frame)
             record = {"frame": k, "name": frame.name, "propagated": result.seg.propagated,

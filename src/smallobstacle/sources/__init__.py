@@ -8,20 +8,22 @@
 * a folder holding a ``smallobstacle-v1`` dataset (``meta.json``,
   docs/dataset-format.md), read by :mod:`smallobstacle.sources.smallobs`.
 
-Ground truth, where the source has it, rides along in ``frame.extras``: ``label``
-(stage 2, uint8), ``scene`` (stage 1), ``instance`` (uint16), ``flow`` and
-``flow_valid`` (to the previous frame), ``path_mean`` ((N, 2) rows/cols).
+Both return a :class:`~smallobstacle.sources.base.FrameSource` (the interface every
+reader implements: frames in order, ``ground_truth`` naming what they carry in
+``frame.extras``, ``extras["sequence"]`` naming the sequence).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from itertools import islice
 from pathlib import Path
 
 import numpy as np
 
 from smallobstacle.frame import Frame, InputError
+from smallobstacle.sources.base import FrameSource
 
 DEFAULT_SIM_FRAMES = 30
 SIM_FPS = 15.0
@@ -54,8 +56,22 @@ def dataset_frames(root: str | Path) -> Iterator[Frame]:
         yield frame
 
 
-def open_source(spec: str, limit: int | None = None) -> Iterator[Frame]:
-    """Frames from a ``--source`` string (see the module docstring), at most ``limit``."""
+@dataclass
+class _Source:
+    """A :class:`FrameSource` made from a function that yields the frames (restartable)."""
+
+    name: str
+    ground_truth: frozenset[str]
+    frames: Callable[[], Iterator[Frame]]
+    limit: int | None = None
+
+    def __iter__(self) -> Iterator[Frame]:
+        return islice(self.frames(), self.limit)
+
+
+def open_source(spec: str, limit: int | None = None) -> FrameSource:
+    """The source a ``--source`` string names (see the module docstring), at most ``limit``
+    frames; errors in the string or a missing dataset are raised here, before any frame."""
     if spec.startswith("sim:"):
         parts = spec.split(":")[1:]
         if not 1 <= len(parts) <= 3 or not parts[0]:
@@ -70,12 +86,19 @@ def open_source(spec: str, limit: int | None = None) -> Iterator[Frame]:
         if parts[0] not in SCENARIOS or split not in SPLITS:
             raise InputError(f"source {spec!r}: expected a scenario in {', '.join(SCENARIOS)} "
                              f"and a split in {', '.join(SPLITS)}")
-        frames = sim_frames(parts[0], seed, split, limit or DEFAULT_SIM_FRAMES)
+        n = limit or DEFAULT_SIM_FRAMES
+        return _Source(spec, frozenset(("label", "scene", "instance", "flow", "flow_valid")),
+                       lambda: sim_frames(parts[0], seed, split, n), limit)
     else:
         path = Path(spec)
         if not path.exists():
             raise InputError(f"source {spec!r}: no such file or folder (or use sim:indoor)")
         if not (path / "meta.json").is_file():
             raise InputError(f"source {spec!r}: not a smallobstacle-v1 dataset (no meta.json)")
-        frames = dataset_frames(path)
-    return islice(frames, limit)
+    from smallobstacle.sources.smallobs import SmallObsDataset
+
+    dataset = SmallObsDataset(path)  # checks meta.json and the layout now
+    carried = {"label", "instance"} | {key for key, sub in (
+        ("scene", "scene"), ("flow", "flow"), ("flow_valid", "flow"), ("path_mean", "path"))
+        if all(seq.has(sub) for seq in dataset.sequences)}
+    return _Source(spec, frozenset(carried), lambda: dataset_frames(path), limit)

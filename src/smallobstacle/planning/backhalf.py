@@ -23,7 +23,7 @@ from smallobstacle.frame import InputError
 from smallobstacle.planning.apf import Plan, plan_path
 from smallobstacle.planning.destination import local_destination
 from smallobstacle.planning.ground import GroundModel
-from smallobstacle.postprocess import refine_road
+from smallobstacle.planning.morphology import refine_road
 
 STEPS = ("morphology", "destination", "apf", "total")
 

@@ -1,33 +1,16 @@
-"""What every segmenter returns, and a segmenter that needs no network.
+"""A segmenter that needs no network: the true labels of a simulated or annotated source.
 
-A segmenter is any object with ``step(frame) -> SegResult`` and ``reset()``: the
-two-stage network (:class:`smallobstacle.segmenter.Segmenter`, which imports torch) or
-:class:`GroundTruthSegmenter` here (numpy only), which reads the labels a simulated or
-annotated source carries and so lets the back half be run and measured on its own.
+:class:`GroundTruthSegmenter` (numpy only) lets the back half be run and measured on its
+own, and with ``speckle`` gives the morphology scattered errors to clean up.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from smallobstacle import labels
 from smallobstacle.frame import Frame, InputError
-
-PARTS = ("stage1", "flow", "roi", "stage2", "total")
-
-
-@dataclass
-class SegResult:
-    """One frame's segmentation, every map ``(H, W)`` uint8 at the input frame's size."""
-
-    scene: np.ndarray      # stage-1 scene classes (ModelConfig.scene_classes)
-    roi: np.ndarray        # Eq. 3 mask, 1 inside the filled road contour
-    stage2: np.ndarray     # stage-2 classes: 0 road, 1 obstacle, 2 others (others outside ROI)
-    road: np.ndarray       # the binarised road image: 1 road, 0 obstacle or others
-    timings_ms: dict = field(default_factory=dict)  # keys PARTS
-    propagated: bool = False  # stage 1 used the previous frame's propagated features
+from smallobstacle.segmenters.base import SegResult
 
 
 class GroundTruthSegmenter:

@@ -1,10 +1,10 @@
-"""Stateful two-stage inference: ``Segmenter.step(frame) -> SegResult`` (Sec. 3.1).
+"""Stateful two-stage inference: ``NetworkSegmenter.step(frame) -> SegResult`` (Sec. 3.1).
 
-The Segmenter keeps the previous frame's stage-1 encoder features and network-input RGB
+The NetworkSegmenter keeps the previous frame's stage-1 encoder features and network-input RGB
 and, on the next frame, propagates the features by the estimated flow (Eq. 1) into the
 stage-1 decoder's skips (:mod:`smallobstacle.models.two_stage`). It does not propagate
 
-* on the first frame and after :meth:`Segmenter.reset`;
+* on the first frame and after :meth:`NetworkSegmenter.reset`;
 * when the frame size changes (a different stream);
 * at a detected scene cut: the mean absolute difference, in 0–1 intensity, between the
   current frame and the previous frame warped by the estimated flow is above
@@ -41,7 +41,7 @@ from smallobstacle.models.config import ModelConfig, model_config
 from smallobstacle.models.flow import FlowConfig, FlowNet, flow_config
 from smallobstacle.models.two_stage import TwoStageNet, binary_road, roi_mask, stage2_classes
 from smallobstacle.preprocess import to_tensors
-from smallobstacle.segmentation import SegResult
+from smallobstacle.segmenters.base import SegResult
 
 log = logging.getLogger(__name__)
 
@@ -118,7 +118,7 @@ class TorchBackend:
         return self.net.segment2(rgb, depth, roi_t).float().cpu().numpy()
 
 
-class Segmenter:
+class NetworkSegmenter:
     """Stateful two-stage segmentation of a stream of frames.
 
     Args:
@@ -166,7 +166,7 @@ class Segmenter:
     def step(self, frame: Frame) -> SegResult:
         """Segment one frame; the maps come back at ``frame``'s size."""
         if not isinstance(frame, Frame):
-            raise InputError(f"Segmenter.step: expected a Frame, got {type(frame).__name__}")
+            raise InputError(f"NetworkSegmenter.step: expected a Frame, got {type(frame).__name__}")
         t0 = time.perf_counter()
         b = self.backend
         rgb, depth = b.inputs(*to_tensors(frame, self.size, self.model_config.max_depth))

@@ -1,0 +1,65 @@
+"""Helpers every sub-command uses: output, output folders and the network's arguments.
+
+Sub-commands import from here, never from :mod:`smallobstacle.cli` (the entry point).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from smallobstacle.config import DEFAULT_CONFIG
+from smallobstacle.frame import InputError
+
+
+def emit(result: dict, as_json: bool) -> None:
+    """Print ``result``: one JSON line when ``as_json``, else ``key: value`` lines."""
+    if as_json:
+        print(json.dumps(result, separators=(",", ":")))
+        return
+    for key, value in result.items():
+        print(f"{key}: {json.dumps(value) if isinstance(value, (list, dict)) else value}")
+
+
+def output_dir(path: str | Path, config: dict | None = None) -> Path:
+    """Create the output folder ``path`` (clear :class:`InputError` if it cannot be) and,
+    given the resolved ``config``, write it beside the outputs as ``config.yaml``."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        if config is not None:
+            import yaml
+
+            (out / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    except OSError as e:
+        raise InputError(f"{out}: cannot write the output folder: {e.strerror}") from None
+    return out
+
+
+def add_config_argument(parser: argparse.ArgumentParser) -> None:
+    """The one ``--config NAME|PATH`` argument (a bundled config name or a YAML file)."""
+    parser.add_argument("--config", default=DEFAULT_CONFIG, metavar="NAME|PATH",
+                        help=f"bundled config name or YAML path (default: {DEFAULT_CONFIG})")
+
+
+def add_network_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--config``, ``--weights`` and ``--backbone-weights``, for every command that builds
+    the two-stage network; read them back with :func:`network_config`."""
+    add_config_argument(parser)
+    parser.add_argument("--weights", default=None,
+                        help="safetensors weights of the two-stage network (default: random)")
+    parser.add_argument("--backbone-weights", default=None, metavar="FILE|DIR|hub",
+                        help="ImageNet initialisation of the encoder branches: a torchvision "
+                             ".pth/.safetensors file, a folder of them under torchvision's "
+                             "names, or 'hub' (the torch hub cache); --weights load on top")
+
+
+def network_config(args: argparse.Namespace) -> dict:
+    """The config named by ``--config`` with ``--backbone-weights`` applied."""
+    from smallobstacle.config import load_config, set_key
+
+    cfg = load_config(args.config)
+    if args.backbone_weights is not None:
+        set_key(cfg, "model.backbone_weights", args.backbone_weights)
+    return cfg
