@@ -5,7 +5,7 @@ postprocess:
   k3: 0.015625      # 1/64, dilation
 planning:
   alpha: 0.0416666667  # 1/24, T = alpha * w
-  destination: reachable
+  destination: reachable   # Eqs. 9-12 on the road 4-connected to the robot (beyond the paper)
   mu_r: 1.0     # only mu_a / mu_r matters (see PlanningConfig)
   mu_a: 100.0
   step_px: 8.0
@@ -13,25 +13,9 @@ planning:
   robot_width_m: 0.5
   robot_width_fraction: 0.03125  # 1/32 of w (20 px at 640) < alpha, see PlanningConfig
   rotate_deg: 15.0
-# Network for 2 CPU cores, chosen by measurement (`smallobstacle bench model --config C
-# --backend onnxruntime --runs 30`, 2 threads, random weights; median over 3-8 runs on the
-# 2-core machine with no other benchmark running): MobileNetV3-Small stage 1 (it only finds
+# Network (Sec. 3.1, 4.1) sized for two CPU cores: MobileNetV3-Small stage 1 (it only finds
 # the road), MobileNetV3-Large stage 2 (the small obstacles), narrow decoders, 320x240.
-#   this config                  67 ms/frame (14.9 FPS; runs 65-86 ms), 71 ms with one core
-#                                busy; 8.8 M params; 5 cm at 3 m / 5 m = 4.4 / 2.6 px
-#   MobileNetV3-S/S 384x288      78 ms (12.9 FPS; runs 57-88 ms): 5.25 / 3.15 px
-#   MobileNetV3-S/L 384x288      93 ms (10.8 FPS); 448x336 (S/S) 90 ms (11.2 FPS)
-#   MobileNetV3-L/L 256x192      56 ms (17.9 FPS): 3.5 / 2.1 px; S/S 256x192 34-38 ms (~28 FPS)
-#   ResNet-18 both, decoder [128, 64, 64, 32, 32], 256x192 (the previous compact): 109 ms
-#                                (9.2 FPS; runs 91-141 ms, 149 ms with one core busy), 46 M
-# Rule: the largest resolution whose median stays >= ~15 FPS and whose every run (one core
-# busy included) stays >= 10 FPS. 5 cm at 3 m = 525 * (w / 640) * 0.05 / 3 px.
-# The roi part (4-15 ms here) is an artefact of random weights (~10,000 road fragments);
-# roi_mask takes 0.15-0.3 ms on a road-like map: total less roi is 59 ms here (~16.5 FPS).
-# Capacity: 2.1 M (stage 1) and 6.3 M (stage 2) parameters against 22.6 M for a ResNet-18
-# RedNet: how well it segments 5 cm obstacles is not known until training (a later issue).
-# Alternative with more capacity: `encoder: resnet18` in both stages with decoder_channels
-# [128, 64, 64, 32, 32] at 256x192 (the numbers above).
+# Why these, with the measurements behind the choice: docs/benchmarks.md.
 model:
   scene: indoor            # stage-1 classes: smallobstacle.labels.SCENE_CLASSES (6 indoor)
   width: 320

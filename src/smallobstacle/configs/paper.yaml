@@ -5,7 +5,7 @@ postprocess:
   k3: 0.015625      # 1/64, dilation
 planning:
   alpha: 0.0416666667  # 1/24, T = alpha * w
-  destination: reachable
+  destination: paper   # Eqs. 9-12 literally, on all road in the image
   mu_r: 1.0     # only mu_a / mu_r matters (see PlanningConfig)
   mu_a: 100.0
   step_px: 8.0
