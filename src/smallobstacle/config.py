@@ -92,11 +92,10 @@ class PlanningConfig:
     """Local destination (Eqs. 9-12) and APF (Eqs. 13-15) parameters."""
 
     alpha: float = 1 / 24          # T = alpha * w, the road breadth the robot needs (Eq. 10)
-    destination: str = "reachable"  # "reachable" (default) or "paper" (Eq. 11 literally)
+    destination: str = "reachable"  # "reachable" (default) or "paper" (Eqs. 9-12 literally)
     # Eqs. 13-14 in pixels; only mu_a / mu_r matters (the robot steps along F / |F|):
     # an obstacle deflects it within d_g * sqrt(mu_r / mu_a), 30 px at the start of a
-    # 300 px path. 100 reaches 89 % of 120 sample maps with 0.5 % of steps needing a
-    # slide; 30-1000 reached 86-92 % (sweep in planning/apf.py's docstring).
+    # 300 px path. 100 was chosen by the sweep in docs/benchmarks.md.
     mu_r: float = 1.0              # repulsive scaling factor of Eq. 13
     mu_a: float = 100.0            # attractive scaling factor of Eq. 14
     step_px: float = 8.0           # APF step length on the image plane, pixels

@@ -10,9 +10,8 @@ with ``B`` the bilinear kernel and ``S_c→p`` a per-pixel, per-channel scale fu
 
 :class:`FlowNet` is a light FlowNetS-style encoder–decoder sized for two CPU cores
 (0.45 M parameters with the compact config's MobileNetV3-Small skips, 0.46 M with
-ResNet-18's; 0.7 GFLOP at 320×240, about 12 ms there on two cores with PyTorch, measured
-with ResNet-18 skips): the two RGB frames,
-stacked to 6 channels, are read at ``input_scale`` (1/2) of the frame; four stride-2
+ResNet-18's; 0.7 GFLOP at 320×240; its latency is in docs/benchmarks.md): the two RGB
+frames, stacked to 6 channels, are read at ``input_scale`` (1/2) of the frame; four stride-2
 stages reach 1/32 of the frame, and a decoder refines the flow coarse-to-fine (each
 level predicts a residual on the upsampled coarser flow, as FlowNetS's refinement) up
 to 1/4 of the frame. One 1×1 head per propagated feature level predicts

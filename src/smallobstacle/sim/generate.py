@@ -25,13 +25,8 @@ frame interval centred on the frame's pose (``World.render_blurred``), and its d
 and ground truth are those of the mid-exposure pose (within a fraction of a millimetre
 of the sharp frame's pose, so the labels match the sharp twin's almost pixel for pixel).
 
-Cost (measured on this 2-core machine while other jobs shared it, so upper bounds):
-one process takes 270-430 ms per 640x480 frame with all ground truth (pybullet render
-with sensor model 185-295, flow 35-55, routes 18-28, writing 28-44); 2 workers gave
-2.9 frames/s on ``sim-indoor-test`` (300 frames in 103 s) and 3.4 frames/s on a
-60-frame set. A blurred frame renders 7 times: 1.4 s per frame in one process. On disk
-a frame is about 2.7 MB (the .flo alone 2.46 MB): 3.3 GB per train split, 0.8 GB per
-test split.
+A frame is about 2.7 MB on disk (the .flo alone 2.46 MB). The time each part takes
+is in docs/benchmarks.md.
 
 What a frame holds
 ------------------
