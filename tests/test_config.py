@@ -105,3 +105,36 @@ def test_plan_with_a_bad_config_exits_2_with_one_line(tmp_path):
         assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
         assert proc.stderr.startswith("smallobstacle plan: error: config ")
         assert message in proc.stderr, proc.stderr
+
+
+def test_bundled_paper_config_runs_the_papers_destination_rule():
+    assert planning_config(load_config("paper")).destination == "paper"
+    assert planning_config(load_config("compact")).destination == "reachable"
+
+
+def test_unknown_top_level_section_is_an_error_naming_it(tmp_path):
+    bad = tmp_path / "typo.yaml"
+    bad.write_text("planing:\n  alpha: 0.05\n")
+    with pytest.raises(InputError, match=r"unknown top-level key 'planing' \(did you mean "
+                                         r"'planning'\?\)") as e:
+        load_config(bad)
+    assert "\n" not in str(e.value)
+    bad.write_text("banana: 1\n")
+    with pytest.raises(InputError, match=r"unknown top-level key 'banana'; a config has "
+                                         r"postprocess, planning, model, augment, train, name$"):
+        load_config(bad)
+
+
+def test_every_known_top_level_section_is_accepted(tmp_path):
+    good = tmp_path / "all.yaml"
+    good.write_text("name: mine\npostprocess: {}\nplanning: {}\nmodel: {}\naugment: {}\n"
+                    "train: {}\n")
+    assert sorted(load_config(good)) == ["augment", "model", "name", "planning",
+                                         "postprocess", "train"]
+
+
+def test_a_binary_file_as_config_is_an_input_error(tmp_path):
+    bad = tmp_path / "weights.yaml"
+    bad.write_bytes(b"\xff\xfe\x00\x81" * 8)
+    with pytest.raises(InputError, match="cannot read config"):
+        load_config(bad)

@@ -1,7 +1,9 @@
 """YAML configs: ``configs/paper.yaml`` (the paper's numbers) and ``configs/compact.yaml``.
 
 A config is a nested mapping with one section per part of the system:
-``postprocess`` (Sec. 3.3), ``planning`` (Sec. 3.4) and ``model`` (Sec. 3.1).
+``postprocess`` (Sec. 3.3), ``planning`` (Sec. 3.4), ``model`` (Sec. 3.1), ``augment``
+and ``train`` (Sec. 4.1), plus its ``name``; any other top-level key (a misspelled
+``planing:``) is an :class:`InputError` naming it.
 ``load_config`` accepts a bundled name (``"paper"``, ``"compact"``) or a path, and
 ``postprocess_config`` / ``planning_config`` turn sections into typed dataclasses.
 
@@ -14,6 +16,7 @@ a one-line error naming its key, not a traceback or a silently useless plan.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import numbers
 from collections.abc import Mapping
@@ -29,6 +32,10 @@ DEFAULT_CONFIG = "compact"
 # The local destination rules of planning/destination.py (Sec. 3.4.1), named here so that
 # a config can be checked without importing the planner.
 DESTINATION_RULES = ("reachable", "paper")
+# The top-level keys a config may have: one section per part of the system (``augment`` is
+# read by training.augment, ``train`` by the training loop) and the config's ``name``.
+SECTIONS = ("postprocess", "planning", "model", "augment", "train")
+TOP_LEVEL_KEYS = (*SECTIONS, "name")
 
 
 def check_number(where: str, value, low: float | None = None, high: float | None = None, *,
@@ -129,10 +136,16 @@ def load_config(name_or_path: str | Path = DEFAULT_CONFIG) -> dict:
     except FileNotFoundError:
         names = sorted(q.stem for q in CONFIG_DIR.glob("*.yaml"))
         raise InputError(f"{p}: no such config (bundled: {', '.join(names)})") from None
-    except (OSError, yaml.YAMLError) as e:
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
         raise InputError(f"{p}: cannot read config: {e}".splitlines()[0]) from None
     if not isinstance(data, dict):
         raise InputError(f"{p}: a config must be a mapping of sections")
+    unknown = sorted(str(k) for k in data if k not in TOP_LEVEL_KEYS)
+    if unknown:
+        close = difflib.get_close_matches(unknown[0], TOP_LEVEL_KEYS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise InputError(f"{p}: unknown top-level key {unknown[0]!r}{hint}; a config has "
+                         f"{', '.join(TOP_LEVEL_KEYS)}")
     data.setdefault("name", p.stem)
     return data
 
