@@ -70,13 +70,16 @@ def test_meta_gives_a_metric_path_and_out_writes_the_overlay(tmp_path, capsys):
     assert x0 > 0 and abs(y0) < 0.01
     overlay = cv2.imread(str(out))
     assert overlay.shape == (480, 640, 3)
-    written = yaml.safe_load((tmp_path / "sub" / "config.yaml").read_text())
+    written = yaml.safe_load((tmp_path / "sub" / "overlay.config.yaml").read_text())
     assert written["name"] == "compact"
     assert written["planning"] == dataclasses.asdict(PlanningConfig()) | {
         "alpha": 0.0416666667}  # the YAML's decimal 1/24
     assert written["postprocess"]["k1"] == 0.0125
     assert written["model"] == load_config("compact")["model"]  # other sections as they are
-    assert load_config(tmp_path / "sub" / "config.yaml")["planning"] == written["planning"]
+    assert load_config(tmp_path / "sub" / "overlay.config.yaml")["planning"] == written[
+        "planning"]
+    assert sorted(p.name for p in (tmp_path / "sub").iterdir()) == ["overlay.config.yaml",
+                                                                    "overlay.png"]
 
 
 def test_out_config_fills_in_defaults_the_config_file_leaves_out(tmp_path, capsys):
@@ -86,7 +89,7 @@ def test_out_config_fills_in_defaults_the_config_file_leaves_out(tmp_path, capsy
     out = tmp_path / "overlay.png"
     code, result, _ = plan(capsys, "--road-mask", png, "--config", str(cfg), "--out", str(out))
     assert code == 0 and result["status"] == "reached"
-    written = yaml.safe_load((tmp_path / "config.yaml").read_text())
+    written = yaml.safe_load((tmp_path / "overlay.config.yaml").read_text())
     assert written["planning"]["step_px"] == 5.0
     assert written["planning"]["robot_width_fraction"] == 1 / 32
     assert written["postprocess"] == dataclasses.asdict(PostprocessConfig())
@@ -146,3 +149,89 @@ def test_console_exit_code_2_without_traceback(tmp_path, name):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and proc.stdout == ""
     assert proc.stderr.startswith("smallobstacle plan: error: ") and name in proc.stderr
+
+
+def test_out_never_overwrites_the_users_config_yaml(tmp_path, capsys):
+    png = write_png(tmp_path / "road.png", np.ones((240, 320), np.uint8))
+    users = tmp_path / "config.yaml"
+    text = "# my settings\nplanning:\n  step_px: 5.0\n"
+    users.write_text(text)
+    code, result, _ = plan(capsys, "--road-mask", png, "--config", str(users), "--out",
+                           str(tmp_path / "overlay.png"))
+    assert code == 0 and result["status"] == "reached"
+    assert users.read_text() == text
+    written = yaml.safe_load((tmp_path / "overlay.config.yaml").read_text())
+    assert written["planning"]["step_px"] == 5.0 and written["name"] == "config"
+
+
+def test_out_refuses_to_write_the_resolved_config_over_the_config_it_read(tmp_path, capsys):
+    png = write_png(tmp_path / "road.png", np.ones((240, 320), np.uint8))
+    users = tmp_path / "overlay.config.yaml"
+    users.write_text("planning:\n  step_px: 5.0\n")
+    code, result, err = plan(capsys, "--road-mask", png, "--config", str(users), "--out",
+                             str(tmp_path / "overlay.png"))
+    assert code == 2 and result is None and "is the --config file" in err
+    assert users.read_text() == "planning:\n  step_px: 5.0\n"
+    assert not (tmp_path / "overlay.png").exists()
+
+
+def test_lossy_masks_are_refused_naming_the_format(tmp_path, capsys):
+    mask = road_mask("scattered", seed=5) * 255
+    jpg = tmp_path / "mask.jpg"
+    assert cv2.imwrite(str(jpg), mask)
+    disguised = tmp_path / "jpeg_named.png"  # the header decides, not the name
+    disguised.write_bytes(jpg.read_bytes())
+    lossy = tmp_path / "lossy.webp"
+    assert cv2.imwrite(str(lossy), mask, [cv2.IMWRITE_WEBP_QUALITY, 90])
+    for path, kind in [(jpg, "a JPEG image"), (disguised, "a JPEG image"),
+                       (lossy, "a lossy WebP image")]:
+        code, result, err = plan(capsys, "--road-mask", str(path))
+        assert code == 2 and result is None
+        assert err == (f"smallobstacle plan: error: {path}: {kind} is lossy (its compression "
+                       f"artefacts change the road): save the mask as PNG\n")
+
+
+def test_palette_png_is_refused_as_a_palette_image(tmp_path, capsys):
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data)))
+
+    index = road_mask("corridor", seed=1)  # palette entry 0 black, 1 white
+    rows = b"".join(b"\0" + row.tobytes() for row in index)  # filter 0 per row
+    path = tmp_path / "indexed.png"
+    path.write_bytes(b"\x89PNG\r\n\x1a\n"
+                     + chunk(b"IHDR", struct.pack(">IIBBBBB", 640, 480, 8, 3, 0, 0, 0))
+                     + chunk(b"PLTE", bytes([0, 0, 0, 255, 255, 255]))
+                     + chunk(b"IDAT", zlib.compress(rows)) + chunk(b"IEND", b""))
+    assert cv2.imread(str(path), cv2.IMREAD_UNCHANGED).shape == (480, 640, 3)  # what cv2 sees
+    code, result, err = plan(capsys, "--road-mask", str(path))
+    assert code == 2 and result is None
+    assert "a palette (indexed-colour) PNG" in err and "3-channel" not in err
+    assert err.count("\n") == 1 and str(path) in err
+
+
+def test_sample_plans_the_bundled_mask(tmp_path, capsys):
+    code, sample, _ = plan(capsys, "--sample", "scattered", "--seed", "5")
+    _, from_png, _ = plan(capsys, "--road-mask",
+                          write_png(tmp_path / "m.png", road_mask("scattered", seed=5)))
+    assert code == 0 and sample == from_png | {"latency_ms": sample["latency_ms"]}
+    code, blocked, _ = plan(capsys, "--sample", "blocked")
+    assert code == 0 and blocked["status"] == "blocked"
+    code, _, err = plan(capsys, "--sample", "scattered", "--seed", "-1")
+    assert code == 2 and "--seed must be >= 0" in err
+
+
+def test_sample_and_road_mask_exclude_each_other_and_one_is_required(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["plan", "--json"])
+    assert e.value.code == 2 and "one of the arguments --road-mask --sample" in (
+        capsys.readouterr().err)
+    with pytest.raises(SystemExit) as e:
+        main(["plan", "--sample", "corridor", "--road-mask", "x.png"])
+    assert e.value.code == 2 and "not allowed with" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["plan", "--sample", "banana"])
+    assert "invalid choice: 'banana'" in capsys.readouterr().err
