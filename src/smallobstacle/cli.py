@@ -26,6 +26,7 @@ COMMANDS: dict[str, str] = {
     "plan": "the back half alone on a binary road image",
     "generate": "write simulated RGB-D sequences in the dataset format",
     "export": "export the network to ONNX",
+    "eval": "the paper's tables (mIoU, ODR, NOFP, Hausdorff) on a dataset",
     "bench": "latency benchmarks (planning, model)",
 }
 

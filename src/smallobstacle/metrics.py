@@ -122,7 +122,8 @@ def instance_scores(pred_obstacle_mask: np.ndarray, gt_instances: np.ndarray,
     Returns a dict: ``TI`` (GT instances), ``SPI`` (detected GT instances), ``FPI``
     (false predictions), ``n_pred`` (predicted instances counted), ``detected``
     ``(TI,)`` bool and ``gt_area`` ``(TI,)`` int64 pixels (``ignore`` included),
-    both indexed by GT id − 1.
+    both indexed by GT id − 1, and per predicted instance (component label − 1)
+    ``pred_area`` int64 pixels outside ``ignore`` and ``false`` bool (a false prediction).
     """
     pred = np.asarray(pred_obstacle_mask)
     gt = np.asarray(gt_instances)
@@ -144,7 +145,8 @@ def instance_scores(pred_obstacle_mask: np.ndarray, gt_instances: np.ndarray,
     detected = success.any(0)
     false = counted & (overlap[:, 0] == area)     # no pixel on any GT obstacle
     return {"TI": n_gt, "SPI": int(detected.sum()), "FPI": int(false.sum()),
-            "n_pred": int(counted.sum()), "detected": detected, "gt_area": gt_area}
+            "n_pred": int(counted.sum()), "detected": detected, "gt_area": gt_area,
+            "pred_area": area, "false": false}
 
 
 @dataclass

@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from smallobstacle.commands._common import add_network_arguments, emit, network_config, output_dir
 from smallobstacle.config import planning_config, postprocess_config
+from smallobstacle.evaluation import path_distance_m
 from smallobstacle.frame import InputError
 
 
@@ -52,32 +53,6 @@ def _segmenter(args: argparse.Namespace, cfg: dict):
     from smallobstacle.segmenters.network import NetworkSegmenter
 
     return NetworkSegmenter(cfg, weights=args.weights, backend=args.backend)
-
-
-def path_distance_m(frame, plan, range_m: float = 5.0) -> float | None:
-    """Hausdorff distance (metres, Table 3's measure) between the planned path and the
-    source's ground-truth walking route (``frame.extras["path_mean"]``, pixels projected
-    to the ground), both cut to the points at most ``range_m`` ahead; None when either is
-    missing or shorter than two points there, or the camera mounting is unknown.
-
-    The paper does not say how far its paths reach. A path to a destination near the
-    horizon ends tens of metres ahead, where one pixel spans metres of ground, so the
-    far end would dominate the distance; within the depth sensor's reliable range it
-    measures how the robot will actually walk."""
-    from smallobstacle.metrics import hausdorff_m
-    from smallobstacle.pipeline import ground_model
-
-    truth, ground = frame.extras.get("path_mean"), ground_model(frame)
-    if truth is None or ground is None or plan.path_m is None:
-        return None
-    x, y = ground.pixel_to_ground(truth[:, 0], truth[:, 1])
-    truth_m = np.stack([x, y], axis=1)
-    planned = plan.path_m
-    truth_m, planned = ([p for p in path if np.isfinite(p).all() and p[0] <= range_m]
-                        for path in (truth_m, planned))
-    if len(truth_m) < 2 or len(planned) < 2:
-        return None
-    return hausdorff_m(np.array(planned), np.array(truth_m))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -22,6 +22,8 @@ class GroundTruthSegmenter:
     the morphology (Sec. 3.3) something to clean up.
     """
 
+    scene_classes = None  # the scene ids it returns are the data's own (``extras["scene"]``)
+
     def __init__(self, speckle: float = 0.0, seed: int = 0) -> None:
         if not 0.0 <= speckle < 0.5:
             raise InputError(f"speckle must lie in [0, 0.5), got {speckle}")

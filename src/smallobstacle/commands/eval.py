@@ -1,0 +1,174 @@
+"""``smallobstacle eval --data DIR``: the paper's Tables 1-3 on a ``smallobstacle-v1`` dataset.
+
+Every frame goes through the :class:`~smallobstacle.pipeline.Pipeline` (segmenter and back
+half, reset at each sequence start) and is scored by
+:class:`~smallobstacle.evaluation.Evaluator`: mIoU1, mIoU2, ODR and NOFP (Eqs. 16-17) on
+the segmenter's road image and on the refined road the planner sees, ODR by obstacle size
+and distance, the Hausdorff distance of the planned path (Table 3), temporal consistency
+and the frame rate. Prints a table (percentages as in the paper) and, with ``--json``, one
+JSON object last (fractions 0-1; ``null`` for what the data cannot support).
+
+Segmenters: ``network`` (``--model FILE``: a model file with its config inside;
+``--config C --weights W``: a config and safetensors weights; neither: the shipped
+default model), ``range`` (the range-only baseline,
+:class:`~smallobstacle.segmenters.range.RangeSegmenter`) and ``ground-truth`` (the data's
+own labels: the back half alone).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from tqdm import tqdm
+
+from smallobstacle.commands._common import add_network_arguments, emit, network_config
+from smallobstacle.config import DEFAULT_CONFIG, planning_config, postprocess_config
+from smallobstacle.evaluation import Evaluator, planning_range_m
+from smallobstacle.frame import InputError
+
+SEGMENTERS = ("network", "range", "ground-truth")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="a smallobstacle-v1 dataset folder")
+    parser.add_argument("--model", default=None, metavar="FILE",
+                        help="a model file (weights with their config; default: the shipped "
+                             "model when no --weights are named)")
+    add_network_arguments(parser)
+    parser.add_argument("--segmenter", choices=SEGMENTERS, default="network")
+    parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
+    parser.add_argument("--max-frames", type=int, default=None, help="stop after N frames")
+    parser.add_argument("--range-m", type=float, default=None,
+                        help="the headline ODR counts obstacles up to this far (default: "
+                             "5 m indoor, 10 m outdoor, from meta.json's scenario)")
+    parser.add_argument("--min-area-px", type=float, default=25.0,
+                        help="minimum visible obstacle area for ODR and NOFP, in pixels at "
+                             "640x480, scaled with the image area (default: 25)")
+    parser.add_argument("--path-range-m", type=float, default=5.0,
+                        help="compare planned and true paths up to this far ahead (metres)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object last")
+
+
+def open_dataset(path: str):
+    """The dataset at ``path``, checked: each sequence has ``rgb/``, ``depth/`` and ``label/``
+    and at least one complete frame (an :class:`InputError` names what is missing)."""
+    from smallobstacle.sources.smallobs import REQUIRED_DIRS, SmallObsDataset
+
+    dataset = SmallObsDataset(path)
+    for seq in dataset.sequences:
+        for sub in REQUIRED_DIRS:
+            if not (seq.dir / sub).is_dir():
+                raise InputError(f"{seq.dir / sub}: missing (every sequence needs "
+                                 f"{', '.join(f'{d}/' for d in REQUIRED_DIRS)})")
+        if len(seq) == 0:
+            raise InputError(f"{seq.dir}: no complete frame (000000.png is missing from "
+                             "rgb/, depth/ or label/)")
+    if not dataset.sequences:
+        raise InputError(f"{dataset.root}: no sequences")
+    return dataset
+
+
+def data_scene_classes(dataset, unavailable: dict) -> list[str] | None:
+    """The dataset's scene class names (one list for every sequence with ``scene/``)."""
+    lists = {tuple(s.meta.get("scene_classes") or ()) for s in dataset.sequences
+             if s.has("scene")}
+    if len(lists) > 1:
+        unavailable.setdefault("miou1", "sequences name different scene_classes")
+    return list(lists.pop()) if len(lists) == 1 and "miou1" not in unavailable else None
+
+
+def build_segmenter(args: argparse.Namespace, cfg: dict):
+    """The segmenter ``--segmenter`` names (network: ``--model`` or ``--config/--weights``)."""
+    if args.segmenter == "ground-truth":
+        from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
+
+        return GroundTruthSegmenter()
+    if args.segmenter == "range":
+        from smallobstacle.segmenters.range import RangeSegmenter
+
+        return RangeSegmenter()
+    if args.weights is not None and args.model is not None:
+        raise InputError("--model carries its own weights: name --model or --weights")
+    if args.weights is None and args.model is None and args.config != DEFAULT_CONFIG:
+        raise InputError(f"--config {args.config} needs --weights (a random network measures "
+                         "nothing)")
+    from smallobstacle.segmenters.network import NetworkSegmenter
+
+    if args.weights is not None:
+        return NetworkSegmenter(cfg, weights=args.weights, backend=args.backend)
+    from_model = getattr(NetworkSegmenter, "from_model", None)
+    if from_model is None:
+        raise InputError("no shipped model yet: name --config and --weights")
+    return from_model(args.model, backend=args.backend)
+
+
+def _pct(x: float | None, scale: float = 100.0, digits: int = 1) -> str:
+    return "-" if x is None else f"{x * scale:.{digits}f}"
+
+
+def format_table(result: dict, evaluator: Evaluator) -> str:
+    """The metrics as rows, like the paper's Tables 1-3 (mIoU and ODR in percent)."""
+    e = evaluator
+    filt = f"<= {e.range_m:g} m, >= {e.min_area_px:g} px @640x480"
+    haus = result["hausdorff_m"] or {}
+    rows = [("mIoU1 (%)", _pct(result["miou1"])),
+            ("mIoU2 (%)", _pct(result["miou2"])),
+            (f"ODR (%) [{filt}]", _pct(result["odr"])),
+            ("NOFP (per frame)", _pct(result["nofp"], 1, 2)),
+            ("ODR refined (%)", _pct(result["odr_refined"])),
+            ("NOFP refined (per frame)", _pct(result["nofp_refined"], 1, 2))]
+    for column, title in (("size", "size"), ("distance", "distance")):
+        raw, refined = e.by_bins(column), e.by_bins(column, refined=True)
+        for name, b in raw.items():
+            rows.append((f"ODR {title} {name} (%): raw / refined [n]",
+                         f"{_pct(b['odr'])} / {_pct(refined[name]['odr'])} [{b['TI']}]"))
+    rows += [("Hausdorff median / mean (m)",
+              f"{_pct(haus.get('median'), 1, 3)} / {_pct(haus.get('mean'), 1, 3)}"),
+             ("temporal consistency", _pct(result["temporal_consistency"], 1, 3)),
+             ("FPS (segmenter + back half)", _pct(result["fps"], 1, 1)),
+             ("frames", str(result["frames"]))]
+    width = max(len(r[0]) for r in rows)
+    head = (f"eval: {result['data']}  segmenter {result['segmenter']}  "
+            f"model {(result['model'] or '-')[:12]}")
+    return "\n".join([head, *(f"  {name:<{width}}  {value}" for name, value in rows)])
+
+
+def run(args: argparse.Namespace) -> int:
+    from smallobstacle.pipeline import Pipeline
+    from smallobstacle.planning.backhalf import BackHalf
+    from smallobstacle.sources import open_source
+    from smallobstacle.sources.base import with_sequence_starts
+
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError(f"--max-frames must be at least 1, got {args.max_frames}")
+    for flag, value in (("--range-m", args.range_m), ("--path-range-m", args.path_range_m)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise InputError(f"{flag} must be a positive number, got {value}")
+    if not (math.isfinite(args.min_area_px) and args.min_area_px >= 0):
+        raise InputError(f"--min-area-px must be >= 0, got {args.min_area_px}")
+    dataset = open_dataset(args.data)
+    unavailable = dataset.unavailable_metrics()
+    scene_classes = data_scene_classes(dataset, unavailable)
+    cfg = network_config(args)
+    segmenter = build_segmenter(args, cfg)
+    cfg = getattr(segmenter, "config", None) or cfg  # a model file carries its config
+    pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), planning_config(cfg)))
+    evaluator = Evaluator(scene_classes, getattr(segmenter, "scene_classes", ()),
+                          range_m=args.range_m or planning_range_m(dataset.meta.get("scenario")),
+                          min_area_px=args.min_area_px, path_range_m=args.path_range_m,
+                          unavailable=list(unavailable))
+    source = open_source(args.data, args.max_frames)
+    total = min(len(dataset), args.max_frames or len(dataset))
+    for starts, frame in with_sequence_starts(tqdm(source, desc="eval", unit="frame",
+                                                   total=total, leave=False)):
+        if starts:
+            pipeline.reset()
+            evaluator.reset()
+        evaluator.update(frame, pipeline.step(frame))
+    result = {**evaluator.report(), "segmenter": args.segmenter,
+              "model": getattr(segmenter, "model_sha256", None), "data": str(args.data)}
+    print(format_table(result, evaluator))
+    if args.json:
+        emit(result, True)
+    return 0
