@@ -2,8 +2,9 @@
 
 "After semantic segmentation of stage one, we can extract outer contour of road area by
 pixel labels. Then the contour i.e. ROI is mapped to the original RGB-D image" (Sec. 3.1).
-One rule serves the network's ROI (:mod:`smallobstacle.models.two_stage`), the simulated
-ground truth (:mod:`smallobstacle.sim.world`) and the overlays (:mod:`smallobstacle.viz`):
+One rule serves the network's ROI (:mod:`smallobstacle.models.two_stage`), the ground truth
+of every source (:func:`stage2_label`: the simulator and the SUN RGB-D and Cityscapes
+readers) and the overlays (:mod:`smallobstacle.viz`):
 
 * the outer contours of *all* road components are filled (``cv2.RETR_EXTERNAL``), so a
   road cut in two by an obstacle keeps its far part and the obstacle is enclosed;
@@ -16,6 +17,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from smallobstacle import labels
+
 
 def road_roi(road: np.ndarray) -> np.ndarray:
     """Eq. 3's ``Mask``: ``(H, W)`` binary road image (nonzero = road) → ``(H, W)`` uint8,
@@ -27,3 +30,19 @@ def road_roi(road: np.ndarray) -> np.ndarray:
     roi = np.zeros_like(padded)
     cv2.drawContours(roi, contours, -1, 1, thickness=cv2.FILLED)
     return roi[:h]
+
+
+def stage2_label(road: np.ndarray, surface: np.ndarray | None = None) -> np.ndarray:
+    """Stage-2 ground truth (Eq. 4's classes) from the true road mask ``(H, W)`` (nonzero =
+    road) → ``(H, W)`` uint8: road; obstacle = non-road inside :func:`road_roi` ("objects
+    within road contours are all mapped to obstacle class", Sec. 3.1); others elsewhere.
+    ``surface`` (bool, False where nothing is known: the sim's empty rays, a dataset's
+    unlabelled pixels) makes enclosed unknown pixels 255 (ignore) instead of obstacle."""
+    roi = road_roi(road).astype(bool)
+    road = road.astype(bool)
+    out = np.full(road.shape, labels.OTHERS, np.uint8)
+    out[roi & ~road] = labels.OBSTACLE
+    if surface is not None:
+        out[roi & ~road & ~surface] = labels.IGNORE
+    out[road] = labels.ROAD
+    return out

@@ -31,7 +31,7 @@ import numpy as np
 
 from smallobstacle import labels
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.roi import road_roi
+from smallobstacle.roi import road_roi, stage2_label  # noqa: F401 (both re-exported by sim)
 from smallobstacle.sim.camera import CameraModel, exposure_poses, interpolate_pose
 from smallobstacle.sim.flow import flow_from_depth
 from smallobstacle.sim.scenes import SCENARIOS, SPLITS, Part, Scene, build_scene
@@ -72,21 +72,6 @@ class SimObservation:
         return Frame(self.rgb, self.depth, self.intrinsics, timestamp=timestamp,
                      pose=self.pose, camera_height_m=self.camera_height_m,
                      camera_pitch_deg=self.camera_pitch_deg, name=name)
-
-
-def stage2_label(road: np.ndarray, surface: np.ndarray | None = None) -> np.ndarray:
-    """Stage-2 ground truth (Eq. 4's classes) from the true road mask (uint8, 1 = road):
-    road; obstacle = non-road inside :func:`road_roi`; others elsewhere. ``surface``
-    (bool, False where the ray hit nothing, e.g. sky at the horizon) makes enclosed
-    empty pixels 255 (ignore) instead of obstacle."""
-    roi = road_roi(road).astype(bool)
-    road = road.astype(bool)
-    out = np.full(road.shape, labels.OTHERS, np.uint8)
-    out[roi & ~road] = labels.OBSTACLE
-    if surface is not None:
-        out[roi & ~road & ~surface] = labels.IGNORE
-    out[road] = labels.ROAD
-    return out
 
 
 class World:

@@ -6,9 +6,12 @@
   ``sim:indoor:SEED:test``): a walk through a freshly built simulated world
   (:mod:`smallobstacle.sim`);
 * a folder holding a ``smallobstacle-v1`` dataset (``meta.json``,
-  docs/dataset-format.md), read by :mod:`smallobstacle.sources.smallobs`.
+  docs/dataset-format.md), read by :mod:`smallobstacle.sources.smallobs`;
+* ``sunrgbd:PATH[:train|test]`` / ``cityscapes:PATH[:train|val|test]``: the public
+  datasets in their release layouts (:mod:`~smallobstacle.sources.sunrgbd`,
+  :mod:`~smallobstacle.sources.cityscapes`, docs/datasets.md).
 
-Both return a :class:`~smallobstacle.sources.base.FrameSource` (the interface every
+Each returns a :class:`~smallobstacle.sources.base.FrameSource` (the interface every
 reader implements: frames in order, ``ground_truth`` naming what they carry in
 ``frame.extras``, ``extras["sequence"]`` naming the sequence).
 """
@@ -72,6 +75,11 @@ class _Source:
 def open_source(spec: str, limit: int | None = None) -> FrameSource:
     """The source a ``--source`` string names (see the module docstring), at most ``limit``
     frames; errors in the string or a missing dataset are raised here, before any frame."""
+    if spec.startswith(("sunrgbd:", "cityscapes:")):
+        from smallobstacle.sources.cityscapes import Cityscapes
+        from smallobstacle.sources.sunrgbd import SunRGBD
+
+        return (SunRGBD if spec.startswith("sunrgbd:") else Cityscapes).from_spec(spec, limit)
     if spec.startswith("sim:"):
         parts = spec.split(":")[1:]
         if not 1 <= len(parts) <= 3 or not parts[0]:
