@@ -7,6 +7,11 @@
   (:mod:`smallobstacle.sim`);
 * a folder holding a ``smallobstacle-v1`` dataset (``meta.json``,
   docs/dataset-format.md), read by :mod:`smallobstacle.sources.smallobs`;
+* ``tum:DIR`` (a TUM RGB-D folder), a ROS 1 ``.bag`` or ROS 2 bag folder, or
+  ``realsense[:WxH[@FPS]]`` (a live camera): recorded and live streams
+  (:mod:`~smallobstacle.sources.tum`, :mod:`~smallobstacle.sources.rosbag`,
+  :mod:`~smallobstacle.sources.realsense`; camera geometry in
+  :mod:`~smallobstacle.sources.geometry`);
 * ``sunrgbd:PATH[:train|test]`` / ``cityscapes:PATH[:train|val|test]``: the public
   datasets in their release layouts (:mod:`~smallobstacle.sources.sunrgbd`,
   :mod:`~smallobstacle.sources.cityscapes`, docs/datasets.md).
@@ -27,6 +32,8 @@ import numpy as np
 
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.sources.base import FrameSource
+from smallobstacle.sources.rosbag import is_bag
+from smallobstacle.sources.stream import StreamOptions
 
 DEFAULT_SIM_FRAMES = 30
 SIM_FPS = 15.0
@@ -59,6 +66,24 @@ def dataset_frames(root: str | Path) -> Iterator[Frame]:
         yield frame
 
 
+def _stream_source(spec: str, limit: int | None, options: StreamOptions) -> FrameSource:
+    """``tum:DIR``, ``realsense[:WxH[@FPS]]``, a ``.bag`` file or a ROS 2 bag folder."""
+    if spec.startswith("tum:"):
+        from smallobstacle.sources.tum import TumFolder
+
+        return TumFolder.from_spec(spec, limit, camera=options.camera,
+                                   max_time_diff_s=options.max_time_diff_s)
+    if spec.startswith("realsense"):
+        from smallobstacle.sources.realsense import RealSense
+
+        return RealSense.from_spec(spec, limit)
+    from smallobstacle.sources.rosbag import RosBag
+
+    return RosBag.from_spec(spec, limit, rgb_topic=options.rgb_topic,
+                            depth_topic=options.depth_topic, info_topic=options.info_topic,
+                            camera=options.camera, max_time_diff_s=options.max_time_diff_s)
+
+
 @dataclass
 class _Source:
     """A :class:`FrameSource` made from a function that yields the frames (restartable)."""
@@ -72,9 +97,14 @@ class _Source:
         return islice(self.frames(), self.limit)
 
 
-def open_source(spec: str, limit: int | None = None) -> FrameSource:
+def open_source(spec: str, limit: int | None = None,
+                stream: StreamOptions | None = None) -> FrameSource:
     """The source a ``--source`` string names (see the module docstring), at most ``limit``
-    frames; errors in the string or a missing dataset are raised here, before any frame."""
+    frames; errors in the string or a missing dataset are raised here, before any frame.
+    ``stream``: intrinsics flags, topics and matching limit for TUM folders and bags."""
+    if spec.startswith("tum:") or spec == "realsense" or spec.startswith("realsense:") or (
+            is_bag(spec)):
+        return _stream_source(spec, limit, stream or StreamOptions())
     if spec.startswith(("sunrgbd:", "cityscapes:")):
         from smallobstacle.sources.cityscapes import Cityscapes
         from smallobstacle.sources.sunrgbd import SunRGBD
