@@ -9,10 +9,11 @@ pipeline is reset at the start of each sequence of a dataset.
 ``--segmenter network`` runs the two-stage network (``--weights`` a safetensors file;
 without one the network is randomly initialised and its plans mean nothing);
 ``--segmenter ground-truth`` plans on the source's true labels (simulated worlds and
-annotated datasets), which measures the back half on its own. Where the source has
-ground-truth walking routes (``path/``), each frame's record carries ``hausdorff_m``, the
-Hausdorff distance of the planned path from the route in metres (Table 3's measure),
-and the summary their median and mean.
+annotated datasets), which measures the back half on its own; ``--segmenter range`` is
+the range-only baseline (ground plane from the depth, :mod:`smallobstacle.segmenters.range`).
+Where the source has ground-truth walking routes (``path/``), each frame's record carries
+``hausdorff_m``, the Hausdorff distance of the planned path from the route in metres
+(Table 3's measure), and the summary their median and mean.
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--source", required=True,
                         help="sim:indoor | sim:outdoor[:SEED[:SPLIT]] | a dataset folder")
     add_network_arguments(parser)
-    parser.add_argument("--segmenter", choices=("network", "ground-truth"), default="network")
+    parser.add_argument("--segmenter", choices=("network", "range", "ground-truth"),
+                        default="network")
     parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
     parser.add_argument("--max-frames", type=int, default=None, help="stop after N frames")
     parser.add_argument("--out", default="runs/latest", help="output folder")
@@ -50,6 +52,10 @@ def _segmenter(args: argparse.Namespace, cfg: dict):
         from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
 
         return GroundTruthSegmenter()
+    if args.segmenter == "range":
+        from smallobstacle.segmenters.range import RangeSegmenter
+
+        return RangeSegmenter()
     from smallobstacle.segmenters.network import NetworkSegmenter
 
     return NetworkSegmenter(cfg, weights=args.weights, backend=args.backend)
