@@ -27,6 +27,12 @@ only when its fingerprint is the network's: graphs exported from other weights, 
 road classes or another size are an :class:`InputError`, never run silently. The graphs are
 exported with the TorchScript-based exporter (``dynamo=False``), which needs no
 ``onnxscript``.
+
+:func:`parity` compares the two backends and reports the magnitude of what it compared:
+a freshly built :class:`~smallobstacle.models.flow.FlowNet` has zero flow and unit scale
+(zero-initialised heads), which would leave ``grid_sample`` and the scale heads
+untested, so an untrained network is given random heads first
+(:func:`randomize_flow_heads`) and the report says how large the flow was.
 """
 
 from __future__ import annotations
@@ -43,6 +49,8 @@ import torch
 from torch import Tensor, nn
 
 from smallobstacle.frame import InputError
+from smallobstacle.models.flow import resize_flow
+from smallobstacle.models.rednet import pad_to_multiple
 from smallobstacle.models.two_stage import N_SKIPS, TwoStageNet
 
 OPSET = 17
@@ -91,6 +99,9 @@ class _Stage2(nn.Module):
 
 def _export(module: nn.Module, args: tuple, path: Path, inputs: list[str],
             outputs: list[str]) -> None:
+    # torch.onnx.export restores the wrapper's mode afterwards, recursively: a new wrapper
+    # is in training mode and would leave the wrapped network in it.
+    module.eval()
     kwargs = {}
     if "dynamo" in inspect.signature(torch.onnx.export).parameters:  # torch >= 2.5
         kwargs["dynamo"] = False
@@ -128,9 +139,18 @@ def export_onnx(net: TwoStageNet, size: tuple[int, int], out_dir: str | Path) ->
     Returns the manifest: ``{"size", "opset", "road_class_ids", "fingerprint",
     "graphs": {name: {"file", "inputs", "outputs", "sha256"}}}`` (``fingerprint``:
     :func:`net_fingerprint`). The flow graph is absent when ``net.flow`` is None.
+    ``out_dir`` is created; an existing file there, or a folder that cannot be written,
+    is an :class:`InputError` before anything is exported.
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: is an existing file; the export needs a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as e:
+        raise InputError(f"{out}: cannot write the export folder: {e.strerror or e}") from None
     net = net.cpu().eval()
     h, w = int(size[0]), int(size[1])
     rgb, depth = torch.zeros(1, 3, h, w), torch.zeros(1, 1, h, w)
@@ -241,12 +261,45 @@ class OrtBackend:
         return self._run("stage2", [rgb, depth, roi[None, None].astype(np.float32)])[0]
 
 
-def parity(net: TwoStageNet, onnx_dir: str | Path, seed: int = 0) -> dict[str, float]:
-    """Max-abs difference between torch and onnxruntime on one random pair of frames.
+def randomize_flow_heads(net: TwoStageNet, seed: int = 0) -> None:
+    """Give ``net.flow`` random flow predictors and scale heads, in place (no-op without a
+    flow network), so that an untrained network's flow is non-zero and its scale ``S``
+    is not 1.
+
+    A new :class:`~smallobstacle.models.flow.FlowNet` starts with zero predictors and
+    heads, flow 0 and ``S = exp(0) = 1``: warping by it is the identity and a parity check
+    on it never exercises ``grid_sample``'s interpolation or the scale heads. The weights
+    drawn here (normal, std 0.01; biases uniform in ±0.25 px per level for the flow and
+    normal, std 0.1, for ``log S``) give a few pixels of smoothly varying flow on the
+    flow's 1/4 grid and ``S`` of about 0.8-1.25. For checks only: these are no trained
+    weights.
+    """
+    if net.flow is None:
+        return
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for m in net.flow.predict:
+            m.weight.copy_(torch.randn(m.weight.shape, generator=g) * 0.01)
+            m.bias.copy_((torch.rand(m.bias.shape, generator=g) * 2 - 1) * 0.25)
+        for m in net.flow.scale_heads:
+            m.weight.copy_(torch.randn(m.weight.shape, generator=g) * 0.01)
+            m.bias.copy_(torch.randn(m.bias.shape, generator=g) * 0.1)
+
+
+def parity(net: TwoStageNet, onnx_dir: str | Path, seed: int = 0) -> dict[str, dict]:
+    """Torch against onnxruntime on one random pair of frames, and what was compared.
 
     Chains each backend on its own outputs (encoder → flow → decoder; stage 2 on a fixed
-    ROI), so the numbers bound the whole loop: ``{"stage1", "flow", "stage2"}`` for the
-    stage-1 logits, the propagated skips and photometric error, and the stage-2 logits.
+    ROI), so the numbers bound the whole loop. Returns ``{"max_abs_diff": {"stage1",
+    "flow", "stage2"}, "compared_magnitude": {"flow", "skips", "stage1", "stage2"}}``:
+    the max-abs differences of the stage-1 logits, the propagated skips and photometric
+    error, and the stage-2 logits; and, from the torch side, the largest flow vector
+    ``max |F|`` in pixels of the network input, the largest propagated feature
+    ``|s|`` and the largest ``|logit|`` of each stage, so that a difference can be read
+    against the size of what it compares (float32 rounding grows with it). A
+    ``"flow"`` magnitude of 0 means the warp was the identity on this pair (an untrained
+    flow network: see :func:`randomize_flow_heads`). Without a flow network, the
+    ``"flow"`` and ``"skips"`` entries are absent.
     """
     ort_backend = OrtBackend(onnx_dir, threads=2)
     h, w = ort_backend.size
@@ -260,6 +313,13 @@ def parity(net: TwoStageNet, onnx_dir: str | Path, seed: int = 0) -> dict[str, f
         prev, features = net.encode1(rgb_p, depth_p), net.encode1(rgb_c, depth_c)
         skips, err = (net.propagate(rgb_c, rgb_p, prev) if net.flow is not None
                       else (None, None))
+        magnitude = {}
+        if net.flow is not None:
+            padded = pad_to_multiple(rgb_c)
+            flow = net.flow(padded, pad_to_multiple(rgb_p))[0]
+            flow = resize_flow(flow, padded.shape[-2:])  # in network-input pixels
+            magnitude["flow"] = float(flow.norm(dim=1).max())
+            magnitude["skips"] = max(float(s.abs().max()) for s in skips)
         logits1 = net.decode1(features, skips, (h, w)).numpy()
         logits2 = net.segment2(rgb_c, depth_c, torch.from_numpy(roi)[None, None]).numpy()
     o = ort_backend
@@ -274,4 +334,6 @@ def parity(net: TwoStageNet, onnx_dir: str | Path, seed: int = 0) -> dict[str, f
     diffs["stage1"] = float(np.abs(logits1 - o.decode(features_o, skips_o)).max())
     diffs["stage2"] = float(np.abs(logits2 - o.segment2(rgb_c.numpy(), depth_c.numpy(),
                                                         roi)).max())
-    return diffs
+    magnitude["stage1"] = float(np.abs(logits1).max())
+    magnitude["stage2"] = float(np.abs(logits2).max())
+    return {"max_abs_diff": diffs, "compared_magnitude": magnitude}

@@ -2,7 +2,13 @@
 
 Writes ``stage1_encoder.onnx``, ``flow.onnx``, ``stage1_decoder.onnx``, ``stage2.onnx`` and
 ``manifest.json`` to ``--out`` for the config's network resolution, then checks that
-onnxruntime reproduces torch's logits on a test input (max-abs difference reported).
+onnxruntime reproduces torch's logits on a test input: ``max_abs_diff`` per part, and
+``compared_magnitude``, the size of what was compared (``flow``: the largest flow vector
+in network-input pixels; ``stage1``, ``stage2``: the largest ``|logit|``).
+
+Without ``--weights`` the network is randomly initialised, its flow and scale heads
+included (:func:`smallobstacle.export.randomize_flow_heads`): a zero flow would make
+the warp the identity and leave it out of the parity check.
 """
 
 from __future__ import annotations
@@ -20,22 +26,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from smallobstacle.export import export_onnx, parity
+    from smallobstacle.export import export_onnx, parity, randomize_flow_heads
     from smallobstacle.models.config import model_config
     from smallobstacle.segmenters.network import build_two_stage, load_weights
 
     cfg = network_config(args)
     mc = model_config(cfg)
     net = build_two_stage(mc)
+    log = logging.getLogger(__name__)
     if args.weights is None:
-        logging.getLogger(__name__).warning("no --weights: exporting a randomly initialised "
-                                            "network")
+        log.warning("no --weights: exporting a randomly initialised network")
+        randomize_flow_heads(net)
     else:
         load_weights(net, args.weights)
     manifest = export_onnx(net, mc.size, args.out)
-    diffs = parity(net, args.out)
+    report = parity(net, args.out)
+    if report["compared_magnitude"].get("flow", 1.0) == 0.0:
+        log.warning("the flow is 0 on the test frames: the parity check did not exercise "
+                    "the warp")
     emit({"out": str(args.out), "config": cfg.get("name", str(args.config)),
           "size": manifest["size"], "opset": manifest["opset"],
-          "graphs": {k: g["file"] for k, g in manifest["graphs"].items()},
-          "max_abs_diff": diffs}, args.json)
+          "graphs": {k: g["file"] for k, g in manifest["graphs"].items()}, **report},
+         args.json)
     return 0
