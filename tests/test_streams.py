@@ -11,6 +11,17 @@ import cv2
 import numpy as np
 import pytest
 from realframes import FR2, T0, TUM_DEFAULT, real_frame, tum_folder
+from rosmsgs import (
+    CIMG,
+    IMG,
+    INFO,
+    STAMP,
+    compressed_msg,
+    image_msg,
+    info_msg,
+    typestore,
+    write_bag,
+)
 
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.sources import open_source
@@ -54,6 +65,7 @@ def test_tum_folder_reads_the_real_frames_in_metres_with_default_intrinsics(tmp_
     np.testing.assert_allclose(frames[0].pose[:3, 3], [1, 2, 3])
     assert frames[1].pose is None  # the nearest ground truth is 0.3 s away
     assert frames[0].name == f"seq/{T0:.6f}"
+    assert frames[1].extras["stamp_ns"] == 1305031102208637000  # exact, from the text
 
 
 def test_tum_intrinsics_come_from_the_flags(tmp_path):
@@ -101,74 +113,6 @@ def test_tum_bad_folders_are_input_errors(tmp_path):
 
 
 # ----------------------------------------------------------------------------- bags
-def _typestore(ros1: bool):
-    from rosbags.typesys import Stores, get_typestore
-
-    return get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-
-
-def _header(ts, stamp_ns: int, frame_id: str = "camera"):
-    t = ts.types
-    stamp = t["builtin_interfaces/msg/Time"](sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
-    fields = {"stamp": stamp, "frame_id": frame_id}
-    if "seq" in t["std_msgs/msg/Header"].__dataclass_fields__:
-        fields["seq"] = 0
-    return t["std_msgs/msg/Header"](**fields)
-
-
-def image_msg(ts, stamp_ns: int, array: np.ndarray, encoding: str, pad: int = 0,
-              bigendian: bool = False):
-    h, w = array.shape[:2]
-    a = array.astype(array.dtype.newbyteorder(">" if bigendian else "<"))
-    rows = a.reshape(h, -1).view(np.uint8)
-    step = rows.shape[1] + pad
-    data = np.zeros((h, step), np.uint8)
-    data[:, :rows.shape[1]] = rows
-    return ts.types["sensor_msgs/msg/Image"](
-        header=_header(ts, stamp_ns), height=h, width=w, encoding=encoding,
-        is_bigendian=int(bigendian), step=step, data=data.reshape(-1))
-
-
-def compressed_msg(ts, stamp_ns: int, data: bytes, fmt: str):
-    return ts.types["sensor_msgs/msg/CompressedImage"](
-        header=_header(ts, stamp_ns), format=fmt, data=np.frombuffer(data, np.uint8).copy())
-
-
-def info_msg(ts, stamp_ns: int, k: CameraIntrinsics, w: int, h: int, ros1: bool):
-    t = ts.types
-    K = np.array([k.fx, 0, k.cx, 0, k.fy, k.cy, 0, 0, 1], np.float64)
-    roi = t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
-                                                do_rectify=False)
-    mats = {"D": np.zeros(5), "K": K, "R": np.eye(3).reshape(-1),
-            "P": np.concatenate([K.reshape(3, 3), np.zeros((3, 1))], 1).reshape(-1)}
-    if not ros1:
-        mats = {key.lower(): v for key, v in mats.items()}
-    return t["sensor_msgs/msg/CameraInfo"](header=_header(ts, stamp_ns), height=h, width=w,
-                                           distortion_model="plumb_bob", **mats, binning_x=0,
-                                           binning_y=0, roi=roi)
-
-
-def write_bag(path, messages, ros1: bool = False):
-    """``messages``: (topic, msgtype, bag time ns, message) in order."""
-    ts = _typestore(ros1)
-    if ros1:
-        from rosbags.rosbag1 import Writer
-        writer, serialize = Writer(path), ts.serialize_ros1
-    else:
-        from rosbags.rosbag2 import Writer
-        writer, serialize = Writer(path, version=9), ts.serialize_cdr
-    conns = {}
-    with writer:
-        for topic, msgtype, t, msg in messages:
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-            writer.write(conns[topic], t, serialize(msg, msgtype))
-    return path
-
-
-IMG, CIMG, INFO = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage",
-                   "sensor_msgs/msg/CameraInfo")
-STAMP = 1_700_000_000_000_000_000
 
 
 def small_real(k: int, size=(80, 60)):
@@ -184,7 +128,7 @@ def camera_bag(request, tmp_path):
     """A bag with raw colour (rgb8, padded rows), 16UC1 depth 7 ms later, CameraInfo, and
     a stray colour frame with no depth; plus what it should give."""
     ros1 = request.param == "ros1"
-    ts = _typestore(ros1)
+    ts = typestore(ros1)
     k = CameraIntrinsics(100.0, 101.0, 39.5, 29.5)
     msgs = [("/camera/color/camera_info", INFO, STAMP, info_msg(ts, STAMP, k, 80, 60, ros1))]
     truth = []
@@ -223,7 +167,7 @@ def test_bag_frames_match_colour_depth_and_camera_info(camera_bag, caplog):
 
 
 def test_bag_encodings_compressed_and_float_depth(tmp_path):
-    ts = _typestore(False)
+    ts = typestore(False)
     rgb, mm = small_real(0)
     metres = (mm * 1e-3).astype(np.float32)
     metres[0, :5] = np.nan
@@ -280,7 +224,7 @@ def test_bag_without_the_asked_topics_is_an_input_error(camera_bag, tmp_path):
         RosBag(path, depth_topic="/nope")
     with pytest.raises(InputError, match="is a sensor_msgs/msg/CameraInfo, not a"):
         RosBag(path, rgb_topic="/camera/color/camera_info")
-    ts = _typestore(False)
+    ts = typestore(False)
     rgb, _ = small_real(0)
     colour_only = write_bag(tmp_path / "colour_only",
                             [("/cam/image", IMG, STAMP, image_msg(ts, STAMP, rgb, "rgb8"))])

@@ -6,6 +6,17 @@ propagated, destination, status, rotate_deg, path_px, path_m, latency_ms),
 ``config.yaml``; prints a summary and, with ``--json``, one JSON object last. The
 pipeline is reset at the start of each sequence of a dataset.
 
+Sources: simulated walks, datasets, TUM folders, ROS 1 / ROS 2 bags and a live RealSense
+(:func:`smallobstacle.sources.open_source`). Each frame's mounting comes from
+``--camera-height-m`` / ``--camera-pitch-deg``, else the source, else the ground-plane
+estimate (:class:`smallobstacle.sources.geometry.CameraGeometry`; the record says which in
+``mounting`` and carries the estimate as ``ground_plane``). A stream never stops on one
+bad frame: a frame the source could not read (it says why) or the pipeline could not
+segment gets a ``stop`` record (``status: "stop"``, ``reason``, ``detail``) and the loop
+goes on; the summary counts them by reason (``skipped``). ``--out-bag DIR`` also writes
+each plan as a ROS 2 bag (:mod:`smallobstacle.ros2.messages`: ``/smallobstacle/path``,
+``/smallobstacle/cmd_vel``, ``/smallobstacle/overlay``, stamped like the input).
+
 ``--segmenter network`` runs the two-stage network (``--weights`` a safetensors file;
 without one the network is randomly initialised and its plans mean nothing);
 ``--segmenter ground-truth`` plans on the source's true labels (simulated worlds and
@@ -19,7 +30,9 @@ Where the source has ground-truth walking routes (``path/``), each frame's recor
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import logging
 from collections import Counter
 
 import numpy as np
@@ -30,10 +43,14 @@ from smallobstacle.config import planning_config, postprocess_config
 from smallobstacle.evaluation import path_distance_m
 from smallobstacle.frame import InputError
 
+log = logging.getLogger(__name__)
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--source", required=True,
-                        help="sim:indoor | sim:outdoor[:SEED[:SPLIT]] | a dataset folder")
+                        help="sim:indoor | sim:outdoor[:SEED[:SPLIT]] | a dataset folder | "
+                             "sunrgbd:DIR | cityscapes:DIR | tum:DIR | a .bag file or ROS 2 "
+                             "bag folder | realsense[:WxH[@FPS]]")
     add_network_arguments(parser)
     parser.add_argument("--segmenter", choices=("network", "range", "ground-truth"),
                         default="network")
@@ -45,6 +62,57 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--path-range-m", type=float, default=5.0,
                         help="compare planned and true paths up to this far ahead (metres)")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
+    add_stream_arguments(parser)
+
+
+def add_stream_arguments(parser: argparse.ArgumentParser) -> None:
+    """Camera geometry, bag topics, matching and the ROS 2 bag output (recorded streams)."""
+    group = parser.add_argument_group("camera and streams")
+    for flag, what in (("--fx", "focal length x (px)"), ("--fy", "focal length y (px)"),
+                       ("--cx", "principal point x (px)"), ("--cy", "principal point y (px)")):
+        group.add_argument(flag, type=float, default=None,
+                           help=f"{what}, where the source has no intrinsics")
+    group.add_argument("--camera-height-m", type=float, default=None,
+                       help="camera height above the ground (default: the source's, else "
+                            "estimated from the depth)")
+    group.add_argument("--camera-pitch-deg", type=float, default=None,
+                       help="camera pitch, positive looking down (default: as the height)")
+    group.add_argument("--rgb-topic", default=None, help="bag colour topic (default: found)")
+    group.add_argument("--depth-topic", default=None, help="bag depth topic (default: found)")
+    group.add_argument("--info-topic", default=None,
+                       help="bag CameraInfo topic (default: beside the depth topic)")
+    group.add_argument("--max-time-diff", type=float, default=0.02, metavar="S",
+                       help="match colour and depth at most S seconds apart")
+    group.add_argument("--out-bag", default=None, metavar="DIR",
+                       help="also write the plans as a ROS 2 bag (a new folder): nav_msgs/Path, "
+                            "geometry_msgs/Twist, the overlay as sensor_msgs/Image")
+
+
+def _camera_and_stream(args: argparse.Namespace):
+    """``(CameraFlags, StreamOptions)`` from the stream arguments."""
+    from smallobstacle.sources.geometry import CameraFlags
+    from smallobstacle.sources.stream import StreamOptions
+
+    if not args.max_time_diff > 0:
+        raise InputError(f"--max-time-diff must be positive, got {args.max_time_diff}")
+    camera = CameraFlags(args.fx, args.fy, args.cx, args.cy, args.camera_height_m,
+                         args.camera_pitch_deg)
+    return camera, StreamOptions(camera, args.rgb_topic, args.depth_topic, args.info_topic,
+                                 args.max_time_diff)
+
+
+def _with_skips(source):
+    """The source's frames, with each frame it skipped (a ``Skip`` from its ``skip_log``)
+    in its place in the stream."""
+    skip_log = getattr(source, "skip_log", None)
+    seen = 0
+    for frame in source:
+        if skip_log is not None:
+            yield from skip_log.skips[seen:]
+            seen = len(skip_log.skips)
+        yield frame
+    if skip_log is not None:
+        yield from skip_log.skips[seen:]
 
 
 def _segmenter(args: argparse.Namespace, cfg: dict):
@@ -63,9 +131,12 @@ def _segmenter(args: argparse.Namespace, cfg: dict):
 
 def run(args: argparse.Namespace) -> int:
     from smallobstacle.pipeline import Pipeline
+    from smallobstacle.planning.apf import stop_plan
     from smallobstacle.planning.backhalf import BackHalf
+    from smallobstacle.ros2.messages import PlanBagWriter, frame_stamp_ns
     from smallobstacle.sources import open_source
-    from smallobstacle.sources.base import with_sequence_starts
+    from smallobstacle.sources.geometry import CameraGeometry
+    from smallobstacle.sources.stream import Skip
     from smallobstacle.viz import VideoWriter, draw_overlay, save_png
 
     if args.max_frames is not None and args.max_frames < 1:
@@ -73,24 +144,56 @@ def run(args: argparse.Namespace) -> int:
     if args.fps <= 0:
         raise InputError(f"--fps must be positive, got {args.fps}")
     cfg = network_config(args)
-    source = open_source(args.source, args.max_frames)
+    camera, stream = _camera_and_stream(args)
+    source = open_source(args.source, args.max_frames, stream)
+    geometry = CameraGeometry(camera)
     pipeline = Pipeline(_segmenter(args, cfg),
                         BackHalf(postprocess_config(cfg), planning_config(cfg)))
     out = output_dir(args.out, cfg)
 
     statuses: Counter[str] = Counter()
+    skipped: Counter[str] = Counter()
     totals: list[float] = []
     distances: list[float] = []
-    with open(out / "plans.jsonl", "w") as jsonl, VideoWriter(out / "run.mp4", args.fps) as video:
-        frames = with_sequence_starts(source)
-        for k, (starts, frame) in enumerate(tqdm(frames, desc="run", unit="frame",
-                                                 total=args.max_frames, leave=False)):
-            if starts:  # a new sequence: forget the last one's frames
+    bag = PlanBagWriter(args.out_bag) if args.out_bag else contextlib.nullcontext()
+
+    def stop(k: int, name: str, reason: str, detail: str, stamp_ns: int | None) -> None:
+        """A frame that could not be read or segmented: a stop record, and on we go."""
+        record = {"frame": k, "name": name, **stop_plan().to_json(), "reason": reason,
+                  "detail": detail}
+        jsonl.write(json.dumps(record) + "\n")
+        statuses["stop"] += 1
+        skipped[reason] += 1
+        if args.out_bag and stamp_ns is not None:
+            bag.write(stop_plan(), stamp_ns)
+
+    with open(out / "plans.jsonl", "w") as jsonl, VideoWriter(out / "run.mp4", args.fps) as video, \
+            bag:
+        previous = object()
+        for k, item in enumerate(tqdm(_with_skips(source), desc="run", unit="frame",
+                                      total=args.max_frames, leave=False)):
+            if isinstance(item, Skip):
+                stop(k, item.name, item.reason, item.detail,
+                     None if item.timestamp is None else round(item.timestamp * 1e9))
+                continue
+            frame = item
+            if frame.extras.get("sequence") != previous:  # a new sequence: forget the last
                 pipeline.reset()
-            result = pipeline.step(frame)
+                geometry.reset()
+            previous = frame.extras.get("sequence")
+            try:
+                result = pipeline.step(geometry.mount(frame))
+            except Exception as e:  # one bad frame never stops the stream
+                detail = f"{type(e).__name__}: {e}"
+                log.warning("run: frame %d (%s): stop: %s", k, frame.name, detail)
+                stop(k, frame.name, "segmentation failed", detail, frame_stamp_ns(frame))
+                continue
             record = {"frame": k, "name": frame.name, "propagated": result.seg.propagated,
                       **result.plan.to_json(),
-                      "latency_ms": {key: round(v, 3) for key, v in result.timings_ms.items()}}
+                      "latency_ms": {key: round(v, 3) for key, v in result.timings_ms.items()},
+                      "mounting": frame.extras["mounting"]}
+            if "ground_plane" in frame.extras:
+                record["ground_plane"] = frame.extras["ground_plane"]
             distance = path_distance_m(frame, result.plan, args.path_range_m)
             if distance is not None:
                 record["hausdorff_m"] = round(distance, 4)
@@ -102,14 +205,21 @@ def run(args: argparse.Namespace) -> int:
             video.write(overlay)
             if not args.no_images:
                 save_png(out / f"overlay_{k:06d}.png", overlay)
+            if args.out_bag:
+                bag.write(result.plan, frame_stamp_ns(frame), overlay)
+    if getattr(source, "skip_log", None) is None:  # counted by the source, not in the stream
+        skipped.update(getattr(source, "skipped", None) or {})
     if not totals:
-        raise InputError(f"source {args.source!r} yielded no frames")
+        why = f" ({sum(skipped.values())} skipped: {dict(skipped)})" if skipped else ""
+        raise InputError(f"source {args.source!r} yielded no frames{why}")
     emit({"source": args.source, "segmenter": args.segmenter, "frames": len(totals),
           "statuses": dict(statuses), "median_total_ms": round(float(np.median(totals)), 3),
           "hausdorff_m": None if not distances else {
               "frames": len(distances), "range_m": args.path_range_m,
               "median": round(float(np.median(distances)), 4),
               "mean": round(float(np.mean(distances)), 4)},
-          "out": str(out), "plans": str(out / "plans.jsonl"), "video": str(out / "run.mp4")},
+          "skipped": {"count": sum(skipped.values()), "reasons": dict(skipped)},
+          "out": str(out), "plans": str(out / "plans.jsonl"), "video": str(out / "run.mp4"),
+          "bag": args.out_bag},
          args.json)
     return 0

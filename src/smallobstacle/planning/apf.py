@@ -82,6 +82,8 @@ What the paper leaves open, fixed here:
   left half (columns ``< w // 2``) holds at least as much road as the right half
   (ties, e.g. an all-obstacle map, turn left); ``0`` when reached. The caller
   rotates and plans again on the next image.
+* ``"stop"`` (not the planner's): the plan of a frame that could not be read or
+  segmented (:func:`stop_plan`); the robot stands still until the next frame.
 
 ``planning/reference.py`` has the same planner written literally (a Python loop
 over the obstacles, each one's nearest pixel by a plain ``argmin`` over all its
@@ -109,7 +111,7 @@ from smallobstacle.config import PlanningConfig
 from smallobstacle.planning.destination import robot_position
 from smallobstacle.planning.ground import GroundModel
 
-STATUSES = ("reached", "blocked", "oscillating")
+STATUSES = ("reached", "blocked", "oscillating", "stop")
 
 _CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
 
@@ -219,6 +221,12 @@ def blocked_plan(road: np.ndarray, cfg: PlanningConfig,
     dest = None if destination is None else (int(destination[0]), int(destination[1]))
     return Plan("blocked", dest, np.zeros((0, 2)), path_m, rotation_towards_more_road(road, cfg),
                 0)
+
+
+def stop_plan() -> Plan:
+    """The plan of a frame that could not be read or segmented: status ``"stop"``, no
+    destination, an empty path, no rotation."""
+    return Plan("stop", None, np.zeros((0, 2)), None, 0.0, 0)
 
 
 def obstacle_boundaries(road: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -17,7 +17,8 @@ time (within the same limit), when ``groundtruth.txt`` exists. The release carri
 intrinsics: they come from the flags, else the TUM defaults (fx = fy = 525, cx = 319.5,
 cy = 239.5) with a notice (:mod:`smallobstacle.sources.geometry`); no mounting either
 (the ground-plane estimate supplies it). ``extras``: ``sequence`` (the folder's name),
-``rgb_file``, ``depth_file``, ``depth_time_diff_s``.
+``stamp_ns`` (the colour timestamp in exact nanoseconds, to stamp outputs), ``rgb_file``,
+``depth_file``, ``depth_time_diff_s``.
 
 Spec: ``tum:DIR``.
 """
@@ -25,6 +26,7 @@ Spec: ``tum:DIR``.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from decimal import Decimal
 from itertools import islice
 from pathlib import Path
 
@@ -38,9 +40,10 @@ from smallobstacle.sources.stream import MAX_TIME_DIFF_S, SkipLog, associate
 DEPTH_SCALE = 5000.0  # TUM depth units per metre
 
 
-def read_list(path: Path) -> tuple[np.ndarray, list[str]]:
-    """A TUM ``rgb.txt`` / ``depth.txt``: ``(timestamps (N,) float64 s, file names)``, in
-    file order; '#' lines and blank lines are skipped; a malformed line is an
+def read_list(path: Path) -> tuple[np.ndarray, list[str], list[int]]:
+    """A TUM ``rgb.txt`` / ``depth.txt``: ``(timestamps (N,) float64 s, file names,
+    timestamps in integer nanoseconds)`` (the last exact, from the decimal text), in file
+    order; '#' lines and blank lines are skipped; a malformed line is an
     :class:`InputError` naming it."""
     try:
         text = path.read_text()
@@ -48,7 +51,7 @@ def read_list(path: Path) -> tuple[np.ndarray, list[str]]:
         raise InputError(f"{path}: missing (a TUM folder has rgb.txt and depth.txt)") from None
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(f"{path}: cannot read: {e}") from None
-    times, names = [], []
+    times, names, stamps = [], [], []
     for n, line in enumerate(text.splitlines(), start=1):
         line = line.strip()
         if not line or line.startswith("#"):
@@ -62,7 +65,8 @@ def read_list(path: Path) -> tuple[np.ndarray, list[str]]:
             raise InputError(f"{path}:{n}: expected 'timestamp filename', got {line!r}")
         times.append(t)
         names.append(parts[1])
-    return np.array(times, np.float64), names
+        stamps.append(int(Decimal(parts[0]) * 1_000_000_000))
+    return np.array(times, np.float64), names, stamps
 
 
 class TumFolder:
@@ -83,13 +87,14 @@ class TumFolder:
         self.root, self.camera, self.limit = root, camera, limit
         self.depth_scale = float(depth_scale)
         self.name = name or f"tum:{root}"
-        self.rgb_times, self.rgb_files = read_list(root / "rgb.txt")
-        self.depth_times, self.depth_files = read_list(root / "depth.txt")
+        self.rgb_times, self.rgb_files, self.rgb_stamps = read_list(root / "rgb.txt")
+        self.depth_times, self.depth_files, _ = read_list(root / "depth.txt")
         if not self.rgb_files:
             raise InputError(f"TUM: {root / 'rgb.txt'} lists no images")
         order = np.argsort(self.rgb_times, kind="stable")
         self.rgb_times = self.rgb_times[order]
         self.rgb_files = [self.rgb_files[i] for i in order]
+        self.rgb_stamps = [self.rgb_stamps[i] for i in order]
         self.match = associate(self.rgb_times, self.depth_times, max_time_diff_s)
         self.poses = None
         if (root / "groundtruth.txt").is_file():
@@ -153,6 +158,7 @@ class TumFolder:
         pose = None if self.poses is None else self.poses[i]
         return Frame(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth, intrinsics, timestamp=t,
                      pose=pose, name=name,
-                     extras={"sequence": self.root.name, "rgb_file": rgb_file,
+                     extras={"sequence": self.root.name, "stamp_ns": self.rgb_stamps[i],
+                             "rgb_file": rgb_file,
                              "depth_file": depth_file,
                              "depth_time_diff_s": float(self.depth_times[j] - t)})

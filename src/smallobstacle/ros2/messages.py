@@ -1,0 +1,211 @@
+"""Plans as ROS 2 messages: ``nav_msgs/Path``, ``geometry_msgs/Twist``, ``sensor_msgs/Image``.
+
+The same numbers feed two message libraries: ``rosbags``' type store (``run --out-bag``,
+the tests) and ``rclpy``'s generated classes (:mod:`smallobstacle.ros2.node`). A
+*factory* ``make(type_name, **fields)`` builds one message of either
+(:func:`rosbags_factory`, the node's own).
+
+* **Path** (``/smallobstacle/path``): ``plan.path_m`` in the robot frame (REP 103, x
+  forward, y left; ``frame_id`` ``base_link`` by default), one ``PoseStamped`` per path
+  point at z = 0 up to the first point above the horizon (NaN), each facing the next
+  point (yaw about z); stamped like the input frame. Empty when the plan has no metric
+  path (mounting unknown) or no path (blocked, stop).
+* **Twist** (``/smallobstacle/cmd_vel``), from :func:`twist_command` with a
+  :class:`TwistRule`:
+
+  - ``stop``: zero;
+  - a metric path (``reached``; ``oscillating`` at half speed): pure pursuit on its
+    first steps: the look-ahead point ``(x, y)`` is the first path point at least
+    ``lookahead_m`` from the robot (else the last one); forward speed ``speed_mps``,
+    yaw rate ``v * 2 y / (x^2 + y^2)`` (the arc through the robot and that point),
+    clipped to ``max_yaw_rate``;
+  - otherwise (``blocked``, or no metric path): no forward speed, turning in place
+    by ``rotate_deg`` over ``rotate_time_s`` (the paper's recovery; zero when
+    ``rotate_deg`` is 0).
+* **Image** (``/smallobstacle/overlay``): the overlay as ``rgb8``, stamped like the input.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from smallobstacle.frame import Frame, InputError
+from smallobstacle.planning.apf import Plan
+
+ROBOT_FRAME = "base_link"
+CAMERA_FRAME = "camera"
+TOPICS = {"path": "/smallobstacle/path", "cmd_vel": "/smallobstacle/cmd_vel",
+          "overlay": "/smallobstacle/overlay"}
+TYPES = {"path": "nav_msgs/msg/Path", "cmd_vel": "geometry_msgs/msg/Twist",
+         "overlay": "sensor_msgs/msg/Image"}
+
+Factory = Callable[..., object]  # make(type_name, **fields) -> message
+
+
+@dataclass(frozen=True)
+class TwistRule:
+    """How a plan becomes a velocity command (module docstring): forward speed (m/s),
+    pure-pursuit look-ahead (m), the time a recovery turn takes (s), the largest yaw
+    rate (rad/s)."""
+
+    speed_mps: float = 0.3
+    lookahead_m: float = 0.5
+    rotate_time_s: float = 1.0
+    max_yaw_rate: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("speed_mps", "lookahead_m", "rotate_time_s", "max_yaw_rate"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"twist rule: {name} must be positive, got "
+                                 f"{getattr(self, name)}")
+
+
+def metric_path(plan: Plan) -> np.ndarray:
+    """``(N, 2)`` float64 robot-frame ``(x, y)`` metres of the plan up to its first point
+    above the horizon; ``(0, 2)`` without a metric path."""
+    if plan.path_m is None or len(plan.path_m) == 0:
+        return np.zeros((0, 2))
+    finite = np.isfinite(plan.path_m).all(axis=1)
+    n = len(finite) if finite.all() else int(np.argmin(finite))
+    return np.asarray(plan.path_m[:n], np.float64)
+
+
+def path_poses(plan: Plan) -> np.ndarray:
+    """``(N, 3)`` float64 ``(x, y, yaw)`` of the Path's poses: each point facing the next
+    one (the last facing like the one before; a single point faces forward)."""
+    xy = metric_path(plan)
+    if len(xy) == 0:
+        return np.zeros((0, 3))
+    d = np.diff(xy, axis=0)
+    yaw = np.arctan2(d[:, 1], d[:, 0]) if len(d) else np.zeros(0)
+    yaw = np.concatenate([yaw, yaw[-1:] if len(yaw) else [0.0]])
+    return np.column_stack([xy, yaw])
+
+
+def twist_command(plan: Plan, rule: TwistRule | None = None) -> tuple[float, float]:
+    """``(forward speed m/s, yaw rate rad/s, positive = left)`` for ``plan`` (module
+    docstring)."""
+    rule = rule or TwistRule()
+    if plan.status == "stop":
+        return 0.0, 0.0
+    xy = metric_path(plan)
+    if plan.status in ("reached", "oscillating") and len(xy) >= 2:
+        reach = np.hypot(xy[:, 0], xy[:, 1])
+        ahead = np.nonzero(reach >= rule.lookahead_m)[0]
+        x, y = xy[ahead[0]] if len(ahead) else xy[-1]
+        v = rule.speed_mps * (0.5 if plan.status == "oscillating" else 1.0)
+        curvature = 2.0 * y / max(x * x + y * y, 1e-9)
+        return v, float(np.clip(v * curvature, -rule.max_yaw_rate, rule.max_yaw_rate))
+    w = math.radians(plan.rotate_deg) / rule.rotate_time_s
+    return 0.0, float(np.clip(w, -rule.max_yaw_rate, rule.max_yaw_rate))
+
+
+def frame_stamp_ns(frame: Frame) -> int:
+    """The input frame's stamp in nanoseconds (``extras["stamp_ns"]`` from a bag or a
+    camera, else ``timestamp`` seconds)."""
+    stamp = frame.extras.get("stamp_ns")
+    return int(stamp) if stamp is not None else int(round(frame.timestamp * 1e9))
+
+
+def rosbags_factory(typestore=None) -> Factory:
+    """A factory building ``rosbags`` message objects (ROS 2 Humble type store by default)."""
+    if typestore is None:
+        from rosbags.typesys import Stores, get_typestore
+
+        typestore = get_typestore(Stores.ROS2_HUMBLE)
+
+    def make(type_name: str, **fields):
+        return typestore.types[type_name](**fields)
+
+    return make
+
+
+def _header(make: Factory, stamp_ns: int, frame_id: str):
+    stamp = make("builtin_interfaces/msg/Time", sec=int(stamp_ns // 1_000_000_000),
+                 nanosec=int(stamp_ns % 1_000_000_000))
+    return make("std_msgs/msg/Header", stamp=stamp, frame_id=frame_id)
+
+
+def path_message(plan: Plan, stamp_ns: int, make: Factory | None = None,
+                 frame_id: str = ROBOT_FRAME):
+    """``nav_msgs/msg/Path`` of ``plan`` (module docstring)."""
+    make = make or rosbags_factory()
+    poses = []
+    for x, y, yaw in path_poses(plan):
+        pose = make("geometry_msgs/msg/Pose",
+                    position=make("geometry_msgs/msg/Point", x=float(x), y=float(y), z=0.0),
+                    orientation=make("geometry_msgs/msg/Quaternion", x=0.0, y=0.0,
+                                     z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
+        poses.append(make("geometry_msgs/msg/PoseStamped",
+                          header=_header(make, stamp_ns, frame_id), pose=pose))
+    return make("nav_msgs/msg/Path", header=_header(make, stamp_ns, frame_id), poses=poses)
+
+
+def twist_message(plan: Plan, rule: TwistRule | None = None, make: Factory | None = None):
+    """``geometry_msgs/msg/Twist`` of ``plan`` by :func:`twist_command`."""
+    make = make or rosbags_factory()
+    v, w = twist_command(plan, rule)
+    return make("geometry_msgs/msg/Twist",
+                linear=make("geometry_msgs/msg/Vector3", x=v, y=0.0, z=0.0),
+                angular=make("geometry_msgs/msg/Vector3", x=0.0, y=0.0, z=w))
+
+
+def image_message(rgb: np.ndarray, stamp_ns: int, make: Factory | None = None,
+                  frame_id: str = CAMERA_FRAME):
+    """``sensor_msgs/msg/Image`` ``rgb8`` of an ``(H, W, 3)`` uint8 RGB image."""
+    make = make or rosbags_factory()
+    h, w = rgb.shape[:2]
+    return make("sensor_msgs/msg/Image", header=_header(make, stamp_ns, frame_id), height=h,
+                width=w, encoding="rgb8", is_bigendian=0, step=3 * w,
+                data=np.ascontiguousarray(rgb, np.uint8).reshape(-1))
+
+
+class PlanBagWriter:
+    """Writes plans as a ROS 2 bag (folder ``path``, must not exist): per frame a Path, a
+    Twist and, when given, the overlay Image, on :data:`TOPICS`. A context manager."""
+
+    def __init__(self, path: str | Path, rule: TwistRule | None = None,
+                 robot_frame: str = ROBOT_FRAME, camera_frame: str = CAMERA_FRAME) -> None:
+        from rosbags.rosbag2 import Writer
+        from rosbags.typesys import Stores, get_typestore
+
+        self.path = Path(path)
+        if self.path.exists():
+            raise InputError(f"--out-bag {self.path}: already exists (a bag is written to a "
+                             "new folder)")
+        self.typestore = get_typestore(Stores.ROS2_HUMBLE)
+        self.make = rosbags_factory(self.typestore)
+        self.rule, self.robot_frame, self.camera_frame = rule, robot_frame, camera_frame
+        self.writer = Writer(self.path, version=9)
+        self.connections: dict = {}
+        self.count = 0
+
+    def __enter__(self) -> PlanBagWriter:
+        try:
+            self.writer.open()
+        except Exception as e:
+            raise InputError(f"--out-bag {self.path}: cannot write: {e}") from None
+        for key, topic in TOPICS.items():
+            self.connections[key] = self.writer.add_connection(topic, TYPES[key],
+                                                               typestore=self.typestore)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.writer.close()
+
+    def write(self, plan: Plan, stamp_ns: int, overlay: np.ndarray | None = None) -> None:
+        """One frame's messages, stamped (header and bag time) ``stamp_ns``."""
+        messages = {"path": path_message(plan, stamp_ns, self.make, self.robot_frame),
+                    "cmd_vel": twist_message(plan, self.rule, self.make)}
+        if overlay is not None:
+            messages["overlay"] = image_message(overlay, stamp_ns, self.make,
+                                                self.camera_frame)
+        for key, msg in messages.items():
+            self.writer.write(self.connections[key], int(stamp_ns),
+                              self.typestore.serialize_cdr(msg, TYPES[key]))
+        self.count += 1

@@ -1,0 +1,241 @@
+"""``smallobstacle-ros2``: the pipeline as a ROS 2 node.
+
+Subscribes to a colour and a depth ``sensor_msgs/Image`` (matched by stamp with
+``message_filters.ApproximateTimeSynchronizer``, ``--max-time-diff`` seconds apart) and a
+``sensor_msgs/CameraInfo`` (the intrinsics; until one arrives, ``--fx ...`` or the TUM
+defaults), runs the pipeline on each pair, and publishes, stamped like the colour image:
+
+* ``/smallobstacle/path``: ``nav_msgs/Path`` in ``--robot-frame`` (``base_link``),
+* ``/smallobstacle/cmd_vel``: ``geometry_msgs/Twist`` (the rule in
+  :mod:`smallobstacle.ros2.messages`),
+* ``/smallobstacle/overlay``: ``sensor_msgs/Image`` ``rgb8`` (unless ``--no-overlay``).
+
+The mounting comes from ``--camera-height-m`` / ``--camera-pitch-deg``, else the
+ground-plane tracker estimates it from the depth. A pair that cannot be decoded or
+segmented publishes a ``stop`` plan (zero Twist, empty Path) and the node goes on.
+
+``rclpy`` is not on PyPI: it comes with a ROS 2 installation (``source
+/opt/ros/<distro>/setup.bash``, then ``pip install smallobstacle`` in that
+environment). Without it, ``smallobstacle-ros2`` exits with a one-line error (code 2).
+:class:`StreamPlanner` holds the node's work without ``rclpy`` (messages in, messages
+out), so it is tested with ``rosbags`` messages.
+
+Example::
+
+    smallobstacle-ros2 --rgb-topic /camera/color/image_raw \\
+        --depth-topic /camera/aligned_depth_to_color/image_raw \\
+        --info-topic /camera/color/camera_info --weights model.safetensors
+"""
+
+from __future__ import annotations
+
+import argparse
+import array
+import importlib
+import logging
+import sys
+
+import numpy as np
+
+from smallobstacle.frame import Frame, InputError
+from smallobstacle.ros2.messages import (
+    CAMERA_FRAME,
+    ROBOT_FRAME,
+    TOPICS,
+    Factory,
+    TwistRule,
+    image_message,
+    path_message,
+    twist_message,
+)
+
+log = logging.getLogger(__name__)
+
+RCLPY_HINT = ("rclpy is not importable: run smallobstacle-ros2 inside a ROS 2 environment "
+              "(source /opt/ros/<distro>/setup.bash); rclpy is not on PyPI")
+
+
+def rclpy_factory() -> Factory:
+    """A factory building ``rclpy`` message objects (``nav_msgs/msg/Path`` →
+    ``nav_msgs.msg.Path``); numpy arrays become ``array('B')`` byte arrays."""
+    def make(type_name: str, **fields):
+        package, _, name = type_name.split("/")
+        cls = getattr(importlib.import_module(f"{package}.msg"), name)
+        for key, value in fields.items():
+            if isinstance(value, np.ndarray):
+                fields[key] = array.array("B", value.tobytes())
+        return cls(**fields)
+
+    return make
+
+
+class StreamPlanner:
+    """The node's work, without ``rclpy``: camera info and image messages in, the plan's
+    messages out (a dict ``{"path", "cmd_vel", "overlay"}`` of ``make``'s messages).
+
+    Args:
+        pipeline: the :class:`~smallobstacle.pipeline.Pipeline` to run.
+        make: the message factory of the outputs.
+        camera: the user's camera flags (intrinsics until a CameraInfo arrives, mounting).
+        rule, robot_frame, camera_frame, overlay: as the outputs need.
+    """
+
+    def __init__(self, pipeline, make: Factory, camera=None, rule: TwistRule | None = None,
+                 robot_frame: str = ROBOT_FRAME, camera_frame: str = CAMERA_FRAME,
+                 overlay: bool = True) -> None:
+        from smallobstacle.sources.geometry import CameraFlags, CameraGeometry
+
+        self.pipeline, self.make = pipeline, make
+        self.camera = camera or CameraFlags()
+        self.geometry = CameraGeometry(self.camera)
+        self.rule, self.robot_frame, self.camera_frame = rule, robot_frame, camera_frame
+        self.overlay = overlay
+        self.info = None
+        self.frames = 0
+        self.stops = 0
+
+    def camera_info(self, msg) -> None:
+        """Keep the latest calibrated ``CameraInfo``'s intrinsics."""
+        from smallobstacle.sources.rosbag import camera_info_intrinsics
+
+        info = camera_info_intrinsics(msg)
+        if info is not None:
+            self.info = info
+
+    def frame(self, colour_msg, depth_msg, colour_type: str = "sensor_msgs/msg/Image",
+              depth_type: str = "sensor_msgs/msg/Image") -> Frame:
+        """The :class:`Frame` of one colour / depth pair (decoded as the bag reader does)."""
+        from smallobstacle.sources.geometry import resolve_intrinsics
+        from smallobstacle.sources.rosbag import decode_colour, decode_depth
+
+        rgb, depth = decode_colour(colour_msg, colour_type), decode_depth(depth_msg, depth_type)
+        h, w = depth.shape
+        if rgb.shape[:2] != (h, w):
+            import cv2
+
+            rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+        found = None
+        if self.info is not None:
+            found, iw, ih = self.info
+            found = found.scaled(w / iw, h / ih) if (iw, ih) != (w, h) and iw and ih else found
+        intrinsics, _ = resolve_intrinsics(found, self.camera, w, h)
+        stamp = colour_msg.header.stamp
+        stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        return Frame(rgb, depth, intrinsics, timestamp=stamp_ns * 1e-9,
+                     name=f"ros2/{self.frames:06d}", extras={"stamp_ns": stamp_ns})
+
+    def step(self, colour_msg, depth_msg, colour_type: str = "sensor_msgs/msg/Image",
+             depth_type: str = "sensor_msgs/msg/Image") -> dict:
+        """Plan on one pair; a pair that fails yields a ``stop`` plan (logged, counted)."""
+        from smallobstacle.planning.apf import stop_plan
+        from smallobstacle.viz import draw_overlay
+
+        stamp = colour_msg.header.stamp
+        stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        self.frames += 1
+        image = None
+        try:
+            frame = self.geometry.mount(self.frame(colour_msg, depth_msg, colour_type,
+                                                   depth_type))
+            result = self.pipeline.step(frame)
+            plan = result.plan
+            if self.overlay:
+                image = draw_overlay(frame.rgb, result.refined_road, plan)
+        except Exception as e:  # one bad pair never stops the node
+            self.stops += 1
+            log.warning("smallobstacle-ros2: frame %d: stop: %s: %s", self.frames,
+                        type(e).__name__, e)
+            plan = stop_plan()
+        out = {"path": path_message(plan, stamp_ns, self.make, self.robot_frame),
+               "cmd_vel": twist_message(plan, self.rule, self.make)}
+        if image is not None:
+            out["overlay"] = image_message(image, stamp_ns, self.make, self.camera_frame)
+        return out
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="smallobstacle-ros2", description=__doc__.split("\n")[0])
+    p.add_argument("--rgb-topic", default="/camera/color/image_raw")
+    p.add_argument("--depth-topic", default="/camera/aligned_depth_to_color/image_raw")
+    p.add_argument("--info-topic", default="/camera/color/camera_info")
+    p.add_argument("--config", default=None, help="bundled config name or YAML path")
+    p.add_argument("--weights", default=None, help="safetensors weights of the network")
+    p.add_argument("--segmenter", choices=("network",), default="network")
+    p.add_argument("--max-time-diff", type=float, default=0.02, metavar="S")
+    p.add_argument("--robot-frame", default=ROBOT_FRAME)
+    p.add_argument("--no-overlay", action="store_true")
+    for flag in ("--fx", "--fy", "--cx", "--cy", "--camera-height-m", "--camera-pitch-deg"):
+        p.add_argument(flag, type=float, default=None)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The ``smallobstacle-ros2`` console script."""
+    args, ros_args = parser().parse_known_args(argv)
+    try:
+        import message_filters
+        import rclpy
+        from rclpy.node import Node
+        from sensor_msgs.msg import CameraInfo, Image
+    except ImportError:
+        print(f"smallobstacle-ros2: error: {RCLPY_HINT}", file=sys.stderr)
+        return 2
+    try:
+        planner = _planner(args)
+    except InputError as e:
+        print(f"smallobstacle-ros2: error: {e}", file=sys.stderr)
+        return 2
+    rclpy.init(args=ros_args)
+    node = Node("smallobstacle")
+    publishers = {key: node.create_publisher(_msg_class(key), topic, 10)
+                  for key, topic in TOPICS.items()}
+
+    def on_pair(colour, depth) -> None:
+        for key, msg in planner.step(colour, depth).items():
+            publishers[key].publish(msg)
+
+    node.create_subscription(CameraInfo, args.info_topic, planner.camera_info, 10)
+    subs = [message_filters.Subscriber(node, Image, t) for t in (args.rgb_topic,
+                                                                  args.depth_topic)]
+    sync = message_filters.ApproximateTimeSynchronizer(subs, 10, args.max_time_diff)
+    sync.registerCallback(on_pair)
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def _msg_class(key: str):
+    from smallobstacle.ros2.messages import TYPES
+
+    package, _, name = TYPES[key].split("/")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+def _planner(args: argparse.Namespace) -> StreamPlanner:
+    from smallobstacle.config import (
+        DEFAULT_CONFIG,
+        load_config,
+        planning_config,
+        postprocess_config,
+    )
+    from smallobstacle.pipeline import Pipeline
+    from smallobstacle.planning.backhalf import BackHalf
+    from smallobstacle.segmenters.network import NetworkSegmenter
+    from smallobstacle.sources.geometry import CameraFlags
+
+    cfg = load_config(args.config or DEFAULT_CONFIG)
+    camera = CameraFlags(args.fx, args.fy, args.cx, args.cy, args.camera_height_m,
+                         args.camera_pitch_deg)
+    pipeline = Pipeline(NetworkSegmenter(cfg, weights=args.weights),
+                        BackHalf(postprocess_config(cfg), planning_config(cfg)))
+    return StreamPlanner(pipeline, rclpy_factory(), camera, robot_frame=args.robot_frame,
+                         overlay=not args.no_overlay)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
