@@ -82,6 +82,8 @@ def road_mask(kind: str, width: int = 640, height: int = 480, seed: int = 0) -> 
         raise InputError(f"unknown road mask kind {kind!r}; expected one of {', '.join(KINDS)}")
     if width < 32 or height < 32:
         raise InputError(f"road mask size {width}x{height} is too small (at least 32x32)")
+    if seed < 0:
+        raise InputError(f"road mask seed must be >= 0, got {seed}")
     rng = np.random.default_rng([KINDS.index(kind), seed])
     s = width / 640
     horizon = height * rng.uniform(0.32, 0.42)

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 import torch
 
-from smallobstacle.commands._common import add_network_arguments, network_config
+from smallobstacle.commands._common import add_network_arguments, check_device, network_config
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.segmenters.base import PARTS
 from smallobstacle.segmenters.network import NetworkSegmenter
@@ -52,6 +52,7 @@ def _params(module: torch.nn.Module | None) -> int:
 def run(args: argparse.Namespace) -> dict:
     if args.runs < 1 or args.warmup < 0 or args.threads < 1:
         raise InputError("--runs and --threads must be >= 1, --warmup >= 0")
+    check_device(args.device)
     from tqdm import tqdm
 
     torch.set_num_threads(args.threads)

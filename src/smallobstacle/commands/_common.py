@@ -63,3 +63,24 @@ def network_config(args: argparse.Namespace) -> dict:
     if args.backbone_weights is not None:
         set_key(cfg, "model.backbone_weights", args.backbone_weights)
     return cfg
+
+
+def check_device(name: str) -> str:
+    """``name`` (``--device``) if torch can run on that device here, else an
+    :class:`InputError`: not a device name (``banana``), or a CUDA device on a machine
+    without one (or without that many)."""
+    import torch
+
+    try:
+        device = torch.device(name)
+    except (RuntimeError, ValueError):
+        raise InputError(f"--device {name}: not a torch device (cpu, cuda, cuda:N)") from None
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise InputError(f"--device {name}: no CUDA GPU is available here")
+        if device.index is not None and device.index >= count:
+            raise InputError(f"--device {name}: this machine has {count} CUDA GPU(s)")
+    elif device.type != "cpu":
+        raise InputError(f"--device {name}: only cpu and cuda devices are supported")
+    return name

@@ -74,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--frames must be at least 1, got {args.frames}")
     if args.fps <= 0:
         raise InputError(f"--fps must be positive, got {args.fps}")
+    if args.seed < 0:
+        raise InputError(f"--seed must be >= 0, got {args.seed}")
     cfg = load_config(args.config)
     pipeline = Pipeline(GroundTruthSegmenter(args.speckle, args.seed),
                         BackHalf(postprocess_config(cfg), planning_config(cfg)))

@@ -1,0 +1,112 @@
+"""Mistakes a user can make on every sub-command: one line on stderr, exit 2, no traceback,
+and no outputs left behind by a command that failed."""
+
+import json
+
+import numpy as np
+import pytest
+
+from smallobstacle.cli import main
+from smallobstacle.commands._common import check_device
+from smallobstacle.frame import CameraIntrinsics, InputError
+
+TINY_MODEL = {"model": {"width": 64, "height": 64,
+                        "stage1": {"encoder": "mobilenet_v3_small"},
+                        "stage2": {"encoder": "mobilenet_v3_small"}}}
+
+
+def one_error_line(capsys, argv: list[str], command: str) -> str:
+    """Run ``argv``; assert exit 2, nothing on stdout and one error line; return it."""
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    lines = [line for line in captured.err.splitlines() if "error:" in line]
+    assert len(lines) == 1 and lines[0].startswith(f"smallobstacle {command}: error: "), (
+        captured.err)
+    return lines[0]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["demo", "--seed", "-1"], "--seed must be >= 0, got -1"),
+    (["plan", "--sample", "corridor", "--seed", "-2"], "--seed must be >= 0, got -2"),
+    (["run", "--source", "sim:indoor:-1", "--segmenter", "ground-truth"],
+     "source 'sim:indoor:-1': the seed must be >= 0, got -1"),
+    (["run", "--source", "sim:indoor", "--segmenter", "ground-truth", "--path-range-m", "0"],
+     "--path-range-m must be positive, got 0.0"),
+    (["bench", "planning", "--seed", "-1", "--runs", "1", "--reference-runs", "1"],
+     "road mask seed must be >= 0, got -1"),
+])
+def test_negative_seeds_and_bad_values_are_one_line(capsys, tmp_path, argv, message):
+    line = one_error_line(capsys, [*argv, "--out", str(tmp_path / "out")]
+                          if argv[0] in ("demo", "run") else argv, argv[0])
+    assert line.endswith(message), line
+    assert not (tmp_path / "out").exists()
+
+
+def test_bench_without_a_target_is_a_usage_line_listing_the_targets(capsys):
+    line = one_error_line(capsys, ["bench"], "bench")
+    assert "usage: smallobstacle bench {planning,model} [--json] [options]" in line
+    assert "planning: the back half" in line and "model: the two-stage network" in line
+    assert one_error_line(capsys, ["bench", "--json"], "bench") == line
+
+
+@pytest.mark.parametrize("argv", [
+    ["bench", "--json", "planning", "--runs", "1", "--reference-runs", "1"],
+    ["bench", "planning", "--runs", "1", "--reference-runs", "1", "--json"],
+])
+def test_bench_json_before_or_after_the_target(capsys, argv):
+    assert main(argv) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["config"] == "compact" and "speedup_vs_reference" in report
+
+
+def test_bench_model_bad_devices_are_one_line(capsys, tmp_path, monkeypatch):
+    import torch
+    import yaml
+
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump(TINY_MODEL))
+    argv = ["bench", "model", "--config", str(config), "--runs", "1", "--warmup", "0"]
+    line = one_error_line(capsys, [*argv, "--device", "banana"], "bench")
+    assert line.endswith("--device banana: not a torch device (cpu, cuda, cuda:N)")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    line = one_error_line(capsys, [*argv, "--device", "cuda"], "bench")
+    assert line.endswith("--device cuda: no CUDA GPU is available here")
+
+
+def test_check_device(monkeypatch):
+    import torch
+
+    assert check_device("cpu") == "cpu"
+    for bad, message in [("banana", "not a torch device"), ("", "not a torch device"),
+                         ("meta", "only cpu and cuda"), ("mps", "only cpu and cuda")]:
+        with pytest.raises(InputError, match=message):
+            check_device(bad)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+    assert (check_device("cuda"), check_device("cuda:0")) == ("cuda", "cuda:0")
+    with pytest.raises(InputError, match=r"^--device cuda:1: this machine has 1 CUDA GPU\(s\)$"):
+        check_device("cuda:1")
+
+
+def test_a_failed_run_leaves_no_config_or_empty_plans_behind(capsys, tmp_path):
+    from smallobstacle.sources.smallobs import SmallObsWriter
+
+    h, w = 24, 32
+    root = tmp_path / "data"
+    writer = SmallObsWriter(root, {
+        "width": w, "height": h, "intrinsics": CameraIntrinsics.default(w, h).to_dict(),
+        "camera_height_m": 1.2, "camera_pitch_deg": 15.0, "scenario": "indoor",
+        "scene_classes": ["floor", "wall", "window", "ceiling", "furniture", "objects"],
+        "road_scene_classes": ["floor"], "sequences": ["seq000"]})
+    writer.write_meta()
+    rng = np.random.default_rng(0)
+    writer.write_frame("seq000", 0, rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
+                       np.full((h, w), 2.0, np.float32), np.zeros((h, w), np.uint8))
+    rgb = next((root / "seq000").glob("rgb/*"))
+    rgb.write_text("not an image")  # the source opens, its first frame cannot be read
+    out = tmp_path / "run"
+    line = one_error_line(capsys, ["run", "--source", str(root), "--segmenter", "ground-truth",
+                                   "--out", str(out)], "run")
+    assert str(rgb) in line
+    assert not out.exists()
