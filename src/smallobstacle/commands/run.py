@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import logging
 from collections import Counter
@@ -115,6 +116,11 @@ def _with_skips(source):
         yield from skip_log.skips[seen:]
 
 
+def _no_frames(spec: str, skipped: Counter) -> None:
+    why = f" ({sum(skipped.values())} skipped: {dict(skipped)})" if skipped else ""
+    raise InputError(f"source {spec!r} yielded no frames{why}")
+
+
 def _segmenter(args: argparse.Namespace, cfg: dict):
     if args.segmenter == "ground-truth":
         from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
@@ -143,12 +149,20 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--max-frames must be at least 1, got {args.max_frames}")
     if args.fps <= 0:
         raise InputError(f"--fps must be positive, got {args.fps}")
+    if not args.path_range_m > 0:
+        raise InputError(f"--path-range-m must be positive, got {args.path_range_m}")
     cfg = network_config(args)
     camera, stream = _camera_and_stream(args)
     source = open_source(args.source, args.max_frames, stream)
     geometry = CameraGeometry(camera)
     pipeline = Pipeline(_segmenter(args, cfg),
                         BackHalf(postprocess_config(cfg), planning_config(cfg)))
+    # Read the first frame before writing anything: a source that fails to open or holds
+    # no frames leaves no config.yaml or empty plans.jsonl behind.
+    items = _with_skips(source)
+    first = next(items, None)
+    if first is None:
+        _no_frames(args.source, Counter(getattr(source, "skipped", None) or {}))
     out = output_dir(args.out, cfg)
 
     statuses: Counter[str] = Counter()
@@ -170,8 +184,8 @@ def run(args: argparse.Namespace) -> int:
     with open(out / "plans.jsonl", "w") as jsonl, VideoWriter(out / "run.mp4", args.fps) as video, \
             bag:
         previous = object()
-        for k, item in enumerate(tqdm(_with_skips(source), desc="run", unit="frame",
-                                      total=args.max_frames, leave=False)):
+        for k, item in enumerate(tqdm(itertools.chain([first], items), desc="run",
+                                      unit="frame", total=args.max_frames, leave=False)):
             if isinstance(item, Skip):
                 stop(k, item.name, item.reason, item.detail,
                      None if item.timestamp is None else round(item.timestamp * 1e9))
@@ -210,8 +224,7 @@ def run(args: argparse.Namespace) -> int:
     if getattr(source, "skip_log", None) is None:  # counted by the source, not in the stream
         skipped.update(getattr(source, "skipped", None) or {})
     if not totals:
-        why = f" ({sum(skipped.values())} skipped: {dict(skipped)})" if skipped else ""
-        raise InputError(f"source {args.source!r} yielded no frames{why}")
+        _no_frames(args.source, skipped)
     emit({"source": args.source, "segmenter": args.segmenter, "frames": len(totals),
           "statuses": dict(statuses), "median_total_ms": round(float(np.median(totals)), 3),
           "hausdorff_m": None if not distances else {

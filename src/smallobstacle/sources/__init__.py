@@ -118,6 +118,8 @@ def open_source(spec: str, limit: int | None = None,
             seed = int(parts[1]) if len(parts) > 1 else 0
         except ValueError:
             raise InputError(f"source {spec!r}: seed {parts[1]!r} is not an integer") from None
+        if seed < 0:
+            raise InputError(f"source {spec!r}: the seed must be >= 0, got {seed}")
         split = parts[2] if len(parts) > 2 else "test"
         from smallobstacle.sim.scenes import SCENARIOS, SPLITS
 
