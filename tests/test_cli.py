@@ -44,3 +44,14 @@ def test_backbone_weights_flag_initialises_both_stages_from_a_folder(tmp_path):
         state = states[stage.encoder_name]
         for key, value in stage.encoder_rgb.state_dict().items():
             assert torch.equal(value, state[key]), key
+
+
+def test_help_is_plain_text_not_restructured_text(capsys):
+    import pytest
+
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "``" not in out and ":func:" not in out and ":class:" not in out
+    assert "Small obstacle avoidance from RGB-D semantic segmentation" in out

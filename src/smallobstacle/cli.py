@@ -20,6 +20,8 @@ import sys
 from smallobstacle import __version__
 from smallobstacle.frame import InputError
 
+DESCRIPTION = ("Small obstacle avoidance from RGB-D semantic segmentation (Hua, Nan & Lian): "
+               "the two-stage network, morphology, local destination and APF path.")
 COMMANDS: dict[str, str] = {
     "demo": "the main job on the shipped default, writes overlays, video and metrics",
     "run": "the pipeline on a source (a dataset folder, sim:indoor, sim:outdoor)",
@@ -33,7 +35,7 @@ COMMANDS: dict[str, str] = {
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser; only ``command``'s own arguments are loaded (all of them when None)."""
-    parser = argparse.ArgumentParser(prog="smallobstacle", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="smallobstacle", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"smallobstacle {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="command")
     for name, help_text in COMMANDS.items():
