@@ -87,11 +87,15 @@ class World:
         length_m: walkable length of the scene along +x.
         shadows: let the renderer cast shadows (about doubles the render time; flat
             dark distractors stand in for shadows by default).
+        scene: a prebuilt :class:`~smallobstacle.sim.scenes.Scene` of ``scenario`` to
+            render instead of the random one ``(scenario, seed, split)`` builds (tests and
+            tools: a bare wall, a single obstacle); ``seed`` still drives the noise.
     """
 
     def __init__(self, scenario: str, seed: int, split: str = "train",
                  camera: CameraModel | None = None, sensor: DepthSensor | None = None,
-                 length_m: float = 30.0, shadows: bool = False) -> None:
+                 length_m: float = 30.0, shadows: bool = False,
+                 scene: Scene | None = None) -> None:
         import pybullet as p
 
         if scenario not in SCENARIOS:
@@ -104,7 +108,10 @@ class World:
         self.sensor = sensor or DepthSensor.for_scenario(scenario, self.camera.intrinsics.fx)
         self.shadows = shadows
         base = [self.seed, SPLITS.index(split), SCENARIOS.index(scenario)]
-        self.scene: Scene = build_scene(scenario, np.random.default_rng(base), split, length_m)
+        if scene is not None and scene.scenario != scenario:
+            raise InputError(f"scene: built for {scene.scenario!r}, not {scenario!r}")
+        self.scene: Scene = scene if scene is not None else build_scene(
+            scenario, np.random.default_rng(base), split, length_m)
         self._noise_rng = np.random.default_rng(base + [1])
         self._p = p
         self._client = p.connect(p.DIRECT)
