@@ -8,7 +8,7 @@ tests can demand equal outputs:
   each a square min/max filter done literally as two 1-D passes, a Python loop over
   the rows then over the columns, every row's window minimum (maximum) taken offset
   by offset with ``np.minimum`` (``np.maximum``) on the row; the image is padded
-  with its edge pixels, the border rule of ``postprocess.py``.
+  with its edge pixels, the border rule of ``planning/morphology.py``.
   :func:`refine_road_scipy` is the same with ``scipy.ndimage`` grey morphology
   (``mode="nearest"``), a second, independent oracle for the tests.
 * :func:`local_destination_reference` — the progressive scan of Sec. 3.4.1 written
