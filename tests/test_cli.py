@@ -34,9 +34,18 @@ def test_backbone_weights_flag_initialises_both_stages_from_a_folder(tmp_path):
                           ("mobilenet_v3_large", "mobilenet_v3_large-8738ca79.pth")]:
         states[encoder] = getattr(torchvision.models, encoder)(weights=None).state_dict()
         torch.save(states[encoder], tmp_path / name)
+    import yaml
+
+    from smallobstacle.config import load_config
+
+    mobilenets = load_config("compact")  # both stages MobileNetV3, no per-stage weights
+    mobilenets["model"]["stage2"].update(encoder="mobilenet_v3_large", backbone_weights=None)
+    config = tmp_path / "mobilenets.yaml"
+    config.write_text(yaml.safe_dump(mobilenets))
     parser = argparse.ArgumentParser()
     add_network_arguments(parser)
-    cfg = network_config(parser.parse_args(["--backbone-weights", str(tmp_path)]))
+    cfg = network_config(parser.parse_args(["--config", str(config),
+                                            "--backbone-weights", str(tmp_path)]))
     assert cfg["model"]["backbone_weights"] == str(tmp_path)
     net = build_two_stage(model_config(cfg))
     assert {net.stage1.encoder_name, net.stage2.encoder_name} == set(states)

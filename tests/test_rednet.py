@@ -224,13 +224,15 @@ def test_bundled_model_sections_give_the_papers_and_the_compact_networks():
     assert (paper.stage1_classes, paper.stage2_classes) == (6, 3)
     assert paper.stage1.decoder_blocks == (6, 4, 3, 3, 3)
     assert n_params(paper.build_stage(2)) == 76_452_751
-    # compact: a lighter encoder for stage 1 (the road) than for stage 2 (the obstacles)
+    # compact: a lighter encoder for stage 1 (the road) than for stage 2 (the obstacles),
+    # one stage 1 for indoor and outdoor scenes (6 + 7 classes)
     assert (compact.stage1.encoder, compact.stage2.encoder, compact.size) == (
-        "mobilenet_v3_small", "mobilenet_v3_large", (240, 320))
+        "mobilenet_v3_small", "efficientnet_lite0", (240, 320))
+    assert compact.stage2.backbone_weights == "imagenet"
     stage1, stage2 = compact.build_stage(1), compact.build_stage(2)
-    assert stage1.num_classes == 6 and stage1.channels == (16, 16, 24, 48, 576)
-    assert stage2.num_classes == 3 and stage2.channels == (16, 24, 40, 112, 960)
-    assert (n_params(stage1), n_params(stage2)) == (2_132_782, 6_262_743)
+    assert stage1.num_classes == 13 and stage1.channels == (16, 16, 24, 48, 576)
+    assert stage2.num_classes == 3 and stage2.channels == (16, 24, 40, 112, 320)
+    assert (n_params(stage1), n_params(stage2)) == (2_134_105, 6_174_807)
     # a 5 cm obstacle 3 m away still covers several pixels at the compact resolution
     fx = CameraIntrinsics.default(compact.width, compact.height).fx
     assert fx * 0.05 / 3.0 == pytest.approx(4.375)

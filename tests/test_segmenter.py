@@ -42,7 +42,7 @@ def test_results_are_uint8_maps_at_the_frame_size_with_timings(seg):
     r = seg.step(frame())
     for m in (r.scene, r.roi, r.stage2, r.road):
         assert m.shape == (90, 120) and m.dtype == np.uint8
-    assert r.scene.max() < 6 and set(np.unique(r.roi)) <= {0, 1}
+    assert r.scene.max() < 13 and set(np.unique(r.roi)) <= {0, 1}
     assert set(np.unique(r.road)) <= {0, 1}
     np.testing.assert_array_equal(r.road, (r.stage2 == 0).astype(np.uint8))
     assert (r.stage2[r.roi == 0] == 2).all()  # others outside the ROI

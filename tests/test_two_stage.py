@@ -74,7 +74,7 @@ def test_two_stage_output_shapes_at_a_size_not_divisible_by_32(net):
     with torch.no_grad():
         out = net(rgb, depth)
         again = net(rgb, depth, prev_rgb=rgb, prev_features=out.features)
-    assert out.stage1.shape == (1, 6, 70, 100) and out.stage2.shape == (1, 3, 70, 100)
+    assert out.stage1.shape == (1, 13, 70, 100) and out.stage2.shape == (1, 3, 70, 100)
     assert out.roi.shape == (1, 70, 100) and out.roi.dtype == np.uint8
     assert len(out.features) == 5 and out.photometric_error is None
     # the untrained flow is zero and S = 1: propagating a frame onto itself changes nothing

@@ -29,6 +29,7 @@ COMMANDS: dict[str, str] = {
     "generate": "write simulated RGB-D sequences in the dataset format",
     "export": "export the network to ONNX",
     "eval": "the paper's tables (mIoU, ODR, NOFP, Hausdorff) on a dataset",
+    "train": "train the two-stage network on datasets (checkpoints, --resume)",
     "bench": "latency benchmarks (planning, model)",
 }
 

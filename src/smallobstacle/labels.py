@@ -36,8 +36,14 @@ OUTDOOR_SCENE_CLASSES: tuple[str, ...] = ("flat", "construction", "object", "nat
                                           "human", "vehicle")
 OUTDOOR_ROAD_CLASSES: tuple[str, ...] = ("flat",)
 
-SCENE_CLASSES = {"indoor": INDOOR_SCENE_CLASSES, "outdoor": OUTDOOR_SCENE_CLASSES}
-ROAD_SCENE_CLASSES = {"indoor": INDOOR_ROAD_CLASSES, "outdoor": OUTDOOR_ROAD_CLASSES}
+# One stage 1 for a robot that goes indoors and out: the two lists side by side (13 classes;
+# a dataset's own ids are mapped to these by name, :func:`scene_lut`).
+BOTH_SCENE_CLASSES: tuple[str, ...] = (*INDOOR_SCENE_CLASSES, *OUTDOOR_SCENE_CLASSES)
+
+SCENE_CLASSES = {"indoor": INDOOR_SCENE_CLASSES, "outdoor": OUTDOOR_SCENE_CLASSES,
+                 "both": BOTH_SCENE_CLASSES}
+ROAD_SCENE_CLASSES = {"indoor": INDOOR_ROAD_CLASSES, "outdoor": OUTDOOR_ROAD_CLASSES,
+                      "both": (*INDOOR_ROAD_CLASSES, *OUTDOOR_ROAD_CLASSES)}
 
 # SUN RGB-D toolbox seg37list, label ids 1..37 (0 = unlabelled).
 SUNRGBD_37: tuple[str, ...] = (
@@ -67,6 +73,18 @@ def sunrgbd_to_scene_lut() -> np.ndarray:
     lut = np.full(256, IGNORE, np.uint8)
     for i, name in enumerate(SUNRGBD_37, start=1):
         lut[i] = INDOOR_SCENE_CLASSES.index(_SUNRGBD_TO_SCENE[name])
+    return lut
+
+
+def scene_lut(data_classes: tuple[str, ...] | list[str],
+              model_classes: tuple[str, ...] | list[str]) -> np.ndarray:
+    """``(256,)`` uint8 lookup from a dataset's scene ids (its ``scene_classes``) to a
+    model's, by class name; ids whose name the model lacks, and 255, map to :data:`IGNORE`."""
+    lut = np.full(256, IGNORE, np.uint8)
+    model = list(model_classes)
+    for i, name in enumerate(data_classes):
+        if name in model:
+            lut[i] = model.index(name)
     return lut
 
 

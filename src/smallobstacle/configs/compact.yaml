@@ -13,26 +13,56 @@ planning:
   robot_width_m: 0.5
   robot_width_fraction: 0.03125  # 1/32 of w (20 px at 640) < alpha, see PlanningConfig
   rotate_deg: 15.0
-# Network (Sec. 3.1, 4.1) sized for two CPU cores: MobileNetV3-Small stage 1 (it only finds
-# the road), MobileNetV3-Large stage 2 (the small obstacles), narrow decoders, 320x240.
-# Why these, with the measurements behind the choice: docs/benchmarks.md.
+# Network (Sec. 3.1, 4.1) sized for two CPU cores: one model for indoors and outdoors
+# (13 stage-1 classes), MobileNetV3-Small stage 1 (it only has to find the road), an
+# ImageNet-pretrained EfficientNet-Lite0 stage 2 (the small obstacles), narrow decoders,
+# 320x240. Why these, with the measurements behind the choice: docs/benchmarks.md.
 model:
-  scene: indoor            # stage-1 classes: smallobstacle.labels.SCENE_CLASSES (6 indoor)
+  scene: both              # stage-1 classes: smallobstacle.labels.SCENE_CLASSES (indoor + outdoor)
   width: 320
   height: 240              # padded to 256 inside the network (a multiple of 32)
   max_depth: 10.0          # metres mapped to 1.0 (smallobstacle.preprocess)
   fusion: sum              # f_RGB + f_D, element-wise
-  backbone_weights: null   # ImageNet init: null, a torchvision .pth/.safetensors, or hub
+  backbone_weights: null   # ImageNet init of both stages (a stage's own key wins)
   stage1:
     encoder: mobilenet_v3_small
     decoder_channels: [96, 48, 32, 24, 16]    # widths at strides 32, 16, 8, 4, 2
     decoder_blocks: [1, 1, 1, 1, 1]           # residual blocks per decoder stage
   stage2:
-    encoder: mobilenet_v3_large
+    encoder: efficientnet_lite0
+    backbone_weights: imagenet                # the weights packaged on PyPI
     decoder_channels: [96, 48, 32, 24, 16]
     decoder_blocks: [1, 1, 1, 1, 1]
   flow:                    # Eq. 1 propagation (smallobstacle.models.flow.FlowConfig)
     enabled: true          # false: stage 1 is plain RedNet (no flow network)
-    width: 24              # light FlowNetS-style net: 0.45 M params (width 16: ~2 ms faster)
+    width: 24              # first-stage channels of the light FlowNetS-style net
     input_scale: 0.5       # the two RGB frames are read at 1/2; flow comes out at 1/4
     scene_cut: 0.15        # no propagation if mean |I_c - warp(I_p)| (0-1 intensity) > this
+# Training (Sec. 4.1; smallobstacle.training.trainer.TrainConfig). Not the paper's SGD:
+# a two-hour CPU budget, so AdamW with a cosine schedule over the budget (README).
+train:
+  optimizer: adamw
+  lr_stage1: 0.001         # stage 1 and the flow network
+  lr_stage2: 0.0005        # stage 2 (pretrained encoder)
+  weight_decay: 0.0001
+  schedule: cosine         # over --epochs or --minutes, whichever ends the run
+  warmup_steps: 50
+  batch_size: 8            # per process
+  epochs: 30
+  stage2_class_weights: [1.0, 3.0, 1.0]   # road, obstacle, others: obstacles are few pixels
+  predicted_roi_p: 0.3     # stage 2 sees stage 1's predicted ROI this often, else the true one
+  flow_loss_weight: 0.5
+  checkpoint_minutes: 5.0
+  val_frames: 48
+  seed: 0
+# Augmentation (Sec. 3.2, 4.1; smallobstacle.training.augment.Augment).
+augment:
+  scale: [1.0, 1.4]        # random scale, then a random crop to the network input
+  flip_p: 0.5
+  depth_dropout_p: 0.5     # real-sensor depth holes on half the samples
+  blur_p: 0.5              # Eqs. 5-6 linear motion blur
+  blur_lengths: [3, 5]     # px at 320x240: the paper's 3-7 px at 640x480, halved and rounded up
+  blur_angle_deg: 180.0
+  brightness: 0.25
+  contrast: 0.25
+  saturation: 0.25

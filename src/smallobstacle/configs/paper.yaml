@@ -31,3 +31,18 @@ model:
     width: 24              # light FlowNetS-style net: 0.46 M params, 0.7 GFLOP at 320x240
     input_scale: 0.5       # the two RGB frames are read at 1/2; flow comes out at 1/4
     scene_cut: 0.15        # no propagation if mean |I_c - warp(I_p)| (0-1 intensity) > this
+# Training as the paper (Sec. 4.1): SGD, lr 0.002 (stage 1) / 0.0002 (stage 2), x0.8 every
+# 50 epochs, batch 10 (the paper's total over 4 GPUs), motion blur 3/5/7 px on every sample.
+train:
+  optimizer: sgd
+  lr_stage1: 0.002
+  lr_stage2: 0.0002
+  momentum: 0.9
+  schedule: step
+  step_epochs: 50
+  step_gamma: 0.8
+  batch_size: 10
+  epochs: 200
+augment:
+  blur_p: 1.0
+  blur_lengths: [3, 5, 7]

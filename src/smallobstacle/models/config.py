@@ -44,6 +44,7 @@ class StageConfig:
     encoder: str = "resnet50"
     decoder_channels: tuple[int, ...] = REDNET_DECODER_CHANNELS
     decoder_blocks: tuple[int, ...] = REDNET_DECODER_BLOCKS
+    backbone_weights: str | None = None  # this stage's ImageNet init (None: model's)
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,8 @@ class ModelConfig:
         s = self.stage1 if stage == 1 else self.stage2
         classes = self.stage1_classes if stage == 1 else self.stage2_classes
         return rednet(s.encoder, classes, self.fusion,
-                      backbone_weights=backbone_weights or self.backbone_weights,
+                      backbone_weights=(backbone_weights or s.backbone_weights
+                                        or self.backbone_weights),
                       decoder_channels=s.decoder_channels, decoder_blocks=s.decoder_blocks)
 
 
@@ -129,14 +131,18 @@ def model_config(cfg: dict | None = None) -> ModelConfig:
     for key in ("width", "height"):
         check_number(f"model.{key}", getattr(m, key), 1, low_inclusive=True, integer=True)
     check_number("model.max_depth", m.max_depth, 0)
-    if m.backbone_weights is not None and not isinstance(m.backbone_weights, str):
-        raise InputError(f"config model.backbone_weights: expected null, a path, 'hub' or "
-                         f"'imagenet', got {m.backbone_weights!r}")
-    if m.backbone_weights == "imagenet":  # packaged weights exist for the Lite encoders only
-        for key in ("stage1", "stage2"):
-            encoder = getattr(m, key).encoder
-            if encoder not in EFFICIENTNET_LITES:
-                raise InputError(f"config model.backbone_weights 'imagenet': model.{key}."
-                                 f"encoder {encoder} has no packaged weights (only "
-                                 f"{', '.join(EFFICIENTNET_LITES)})")
+    for where, value in (("model", m.backbone_weights),
+                         ("model.stage1", m.stage1.backbone_weights),
+                         ("model.stage2", m.stage2.backbone_weights)):
+        if value is not None and not isinstance(value, str):
+            raise InputError(f"config {where}.backbone_weights: expected null, a path, 'hub' "
+                             f"or 'imagenet', got {value!r}")
+    for key in ("stage1", "stage2"):  # packaged weights exist for the Lite encoders only
+        stage = getattr(m, key)
+        if ((stage.backbone_weights or m.backbone_weights) == "imagenet"
+                and stage.encoder not in EFFICIENTNET_LITES):
+            where = f"model.{key}" if stage.backbone_weights else "model"
+            raise InputError(f"config {where}.backbone_weights 'imagenet': model.{key}."
+                             f"encoder {stage.encoder} has no packaged weights (only "
+                             f"{', '.join(EFFICIENTNET_LITES)})")
     return m

@@ -21,11 +21,17 @@ stage-1 decoder, stage 2): :class:`TorchBackend` and
 (Eq. 3) runs on the CPU with OpenCV between them.
 
 Weights are one ``safetensors`` file holding the :class:`TwoStageNet` state dict, keys
-prefixed ``stage1.``, ``stage2.`` and ``flow.``.
+prefixed ``stage1.``, ``stage2.`` and ``flow.``. A *model* is such a file that also
+carries its config (YAML, in the safetensors metadata under ``config``) and has its
+SHA-256 in a ``.sha256`` file beside it: :func:`save_model` writes one (fp16 storage by
+default), :func:`load_model` checks the hash and the architecture before loading, and
+:meth:`NetworkSegmenter.from_model` runs one (``None``: the shipped default,
+:data:`DEFAULT_MODEL`).
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from pathlib import Path
@@ -44,6 +50,11 @@ from smallobstacle.preprocess import to_tensors
 from smallobstacle.segmenters.base import SegResult
 
 log = logging.getLogger(__name__)
+
+MODEL_FORMAT = "smallobstacle-model-v1"
+# The shipped default model: the compact config trained by ``smallobstacle train``
+# (README, "The default model", gives the commands).
+DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "weights" / "compact.safetensors"
 
 
 def build_two_stage(mc: ModelConfig, fc: FlowConfig | None = None) -> TwoStageNet:
@@ -67,6 +78,12 @@ def load_weights(net: TwoStageNet, path: str | Path) -> None:
         state = load_file(str(path))
     except Exception as e:  # a corrupt or foreign file is the user's error
         raise InputError(f"{path}: cannot read safetensors weights: {e}".splitlines()[0]) from None
+    own = net.state_dict()
+    shapes = [k for k, v in state.items() if k in own and own[k].shape != v.shape]
+    if shapes:
+        raise InputError(f"{path}: weights do not fit this config ({len(shapes)} tensors of "
+                         f"another shape, e.g. {shapes[0]!r} {tuple(state[shapes[0]].shape)} "
+                         f"vs {tuple(own[shapes[0]].shape)})")
     missing, unexpected = net.load_state_dict(state, strict=False)
     if missing or unexpected:
         raise InputError(f"{path}: weights do not fit this config ({len(missing)} missing, "
@@ -79,6 +96,73 @@ def save_weights(net: TwoStageNet, path: str | Path) -> None:
     from safetensors.torch import save_file
 
     save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(path))
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def save_model(net: TwoStageNet, config: dict, path: str | Path, half: bool = True) -> str:
+    """Write a model file: ``net``'s state dict (floating tensors as fp16 when ``half``),
+    ``config`` as YAML in the metadata, and ``PATH.sha256`` beside it; returns the hash.
+    The file is written under a temporary name and renamed, so it is never half-written."""
+    import yaml
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    state = {k: (v.half() if half and v.is_floating_point() else v).contiguous()
+             for k, v in net.state_dict().items()}
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(state, str(tmp), metadata={"format": MODEL_FORMAT,
+                                         "config": yaml.safe_dump(config, sort_keys=False)})
+    tmp.replace(path)
+    sha = file_sha256(path)
+    path.with_name(path.name + ".sha256").write_text(f"{sha}  {path.name}\n")
+    return sha
+
+
+def load_model(path: str | Path | None = None) -> tuple[dict, TwoStageNet, str]:
+    """``(config, net in eval mode, sha256)`` of a model file (None: :data:`DEFAULT_MODEL`).
+
+    Raises:
+        InputError: the file is missing or not safetensors, has no config, its SHA-256
+            differs from ``PATH.sha256`` (when that file exists; always for the shipped
+            default), or its tensors do not fit the architecture its config names.
+    """
+    import yaml
+    from safetensors import safe_open
+
+    path = DEFAULT_MODEL if path is None else Path(path)
+    if not path.is_file():
+        hint = (" (the shipped default model is missing from this installation)"
+                if path == DEFAULT_MODEL else "")
+        raise InputError(f"{path}: no such model file{hint}")
+    sha = file_sha256(path)
+    sha_file = path.with_name(path.name + ".sha256")
+    if sha_file.is_file():
+        expected = sha_file.read_text().split()[0] if sha_file.read_text().split() else ""
+        if expected != sha:
+            raise InputError(f"{path}: SHA-256 {sha[:12]}… differs from {sha_file.name} "
+                             f"({expected[:12]}…): the file is corrupt or was replaced")
+    elif path == DEFAULT_MODEL:
+        raise InputError(f"{sha_file}: missing; the shipped model cannot be checked")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+    except Exception as e:  # not safetensors at all
+        raise InputError(f"{path}: not a safetensors model: {e}".splitlines()[0]) from None
+    if meta.get("format") != MODEL_FORMAT or "config" not in meta:
+        raise InputError(f"{path}: a weights file without a config (not a {MODEL_FORMAT} "
+                         "model); pass it with --weights and its --config instead")
+    config = yaml.safe_load(meta["config"])
+    net = build_two_stage(model_config(config))
+    load_weights(net, path)
+    return config, net.float().eval(), sha
 
 
 class TorchBackend:
@@ -136,18 +220,25 @@ class NetworkSegmenter:
     """
 
     def __init__(self, config: dict, weights: str | Path | None = None, backend: str = "torch",
-                 device: str = "cpu", threads: int = 2, onnx_dir: str | Path | None = None
-                 ) -> None:
+                 device: str = "cpu", threads: int = 2, onnx_dir: str | Path | None = None,
+                 net: TwoStageNet | None = None, model_sha256: str | None = None) -> None:
         if backend not in ("torch", "onnxruntime"):
             raise InputError(f"backend {backend!r}: expected torch or onnxruntime")
+        self.config = config
         self.model_config = model_config(config)
         self.flow_config = flow_config(self.model_config.flow)
         self.size = self.model_config.size  # (h, w) of the network input
-        self.net = build_two_stage(self.model_config, self.flow_config)
-        if weights is not None:
-            load_weights(self.net, weights)
+        self.scene_classes = self.model_config.scene_classes
+        self.model_sha256 = model_sha256
+        if net is not None:
+            self.net = net
         else:
-            log.warning("no weights given: the two-stage network is randomly initialised")
+            self.net = build_two_stage(self.model_config, self.flow_config)
+            if weights is not None:
+                load_weights(self.net, weights)
+                self.model_sha256 = file_sha256(weights)
+            else:
+                log.warning("no weights given: the two-stage network is randomly initialised")
         if backend == "torch":
             self.backend = TorchBackend(self.net, self.size, device)
         else:
@@ -156,6 +247,15 @@ class NetworkSegmenter:
                                                onnx_dir=onnx_dir)
         self.backend_name = backend
         self.reset()
+
+    @classmethod
+    def from_model(cls, path: str | Path | None = None, backend: str = "torch",
+                   device: str = "cpu", threads: int = 2,
+                   onnx_dir: str | Path | None = None) -> NetworkSegmenter:
+        """The segmenter of a model file (:func:`load_model`; None = the shipped default)."""
+        config, net, sha = load_model(path)
+        return cls(config, backend=backend, device=device, threads=threads, onnx_dir=onnx_dir,
+                   net=net, model_sha256=sha)
 
     def reset(self) -> None:
         """Forget the previous frame: the next step does not propagate."""

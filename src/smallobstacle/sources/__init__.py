@@ -92,6 +92,7 @@ class _Source:
     ground_truth: frozenset[str]
     frames: Callable[[], Iterator[Frame]]
     limit: int | None = None
+    scene_classes: tuple[str, ...] | None = None  # what the ``scene`` ids name
 
     def __iter__(self) -> Iterator[Frame]:
         return islice(self.frames(), self.limit)
@@ -121,6 +122,7 @@ def open_source(spec: str, limit: int | None = None,
         if seed < 0:
             raise InputError(f"source {spec!r}: the seed must be >= 0, got {seed}")
         split = parts[2] if len(parts) > 2 else "test"
+        from smallobstacle.labels import SCENE_CLASSES
         from smallobstacle.sim.scenes import SCENARIOS, SPLITS
 
         if parts[0] not in SCENARIOS or split not in SPLITS:
@@ -128,7 +130,8 @@ def open_source(spec: str, limit: int | None = None,
                              f"and a split in {', '.join(SPLITS)}")
         n = limit or DEFAULT_SIM_FRAMES
         return _Source(spec, frozenset(("label", "scene", "instance", "flow", "flow_valid")),
-                       lambda: sim_frames(parts[0], seed, split, n), limit)
+                       lambda: sim_frames(parts[0], seed, split, n), limit,
+                       SCENE_CLASSES[parts[0]])
     else:
         path = Path(spec)
         if not path.exists():
@@ -141,4 +144,6 @@ def open_source(spec: str, limit: int | None = None,
     carried = {"label", "instance"} | {key for key, sub in (
         ("scene", "scene"), ("flow", "flow"), ("flow_valid", "flow"), ("path_mean", "path"))
         if all(seq.has(sub) for seq in dataset.sequences)}
-    return _Source(spec, frozenset(carried), lambda: dataset_frames(path), limit)
+    classes = dataset.meta.get("scene_classes")
+    return _Source(spec, frozenset(carried), lambda: dataset_frames(path), limit,
+                   tuple(classes) if classes else None)

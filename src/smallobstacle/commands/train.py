@@ -1,0 +1,154 @@
+"""``smallobstacle train``: train the two-stage network (Sec. 4.1) from a config.
+
+    smallobstacle train --config compact --stage joint --data DIR [DIR ...] --out runs/x
+                        [--val DIR] [--epochs N | --minutes M] [--resume] [--init MODEL]
+
+Every ``--data`` source (a ``smallobstacle-v1`` folder, or any ``--source`` string with
+labels) is read once into a cache at the network's input size (``--cache``, default
+``OUT/cache``); training then reads only the cache. ``OUT`` gets ``checkpoint/``
+(resumable with ``--resume``, also after ``kill -9``), ``metrics.csv``, ``curves.png``,
+``model.safetensors`` (the model so far, with its config inside, fp16) and
+``summary.json``. Under ``torchrun --nproc_per_node N -m smallobstacle train ...`` it
+runs DistributedDataParallel (see :mod:`smallobstacle.training.trainer`).
+
+The output folder is checked before the first step: it must be writable and its disk
+must hold the cache and two checkpoints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shutil
+from pathlib import Path
+
+from smallobstacle.commands._common import add_config_argument, emit, output_dir
+from smallobstacle.frame import InputError
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_argument(parser)
+    parser.add_argument("--stage", default="joint", choices=("1", "2", "flow", "joint"),
+                        help="what to train: stage 1, stage 2, the flow net, or all together")
+    parser.add_argument("--data", nargs="+", required=True, metavar="SRC",
+                        help="training data: smallobstacle-v1 folders (or labelled sources)")
+    parser.add_argument("--val", nargs="*", default=None, metavar="SRC",
+                        help="validation data scored at each checkpoint (curves.png)")
+    parser.add_argument("--out", default="runs/train", help="output folder (default runs/train)")
+    parser.add_argument("--cache", default=None, help="cache folder (default OUT/cache)")
+    budget = parser.add_argument_group("budget (the first reached ends the run; default: "
+                                       "the config's train.epochs)")
+    budget.add_argument("--epochs", type=int, default=None)
+    budget.add_argument("--minutes", type=float, default=None)
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from OUT's last checkpoint")
+    parser.add_argument("--init", default=None, metavar="MODEL",
+                        help="start from a model file (e.g. a stage-1 run's model.safetensors)")
+    parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads (default: torch's own choice)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--json", action="store_true", help="print one JSON object last")
+
+
+def _check_disk(out: Path, frames_hint: int, size: tuple[int, int]) -> None:
+    """Fail before the first step when ``out`` is not writable or its disk too full."""
+    probe = out / ".write-test"
+    try:
+        probe.write_bytes(b"0" * 4096)
+        probe.unlink()
+    except OSError as e:
+        raise InputError(f"{out}: cannot write there: {e.strerror}") from None
+    need = frames_hint * size[0] * size[1] * 13 + 400 * 2**20  # cache + checkpoints
+    free = shutil.disk_usage(out).free
+    if free < need:
+        raise InputError(f"{out}: {free / 2**20:.0f} MiB free, training needs about "
+                         f"{need / 2**20:.0f} MiB (cache and checkpoints)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from smallobstacle.config import load_config
+    from smallobstacle.models.config import model_config
+    from smallobstacle.segmenters.network import build_two_stage, load_model, load_weights
+    from smallobstacle.sources import open_source
+    from smallobstacle.training.data import build_cache
+    from smallobstacle.training.trainer import distributed, train, train_config
+
+    if args.epochs is not None and args.epochs < 1:
+        raise InputError(f"--epochs must be at least 1, got {args.epochs}")
+    if args.minutes is not None and not args.minutes > 0:
+        raise InputError(f"--minutes must be positive, got {args.minutes}")
+    if args.threads is not None:
+        if args.threads < 1:
+            raise InputError(f"--threads must be at least 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError(f"--device {args.device}: no CUDA GPU is available here")
+    cfg = load_config(args.config)
+    mc = model_config(cfg)
+    train_config(cfg)  # a bad train section fails now, not after the cache
+    sources = [open_source(s) for s in args.data]  # every --data is checked up front
+    rank, world = distributed()
+    out = Path(args.out)
+    if args.resume and not out.is_dir():
+        raise InputError(f"{out}: --resume, but there is no such folder")
+    if rank == 0:
+        output_dir(out, cfg)
+        frames_hint = sum(len(getattr(s, "dataset", [])) for s in sources) or 2000
+        _check_disk(out, frames_hint, mc.size)
+    if world > 1:
+        torch.distributed.init_process_group("nccl" if args.device.startswith("cuda")
+                                             else "gloo")
+    cache_root = Path(args.cache) if args.cache else out / "cache"
+    # rank 0 builds the cache; the others wait for it, then open it
+    if rank == 0:
+        cache = build_cache(args.data, cache_root, mc.size, mc.scene,
+                            progress=not args.no_progress)
+    if world > 1:
+        torch.distributed.barrier()
+    if rank != 0:
+        cache = build_cache(args.data, cache_root, mc.size, mc.scene, progress=False)
+    val = None
+    if args.val:
+        val_root = cache_root.with_name(cache_root.name + "-val")
+        if rank == 0:
+            val = build_cache(args.val, val_root, mc.size, mc.scene,
+                              progress=not args.no_progress)
+
+    if args.init is not None:
+        init_cfg, net, _ = load_model(args.init) if _is_model(args.init) else (None, None, None)
+        if net is None:
+            net = build_two_stage(mc)
+            load_weights(net, args.init)
+        elif model_config(init_cfg) != mc:
+            raise InputError(f"{args.init}: a model of another architecture than "
+                             f"--config {args.config}")
+    else:
+        net = build_two_stage(mc)  # ImageNet encoders when model.backbone_weights says so
+    summary = train(cfg, net, cache, out, stage=args.stage, epochs=args.epochs,
+                    minutes=args.minutes, resume=args.resume, val=val, device=args.device,
+                    progress=not args.no_progress)
+    if rank == 0:
+        emit({**summary, "out": str(out), "model": str(out / "model.safetensors"),
+              "metrics": str(out / "metrics.csv"), "curves": str(out / "curves.png"),
+              "frames": len(cache)}, args.json)
+    if world > 1:
+        torch.distributed.destroy_process_group()
+    return 0
+
+
+def _is_model(path: str) -> bool:
+    """Whether ``path`` is a model file (weights with their config), not bare weights."""
+    from safetensors import safe_open
+
+    from smallobstacle.segmenters.network import MODEL_FORMAT
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return (f.metadata() or {}).get("format") == MODEL_FORMAT
+    except Exception:
+        return False

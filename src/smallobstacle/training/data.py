@@ -1,0 +1,180 @@
+"""Training data: every frame of the named sources cached once at training resolution.
+
+Reading a ``smallobstacle-v1`` frame costs far more than a training step can wait for
+(its ``.flo`` file alone is 2.5 MB, 90 % of the frame's bytes, and the PNG decoding and
+resizing take about half a step per image), so :func:`build_cache` reads each source
+once, resizes every map to the network's input size with the same rules as
+:func:`smallobstacle.preprocess.to_tensors` (RGB bilinear, depth and labels nearest,
+flow bilinear with its values rescaled), and stores them as ``.npy`` files that
+:class:`TrainCache` memory-maps:
+
+=========== ===================== ==========================================
+file        shape, dtype          contents
+=========== ===================== ==========================================
+rgb         (N, h, w, 3) uint8    colour
+depth       (N, h, w) float16     metres, 0 = no reading
+scene       (N, h, w) uint8       stage-1 ids in the *model's* class list (255 ignore)
+label       (N, h, w) uint8       stage 2: 0 road, 1 obstacle, 2 others, 255 ignore
+flow        (N, h, w, 2) float16  ``[dx, dy]`` px current → previous (0 where invalid)
+flow_valid  (N, h, w) bool
+prev        (N,) int32            index of the previous frame of the sequence, -1 none
+=========== ===================== ==========================================
+
+Scene ids are mapped from each source's ``scene_classes`` to the model's by name
+(:func:`smallobstacle.labels.scene_lut`), so one cache serves a model over both
+scenarios. The cache is written under a temporary name and renamed when complete, and
+``cache.json`` records what it was built from: a cache built from other sources, at
+another size or for other classes is rebuilt, never silently reused.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from smallobstacle.frame import InputError
+from smallobstacle.labels import IGNORE, SCENE_CLASSES, scene_lut
+
+CACHE_VERSION = 1
+ARRAYS = ("rgb", "depth", "scene", "label", "flow", "flow_valid")
+
+
+def _resize(image: np.ndarray, size: tuple[int, int], interpolation: int) -> np.ndarray:
+    if image.shape[:2] == size:
+        return image
+    return cv2.resize(image, (size[1], size[0]), interpolation=interpolation)
+
+
+def resize_flow_np(flow: np.ndarray, valid: np.ndarray, size: tuple[int, int]
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Flow ``(H, W, 2)`` px and validity ``(H, W)`` → at ``size = (h, w)`` in pixels of
+    ``size`` (bilinear, ``dx`` × w/W, ``dy`` × h/H; valid where the nearest source pixel is)."""
+    h, w = size
+    flow = np.where(valid[..., None], np.nan_to_num(flow), 0).astype(np.float32)
+    out = _resize(flow, size, cv2.INTER_LINEAR) * np.array(
+        [w / flow.shape[1], h / flow.shape[0]], np.float32)
+    ok = _resize(valid.astype(np.uint8), size, cv2.INTER_NEAREST).astype(bool)
+    return out, ok
+
+
+def source_scene_classes(source, frame) -> tuple[str, ...] | None:
+    """The scene class names a source's ``scene`` ids refer to, if it says."""
+    classes = getattr(source, "scene_classes", None) or frame.extras.get("scene_classes")
+    return tuple(classes) if classes else None
+
+
+@dataclass
+class TrainCache:
+    """The arrays of a built cache (memory-mapped, read-only) and its description."""
+
+    root: Path
+    info: dict
+    arrays: dict[str, np.ndarray]
+
+    @classmethod
+    def open(cls, root: str | Path) -> TrainCache:
+        root = Path(root)
+        info_path = root / "cache.json"
+        if not info_path.is_file():
+            raise InputError(f"{info_path}: missing (not a training cache)")
+        info = json.loads(info_path.read_text())
+        arrays = {k: np.load(root / f"{k}.npy", mmap_mode="r") for k in (*ARRAYS, "prev")}
+        return cls(root, info, arrays)
+
+    def __len__(self) -> int:
+        return len(self.arrays["prev"])
+
+    @property
+    def pair_indices(self) -> np.ndarray:
+        """Indices of the frames that have a previous frame (for flow and propagation)."""
+        return np.flatnonzero(self.arrays["prev"] >= 0)
+
+    def sample(self, i: int) -> dict[str, np.ndarray]:
+        """Frame ``i`` (and its previous frame, when it has one) as an augmentation sample:
+        ``rgb``, ``depth`` (float32 m), ``scene``, ``label`` and, with a previous frame,
+        ``rgb_prev``, ``depth_prev``, ``flow`` (float32), ``flow_valid``."""
+        a = self.arrays
+        out = {"rgb": np.array(a["rgb"][i]), "depth": a["depth"][i].astype(np.float32),
+               "scene": np.array(a["scene"][i]), "label": np.array(a["label"][i])}
+        p = int(a["prev"][i])
+        if p >= 0:
+            out.update(rgb_prev=np.array(a["rgb"][p]),
+                       depth_prev=a["depth"][p].astype(np.float32),
+                       flow=a["flow"][i].astype(np.float32),
+                       flow_valid=np.array(a["flow_valid"][i]))
+        return out
+
+
+def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
+                model_scene: str, progress: bool = True) -> TrainCache:
+    """Read every frame of the sources ``specs`` (``open_source`` strings) into a cache at
+    ``root`` for a network input ``size = (h, w)`` and the stage-1 classes of
+    ``model_scene`` (a key of :data:`smallobstacle.labels.SCENE_CLASSES`); reuse the cache
+    already there when it was built from the same inputs."""
+    from smallobstacle.sources import open_source
+
+    root = Path(root)
+    want = {"version": CACHE_VERSION, "sources": [str(s) for s in specs],
+            "size": list(size), "scene_classes": list(SCENE_CLASSES[model_scene])}
+    info_path = root / "cache.json"
+    if info_path.is_file():
+        info = json.loads(info_path.read_text())
+        if {k: info.get(k) for k in want} == want:
+            return TrainCache.open(root)
+        shutil.rmtree(root)
+    sources = [open_source(s) for s in specs]  # every spec is checked before any reading
+    frames: list[dict] = []
+    h, w = size
+    model_classes = SCENE_CLASSES[model_scene]
+    for spec, source in zip(specs, sources, strict=True):
+        luts: dict[tuple[str, ...], np.ndarray] = {}
+        previous_sequence, previous_index = object(), -1
+        for frame in tqdm(source, desc=f"cache {Path(str(spec)).name}", unit="frame",
+                          disable=not progress, leave=False):
+            ex = frame.extras
+            if ex.get("label") is None:
+                raise InputError(f"{spec}: frame {frame.name} has no stage-2 label; "
+                                 "training needs labelled data")
+            scene = ex.get("scene")
+            classes = source_scene_classes(source, frame)
+            if scene is not None and classes is not None:
+                if classes not in luts:
+                    luts[classes] = scene_lut(classes, model_classes)
+                scene = luts[classes][scene]
+            else:
+                scene = np.full(ex["label"].shape, IGNORE, np.uint8)
+            if ex.get("flow") is not None and ex.get("flow_valid") is not None:
+                flow, valid = resize_flow_np(ex["flow"], ex["flow_valid"], size)
+            else:
+                flow, valid = np.zeros((h, w, 2), np.float32), np.zeros((h, w), bool)
+            sequence = ex.get("sequence", frame.name)
+            same = sequence == previous_sequence and ex.get("flow") is not None
+            frames.append({
+                "rgb": _resize(frame.rgb, size, cv2.INTER_LINEAR),
+                "depth": _resize(np.nan_to_num(frame.depth), size, cv2.INTER_NEAREST),
+                "scene": _resize(scene, size, cv2.INTER_NEAREST),
+                "label": _resize(ex["label"], size, cv2.INTER_NEAREST),
+                "flow": flow, "flow_valid": valid,
+                "prev": len(frames) - 1 if same and previous_index >= 0 else -1})
+            previous_sequence, previous_index = sequence, len(frames) - 1
+    if not frames:
+        raise InputError(f"no frames in {', '.join(map(str, specs))}")
+    tmp = root.with_name(root.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    dtypes = {"rgb": np.uint8, "depth": np.float16, "scene": np.uint8, "label": np.uint8,
+              "flow": np.float16, "flow_valid": bool}
+    for key in ARRAYS:
+        np.save(tmp / f"{key}.npy", np.stack([f[key] for f in frames]).astype(dtypes[key]))
+    np.save(tmp / "prev.npy", np.array([f["prev"] for f in frames], np.int32))
+    (tmp / "cache.json").write_text(json.dumps({**want, "frames": len(frames)}, indent=1))
+    if root.exists():
+        shutil.rmtree(root)
+    tmp.replace(root)
+    return TrainCache.open(root)
