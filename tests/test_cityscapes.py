@@ -232,3 +232,31 @@ def test_docs_cityscapes_table_is_the_lut():
     for i, name, category, ours in rows:
         assert CS_LABELS[int(i)].name == name and CS_LABELS[int(i)].category == category
         assert (labels.IGNORE if ours == "255" else CLS[ours]) == lut[int(i)]
+
+
+def test_train_reads_a_cityscapes_release_with_previous_frames_as_unlabelled_pairs(
+        release, tmp_path, capsys):
+    import yaml
+
+    from smallobstacle.cli import main
+    from smallobstacle.config import load_config
+    from smallobstacle.training.data import TrainCache
+
+    cfg = load_config("compact")
+    cfg["model"].update(width=64, height=48)
+    cfg["model"]["stage2"].update(encoder="mobilenet_v3_small", backbone_weights=None)
+    cfg["train"].update(batch_size=2, warmup_steps=0)
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "run"
+    assert main(["train", "--config", str(path), "--data", f"cityscapes:{release}:val",
+                 "--out", str(out), "--epochs", "1", "--no-progress", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    cache = TrainCache.open(out / "cache")
+    # three annotated val frames, two of them with their previous frame: 5 cached frames
+    assert report["frames"] == 5 and cache.anchors.tolist() == [1, 3, 4]
+    assert cache.arrays["prev"].tolist() == [-1, 0, -1, 2, -1]
+    assert report["steps"] == 1
+    # outdoor categories land on the 13-class list of "both" (flat is id 6)
+    scene = np.asarray(cache.arrays["scene"][1])
+    assert set(np.unique(scene)) <= set(range(6, 13)) | {255} and (scene == 6).any()

@@ -282,3 +282,28 @@ def test_docs_table_is_the_labels_lut():
     lut = labels.sunrgbd_to_scene_lut()
     assert [(int(i), n) for i, n, _ in rows] == list(enumerate(labels.SUNRGBD_37, start=1))
     assert [labels.INDOOR_SCENE_CLASSES.index(s) for _, _, s in rows] == list(lut[1:38])
+
+
+def test_train_reads_a_sunrgbd_release_into_its_cache(release, tmp_path, capsys):
+    import json
+
+    import yaml
+
+    from smallobstacle.cli import main
+    from smallobstacle.config import load_config
+    from smallobstacle.training.data import TrainCache
+
+    cfg = load_config("compact")
+    cfg["model"].update(width=64, height=48)
+    cfg["model"]["stage2"].update(encoder="mobilenet_v3_small", backbone_weights=None)
+    cfg["train"].update(batch_size=2, warmup_steps=0)
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "run"
+    assert main(["train", "--config", str(path), "--data", f"sunrgbd:{release}", "--out",
+                 str(out), "--epochs", "1", "--no-progress", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["frames"] == 4
+    cache = TrainCache.open(out / "cache")
+    # every image is its own sequence: no pairs; indoor ids keep theirs in "both"
+    assert cache.arrays["prev"].tolist() == [-1, -1, -1, -1]
+    assert set(np.unique(cache.arrays["scene"])) <= set(range(6)) | {255}

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -51,6 +52,22 @@ class Pipeline:
     def __init__(self, segmenter: Segmenter, back_half: BackHalf) -> None:
         self.segmenter = segmenter
         self.back_half = back_half
+
+    @classmethod
+    def default(cls, model: str | Path | None = None, backend: str = "torch",
+                threads: int = 2) -> Pipeline:
+        """The shipped model (or the model file ``model``) and the back half of its config:
+
+        >>> from smallobstacle import Pipeline
+        >>> pipe = Pipeline.default()
+        >>> result = pipe.step(frame)        # result.plan.path_m, result.plan.status, ...
+        """
+        from smallobstacle.config import planning_config, postprocess_config
+        from smallobstacle.segmenters.network import NetworkSegmenter
+
+        segmenter = NetworkSegmenter.from_model(model, backend=backend, threads=threads)
+        config = segmenter.config
+        return cls(segmenter, BackHalf(postprocess_config(config), planning_config(config)))
 
     def reset(self) -> None:
         """Forget the previous frame (start of a new stream)."""

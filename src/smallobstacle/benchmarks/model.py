@@ -18,10 +18,13 @@ import cv2
 import numpy as np
 import torch
 
-from smallobstacle.commands._common import add_network_arguments, check_device, network_config
+from smallobstacle.commands._common import (
+    add_network_arguments,
+    check_device,
+    network_segmenter,
+)
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.segmenters.base import PARTS
-from smallobstacle.segmenters.network import NetworkSegmenter
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,9 +61,9 @@ def run(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     # no random-init notice
     logging.getLogger("smallobstacle.segmenters.network").setLevel(logging.ERROR)
-    cfg = network_config(args)
-    seg = NetworkSegmenter(cfg, weights=args.weights, backend=args.backend, device=args.device,
-                    threads=args.threads)
+    seg = network_segmenter(args, random_ok=True, backend=args.backend, device=args.device,
+                            threads=args.threads)
+    cfg = seg.config
     frames = synthetic_sequence(args.warmup + args.runs + 1, seg.size)
     seg.step(frames[0])  # the first frame has nothing to propagate
     times: dict[str, list[float]] = {k: [] for k in PARTS}

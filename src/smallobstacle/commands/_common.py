@@ -22,16 +22,26 @@ def emit(result: dict, as_json: bool) -> None:
         print(f"{key}: {json.dumps(value) if isinstance(value, (list, dict)) else value}")
 
 
-def output_dir(path: str | Path, config: dict | None = None) -> Path:
+def output_dir(path: str | Path, config: dict | None = None,
+               config_source: str | Path | None = None) -> Path:
     """Create the output folder ``path`` (clear :class:`InputError` if it cannot be) and,
-    given the resolved ``config``, write it beside the outputs as ``config.yaml``."""
+    given the resolved ``config``, write it beside the outputs as ``config.yaml``.
+
+    ``config_source``: the ``--config`` the command read; when that file *is*
+    ``path/config.yaml`` it is never overwritten (an :class:`InputError` instead)."""
     out = Path(path)
+    target = out / "config.yaml"
+    if (config is not None and config_source is not None and target.is_file()
+            and Path(config_source).is_file()
+            and target.resolve() == Path(config_source).resolve()):
+        raise InputError(f"{target}: that is the --config being read; writing the resolved "
+                         "config would overwrite it (choose another --out)")
     try:
         out.mkdir(parents=True, exist_ok=True)
         if config is not None:
             import yaml
 
-            (out / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+            target.write_text(yaml.safe_dump(config, sort_keys=False))
     except OSError as e:
         raise InputError(f"{out}: cannot write the output folder: {e.strerror}") from None
     return out
@@ -44,15 +54,39 @@ def add_config_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def add_network_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--config``, ``--weights`` and ``--backbone-weights``, for every command that builds
-    the two-stage network; read them back with :func:`network_config`."""
+    """``--model``, ``--config``, ``--weights`` and ``--backbone-weights``, for every command
+    that runs the two-stage network; read them back with :func:`network_segmenter`."""
+    parser.add_argument("--model", default=None, metavar="FILE",
+                        help="a model file (weights with their config inside; default: the "
+                             "shipped model, unless --config or --weights name another "
+                             "network)")
     add_config_argument(parser)
     parser.add_argument("--weights", default=None,
-                        help="safetensors weights of the two-stage network (default: random)")
+                        help="safetensors weights for --config's network")
     parser.add_argument("--backbone-weights", default=None, metavar="FILE|DIR|hub",
                         help="ImageNet initialisation of the encoder branches: a torchvision "
                              ".pth/.safetensors file, a folder of them under torchvision's "
                              "names, or 'hub' (the torch hub cache); --weights load on top")
+
+
+def network_segmenter(args: argparse.Namespace, random_ok: bool = False, **kwargs):
+    """The :class:`~smallobstacle.segmenters.network.NetworkSegmenter` the arguments name:
+    ``--weights`` for ``--config``'s network; else ``--model`` (default: the shipped model)
+    unless a ``--config`` other than the default is named without weights, which builds a
+    randomly initialised network when ``random_ok`` (benchmarks, export) and is an
+    :class:`InputError` otherwise. ``kwargs`` go to the segmenter (backend, device, ...)."""
+    from smallobstacle.segmenters.network import NetworkSegmenter
+
+    if args.weights is not None and args.model is not None:
+        raise InputError("--model carries its own weights: name --model or --weights")
+    if args.weights is not None or (args.model is None and args.config != DEFAULT_CONFIG):
+        if args.weights is None and not random_ok:
+            raise InputError(f"--config {args.config} needs --weights (a randomly initialised "
+                             "network measures nothing); or name a --model")
+        return NetworkSegmenter(network_config(args), weights=args.weights, **kwargs)
+    if args.backbone_weights is not None:
+        raise InputError("--backbone-weights initialises a new network: name --config too")
+    return NetworkSegmenter.from_model(args.model, **kwargs)
 
 
 def network_config(args: argparse.Namespace) -> dict:

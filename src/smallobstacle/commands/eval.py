@@ -22,8 +22,13 @@ import math
 
 from tqdm import tqdm
 
-from smallobstacle.commands._common import add_network_arguments, emit, network_config
-from smallobstacle.config import DEFAULT_CONFIG, planning_config, postprocess_config
+from smallobstacle.commands._common import (
+    add_network_arguments,
+    emit,
+    network_config,
+    network_segmenter,
+)
+from smallobstacle.config import planning_config, postprocess_config
 from smallobstacle.evaluation import Evaluator, planning_range_m
 from smallobstacle.frame import InputError
 
@@ -32,9 +37,6 @@ SEGMENTERS = ("network", "range", "ground-truth")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="a smallobstacle-v1 dataset folder")
-    parser.add_argument("--model", default=None, metavar="FILE",
-                        help="a model file (weights with their config; default: the shipped "
-                             "model when no --weights are named)")
     add_network_arguments(parser)
     parser.add_argument("--segmenter", choices=SEGMENTERS, default="network")
     parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
@@ -78,8 +80,8 @@ def data_scene_classes(dataset, unavailable: dict) -> list[str] | None:
     return list(lists.pop()) if len(lists) == 1 and "miou1" not in unavailable else None
 
 
-def build_segmenter(args: argparse.Namespace, cfg: dict):
-    """The segmenter ``--segmenter`` names (network: ``--model`` or ``--config/--weights``)."""
+def build_segmenter(args: argparse.Namespace):
+    """The segmenter ``--segmenter`` names (network: :func:`network_segmenter`)."""
     if args.segmenter == "ground-truth":
         from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
 
@@ -88,19 +90,7 @@ def build_segmenter(args: argparse.Namespace, cfg: dict):
         from smallobstacle.segmenters.range import RangeSegmenter
 
         return RangeSegmenter()
-    if args.weights is not None and args.model is not None:
-        raise InputError("--model carries its own weights: name --model or --weights")
-    if args.weights is None and args.model is None and args.config != DEFAULT_CONFIG:
-        raise InputError(f"--config {args.config} needs --weights (a random network measures "
-                         "nothing)")
-    from smallobstacle.segmenters.network import NetworkSegmenter
-
-    if args.weights is not None:
-        return NetworkSegmenter(cfg, weights=args.weights, backend=args.backend)
-    from_model = getattr(NetworkSegmenter, "from_model", None)
-    if from_model is None:
-        raise InputError("no shipped model yet: name --config and --weights")
-    return from_model(args.model, backend=args.backend)
+    return network_segmenter(args, backend=args.backend)
 
 
 def _pct(x: float | None, scale: float = 100.0, digits: int = 1) -> str:
@@ -150,9 +140,8 @@ def run(args: argparse.Namespace) -> int:
     dataset = open_dataset(args.data)
     unavailable = dataset.unavailable_metrics()
     scene_classes = data_scene_classes(dataset, unavailable)
-    cfg = network_config(args)
-    segmenter = build_segmenter(args, cfg)
-    cfg = getattr(segmenter, "config", None) or cfg  # a model file carries its config
+    segmenter = build_segmenter(args)
+    cfg = getattr(segmenter, "config", None) or network_config(args)  # a model's own config
     pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), planning_config(cfg)))
     evaluator = Evaluator(scene_classes, getattr(segmenter, "scene_classes", ()),
                           range_m=args.range_m or planning_range_m(dataset.meta.get("scenario")),

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from smallobstacle.commands._common import add_network_arguments, emit, network_config
+from smallobstacle.commands._common import add_network_arguments, emit, network_segmenter
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,18 +27,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from smallobstacle.export import export_onnx, parity, randomize_flow_heads
-    from smallobstacle.models.config import model_config
-    from smallobstacle.segmenters.network import build_two_stage, load_weights
 
-    cfg = network_config(args)
-    mc = model_config(cfg)
-    net = build_two_stage(mc)
     log = logging.getLogger(__name__)
-    if args.weights is None:
+    seg = network_segmenter(args, random_ok=True)
+    cfg, mc, net = seg.config, seg.model_config, seg.net
+    if seg.model_sha256 is None:
         log.warning("no --weights: exporting a randomly initialised network")
         randomize_flow_heads(net)
-    else:
-        load_weights(net, args.weights)
     manifest = export_onnx(net, mc.size, args.out)
     report = parity(net, args.out)
     if report["compared_magnitude"].get("flow", 1.0) == 0.0:

@@ -39,7 +39,13 @@ from collections import Counter
 import numpy as np
 from tqdm import tqdm
 
-from smallobstacle.commands._common import add_network_arguments, emit, network_config, output_dir
+from smallobstacle.commands._common import (
+    add_network_arguments,
+    emit,
+    network_config,
+    network_segmenter,
+    output_dir,
+)
 from smallobstacle.config import planning_config, postprocess_config
 from smallobstacle.evaluation import path_distance_m
 from smallobstacle.frame import InputError
@@ -121,7 +127,7 @@ def _no_frames(spec: str, skipped: Counter) -> None:
     raise InputError(f"source {spec!r} yielded no frames{why}")
 
 
-def _segmenter(args: argparse.Namespace, cfg: dict):
+def _segmenter(args: argparse.Namespace):
     if args.segmenter == "ground-truth":
         from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
 
@@ -130,9 +136,7 @@ def _segmenter(args: argparse.Namespace, cfg: dict):
         from smallobstacle.segmenters.range import RangeSegmenter
 
         return RangeSegmenter()
-    from smallobstacle.segmenters.network import NetworkSegmenter
-
-    return NetworkSegmenter(cfg, weights=args.weights, backend=args.backend)
+    return network_segmenter(args, random_ok=True, backend=args.backend)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -151,19 +155,19 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--fps must be positive, got {args.fps}")
     if not args.path_range_m > 0:
         raise InputError(f"--path-range-m must be positive, got {args.path_range_m}")
-    cfg = network_config(args)
     camera, stream = _camera_and_stream(args)
     source = open_source(args.source, args.max_frames, stream)
     geometry = CameraGeometry(camera)
-    pipeline = Pipeline(_segmenter(args, cfg),
-                        BackHalf(postprocess_config(cfg), planning_config(cfg)))
+    segmenter = _segmenter(args)
+    cfg = getattr(segmenter, "config", None) or network_config(args)  # a model's own config
+    pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), planning_config(cfg)))
     # Read the first frame before writing anything: a source that fails to open or holds
     # no frames leaves no config.yaml or empty plans.jsonl behind.
     items = _with_skips(source)
     first = next(items, None)
     if first is None:
         _no_frames(args.source, Counter(getattr(source, "skipped", None) or {}))
-    out = output_dir(args.out, cfg)
+    out = output_dir(args.out, cfg, args.config)
 
     statuses: Counter[str] = Counter()
     skipped: Counter[str] = Counter()

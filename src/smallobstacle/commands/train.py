@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and not out.is_dir():
         raise InputError(f"{out}: --resume, but there is no such folder")
     if rank == 0:
-        output_dir(out, cfg)
+        output_dir(out, cfg, args.config)
         frames_hint = sum(len(getattr(s, "dataset", [])) for s in sources) or 2000
         _check_disk(out, frames_hint, mc.size)
     if world > 1:

@@ -18,7 +18,13 @@ label       (N, h, w) uint8       stage 2: 0 road, 1 obstacle, 2 others, 255 ign
 flow        (N, h, w, 2) float16  ``[dx, dy]`` px current → previous (0 where invalid)
 flow_valid  (N, h, w) bool
 prev        (N,) int32            index of the previous frame of the sequence, -1 none
+anchor      (N,) bool             a training sample (False: only some frame's previous one)
 =========== ===================== ==========================================
+
+A source whose frames carry their previous video frame in ``extras["prev_rgb"]`` /
+``["prev_depth"]`` (Cityscapes' ``leftImg8bit_sequence``) gets that frame cached too,
+unlabelled (``anchor`` False), as the previous frame of the annotated one; its flow is
+unknown (``flow_valid`` False), so the pair trains propagation but not the flow loss.
 
 Scene ids are mapped from each source's ``scene_classes`` to the model's by name
 (:func:`smallobstacle.labels.scene_lut`), so one cache serves a model over both
@@ -41,7 +47,7 @@ from tqdm import tqdm
 from smallobstacle.frame import InputError
 from smallobstacle.labels import IGNORE, SCENE_CLASSES, scene_lut
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 ARRAYS = ("rgb", "depth", "scene", "label", "flow", "flow_valid")
 
 
@@ -84,16 +90,17 @@ class TrainCache:
         if not info_path.is_file():
             raise InputError(f"{info_path}: missing (not a training cache)")
         info = json.loads(info_path.read_text())
-        arrays = {k: np.load(root / f"{k}.npy", mmap_mode="r") for k in (*ARRAYS, "prev")}
+        arrays = {k: np.load(root / f"{k}.npy", mmap_mode="r")
+                  for k in (*ARRAYS, "prev", "anchor")}
         return cls(root, info, arrays)
 
     def __len__(self) -> int:
         return len(self.arrays["prev"])
 
     @property
-    def pair_indices(self) -> np.ndarray:
-        """Indices of the frames that have a previous frame (for flow and propagation)."""
-        return np.flatnonzero(self.arrays["prev"] >= 0)
+    def anchors(self) -> np.ndarray:
+        """Indices of the training samples (every labelled frame)."""
+        return np.flatnonzero(self.arrays["anchor"])
 
     def sample(self, i: int) -> dict[str, np.ndarray]:
         """Frame ``i`` (and its previous frame, when it has one) as an augmentation sample:
@@ -155,13 +162,25 @@ def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
                 flow, valid = np.zeros((h, w, 2), np.float32), np.zeros((h, w), bool)
             sequence = ex.get("sequence", frame.name)
             same = sequence == previous_sequence and ex.get("flow") is not None
+            if ex.get("prev_rgb") is not None:  # the previous video frame, unlabelled
+                prev_depth = ex.get("prev_depth")
+                frames.append({
+                    "rgb": _resize(ex["prev_rgb"], size, cv2.INTER_LINEAR),
+                    "depth": (np.zeros(size, np.float32) if prev_depth is None else
+                              _resize(np.nan_to_num(prev_depth), size, cv2.INTER_NEAREST)),
+                    "scene": np.full(size, IGNORE, np.uint8),
+                    "label": np.full(size, IGNORE, np.uint8),
+                    "flow": np.zeros((h, w, 2), np.float32), "flow_valid": np.zeros(size, bool),
+                    "prev": -1, "anchor": False})
+                same, previous_index = True, len(frames) - 1
             frames.append({
                 "rgb": _resize(frame.rgb, size, cv2.INTER_LINEAR),
                 "depth": _resize(np.nan_to_num(frame.depth), size, cv2.INTER_NEAREST),
                 "scene": _resize(scene, size, cv2.INTER_NEAREST),
                 "label": _resize(ex["label"], size, cv2.INTER_NEAREST),
                 "flow": flow, "flow_valid": valid,
-                "prev": len(frames) - 1 if same and previous_index >= 0 else -1})
+                "prev": previous_index if same and previous_index >= 0 else -1,
+                "anchor": True})
             previous_sequence, previous_index = sequence, len(frames) - 1
     if not frames:
         raise InputError(f"no frames in {', '.join(map(str, specs))}")
@@ -173,6 +192,7 @@ def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
     for key in ARRAYS:
         np.save(tmp / f"{key}.npy", np.stack([f[key] for f in frames]).astype(dtypes[key]))
     np.save(tmp / "prev.npy", np.array([f["prev"] for f in frames], np.int32))
+    np.save(tmp / "anchor.npy", np.array([f["anchor"] for f in frames], bool))
     (tmp / "cache.json").write_text(json.dumps({**want, "frames": len(frames)}, indent=1))
     if root.exists():
         shutil.rmtree(root)

@@ -296,7 +296,8 @@ def validate(net: TwoStageNet, cache: TrainCache, frames: int, max_depth: float,
 
     was_training = net.training
     net.eval()
-    index = np.linspace(0, len(cache) - 1, min(frames, len(cache))).astype(int)
+    anchors = cache.anchors
+    index = anchors[np.linspace(0, len(anchors) - 1, min(frames, len(anchors))).astype(int)]
     n1 = net.stage1.num_classes
     cm1, cm2 = ConfusionMatrix(n1), ConfusionMatrix(3)
     for i in index:
@@ -372,11 +373,12 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
 
     from torch.utils.data import DistributedSampler
 
-    sampler = DistributedSampler(range(len(cache)), num_replicas=world, rank=rank,
+    anchors = cache.anchors
+    sampler = DistributedSampler(range(len(anchors)), num_replicas=world, rank=rank,
                                  shuffle=True, seed=tc.seed, drop_last=True)
     per_epoch = len(sampler) // tc.batch_size
     if per_epoch < 1:
-        raise InputError(f"{len(cache)} frames for {world} process(es): fewer than one batch "
+        raise InputError(f"{len(anchors)} frames for {world} process(es): fewer than one batch "
                          f"of {tc.batch_size}; lower train.batch_size")
     csv_path = out / "metrics.csv"
     fields = ["step", "epoch", "elapsed_s", "lr", "images_per_s", "total", "stage1", "flow",
@@ -430,7 +432,7 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
     try:
         while epochs is None or state["epoch"] < epochs:
             sampler.set_epoch(state["epoch"])
-            order = list(iter(sampler))
+            order = anchors[list(iter(sampler))]
             while state["position"] < per_epoch:
                 if minutes and elapsed() >= 60.0 * minutes:
                     raise StopIteration
@@ -503,14 +505,15 @@ def plot_curves(csv_path: Path, png_path: Path) -> None:
         if not all(np.isnan(ys)):
             ax1.plot(t, ys, marker=".", label=key)
     ax1.set(xlabel="training time (min)", ylabel="loss (mean since last point)", yscale="log")
-    ax1.legend()
     for key, name in (("val_miou1", "stage-1 mIoU"), ("val_road_iou", "road IoU"),
                       ("val_obstacle_iou", "obstacle IoU")):
         ys = [float(r[key]) if r.get(key) else np.nan for r in rows]
         if not all(np.isnan(ys)):
             ax2.plot(t, ys, marker=".", label=name)
-    ax2.set(xlabel="training time (min)", ylabel="validation", ylim=(0, 1))
-    ax2.legend()
+    ax2.set(xlabel="training time (min)", ylabel="validation (no --val: empty)", ylim=(0, 1))
+    for ax in (ax1, ax2):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend()
     fig.tight_layout()
     tmp = png_path.with_name(png_path.name + ".tmp.png")
     fig.savefig(tmp, dpi=90)
