@@ -240,3 +240,21 @@ def test_predicted_obstacles_are_non_road_inside_the_road_contour():
     road[5, 0] = 0                                   # on the contour's edge: not enclosed
     got = predicted_obstacles(road)
     assert got.sum() == 1 and got[7, 4]
+
+
+def test_bench_morphology_keeps_obstacles_wider_than_the_closing(tmp_path, capsys):
+    # at 64x48, k1 = 1/80 gives a 1 px closing (keeps both 4 and 6 px obstacles); k1 = 1/8
+    # gives a 7 px closing, which fills the 4 px obstacle A and the 6 px obstacle B
+    root = write_dataset(tmp_path / "d")
+    assert main(["bench", "morphology", "--data", root, "--k1", "0.0125", "0.125",
+                 "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["frames"] == 4
+    paper, wide = report["results"]
+    assert paper["elements_px"][0] == 1 and wide["elements_px"][0] == 7
+    assert paper["obstacles"] == wide["obstacles"] == 8
+    assert paper["kept_fraction"] == 1.0 and wide["kept_fraction"] == 0.0
+    # A is 10-20 cm (0.15 m) 2-4 m away on the ground, B (lower in the image, nearer)
+    # 20-50 cm (0.23 m) under 2 m away
+    assert paper["kept"]["10-20cm"] == {"2-4m": {"fraction": 1.0, "n": 4}}
+    assert wide["kept"]["20-50cm"] == {"0-2m": {"fraction": 0.0, "n": 4}}

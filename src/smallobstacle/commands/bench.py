@@ -19,6 +19,7 @@ from smallobstacle.frame import InputError
 TARGETS = {
     "planning": "the back half (morphology, destination, APF) at 640x480",
     "model": "the two-stage network (stage 1, flow + warp, ROI, stage 2)",
+    "morphology": "which true obstacles the morphology keeps, by size and distance",
 }
 
 
