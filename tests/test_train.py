@@ -194,7 +194,10 @@ def test_train_command_writes_model_metrics_curves_and_a_loadable_model(data, co
 def test_a_model_whose_hash_differs_is_refused(data, config_file, tmp_path):
     out = tmp_path / "run"
     assert main(["train", "--config", str(config_file), "--data", str(data), "--out",
-                 str(out), "--epochs", "1", "--no-progress"]) == 0
+                 str(out), "--epochs", "1", "--no-progress", "--stage", "2", "--set",
+                 "train.stage2_class_weights=[1, 6, 1]"]) == 0
+    assert load_model(out / "model.safetensors")[0]["train"]["stage2_class_weights"] == [
+        1, 6, 1]
     model = out / "model.safetensors"
     (out / "model.safetensors.sha256").write_text("0" * 64 + "  model.safetensors\n")
     with pytest.raises(InputError, match="differs"):
@@ -225,6 +228,12 @@ def test_train_refuses_bad_settings_before_the_first_step(data, config_file, tmp
     assert main(["train", "--config", str(config_file), "--data", str(data), "--out",
                  str(tmp_path / "fresh"), "--resume"]) == 2
     assert "--resume" in capsys.readouterr().err
+    assert main(["train", "--config", str(config_file), "--data", str(data), "--out",
+                 str(tmp_path / "o2"), "--set", "train.batch_size"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
+    assert main(["train", "--config", str(config_file), "--data", str(data), "--out",
+                 str(tmp_path / "o3"), "--set", "train.optimizer=adam"]) == 2
+    assert "train.optimizer" in capsys.readouterr().err
 
 
 def _train_process(args: list[str], env: dict | None = None) -> subprocess.Popen:

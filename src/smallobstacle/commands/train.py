@@ -44,6 +44,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     budget.add_argument("--minutes", type=float, default=None)
     parser.add_argument("--resume", action="store_true",
                         help="continue from OUT's last checkpoint")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="override config values, e.g. train.lr_stage2=0.001 "
+                             "train.stage2_class_weights=[1,6,1] (YAML values; the written "
+                             "config.yaml and the model carry them)")
     parser.add_argument("--init", default=None, metavar="MODEL",
                         help="start from a model file (e.g. a stage-1 run's model.safetensors)")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1)")
@@ -70,8 +74,9 @@ def _check_disk(out: Path, frames_hint: int, size: tuple[int, int]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import torch
+    import yaml
 
-    from smallobstacle.config import load_config
+    from smallobstacle.config import load_config, set_key
     from smallobstacle.models.config import model_config
     from smallobstacle.segmenters.network import build_two_stage, load_model, load_weights
     from smallobstacle.sources import open_source
@@ -89,6 +94,14 @@ def run(args: argparse.Namespace) -> int:
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise InputError(f"--device {args.device}: no CUDA GPU is available here")
     cfg = load_config(args.config)
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise InputError(f"--set {item!r}: expected KEY=VALUE, e.g. train.epochs=10")
+        try:
+            set_key(cfg, key, yaml.safe_load(value))
+        except yaml.YAMLError:
+            raise InputError(f"--set {item!r}: the value is not valid YAML") from None
     mc = model_config(cfg)
     train_config(cfg)  # a bad train section fails now, not after the cache
     sources = [open_source(s) for s in args.data]  # every --data is checked up front
