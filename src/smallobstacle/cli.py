@@ -31,6 +31,7 @@ COMMANDS: dict[str, str] = {
     "eval": "the paper's tables (mIoU, ODR, NOFP, Hausdorff) on a dataset",
     "train": "train the two-stage network on datasets (checkpoints, --resume)",
     "bench": "latency benchmarks (planning, model)",
+    "simulate": "closed-loop episodes in the simulated world, per perception mode",
 }
 
 

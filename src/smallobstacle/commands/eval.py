@@ -11,7 +11,9 @@ JSON object last (fractions 0-1; ``null`` for what the data cannot support).
 Segmenters: ``network`` (``--model FILE``: a model file with its config inside;
 ``--config C --weights W``: a config and safetensors weights; neither: the shipped
 default model), ``range`` (the range-only baseline,
-:class:`~smallobstacle.segmenters.range.RangeSegmenter`) and ``ground-truth`` (the data's
+:class:`~smallobstacle.segmenters.range.RangeSegmenter`), ``fused`` (the network's
+obstacles united with the range detector's confident ones within 3 m,
+:class:`~smallobstacle.segmenters.fused.FusedSegmenter`) and ``ground-truth`` (the data's
 own labels: the back half alone).
 """
 
@@ -32,7 +34,7 @@ from smallobstacle.config import planning_config, postprocess_config
 from smallobstacle.evaluation import Evaluator, planning_range_m
 from smallobstacle.frame import InputError
 
-SEGMENTERS = ("network", "range", "ground-truth")
+SEGMENTERS = ("network", "range", "fused", "ground-truth")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -90,6 +92,10 @@ def build_segmenter(args: argparse.Namespace):
         from smallobstacle.segmenters.range import RangeSegmenter
 
         return RangeSegmenter()
+    if args.segmenter == "fused":
+        from smallobstacle.segmenters.fused import FusedSegmenter
+
+        return FusedSegmenter(network_segmenter(args, backend=args.backend))
     return network_segmenter(args, backend=args.backend)
 
 

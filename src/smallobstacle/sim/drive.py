@@ -1,0 +1,282 @@
+"""Driving the simulated robot: a unicycle with a speed limit, the plan it executes, and its
+collisions with the scene's true geometry.
+
+* **State** ``(x, y, yaw)``: world frame (z up, the route runs along +x), metres and
+  radians, ``yaw`` counter-clockwise from +x. The robot frame is REP 103 (x forward,
+  y left) with its origin on the ground under the camera, as ``Plan.path_m``.
+* **Unicycle**: ``x' = v cos yaw``, ``y' = v sin yaw``, ``yaw' = w``, integrated exactly
+  (a straight segment, or an arc of radius ``v / w``) by :func:`arc`. The speed limit
+  ``|v| <= max_speed_mps``, ``|w| <= max_yaw_rate`` (:meth:`Robot.limit`) scales a
+  command that turns too fast down as a whole, so the robot stays on the arc it chose.
+* **Plan to command** (:class:`Driver`): a ``reached`` plan is followed by pure pursuit
+  on its first steps: the look-ahead point is the first ``path_m`` point at least
+  ``lookahead_m`` from the robot (else the last one), forward speed the limit, yaw rate
+  ``v * 2 y / (x^2 + y^2)`` (the arc through the robot and that point). A plan that is
+  not reached carries the paper's recovery, ``rotate_deg`` (15 deg): the robot turns on
+  the spot by that much within the step, keeping the direction of a recovery's first
+  turn until a plan is followed again; but by default a ``blocked`` or ``oscillating``
+  plan whose free steps reach ``follow_m`` ahead is followed at half speed (the robot
+  executes only its first steps). ``stop`` (a frame that could not be segmented) stands
+  still. The ROS node's Twist rule (:func:`smallobstacle.ros2.messages.twist_command`)
+  is the same pure pursuit.
+* **Collisions** (:class:`Collider`): a pybullet DIRECT client of its own holds a
+  collision shape for every body of the scene that is not walkable (the same boxes,
+  cylinders and spheres the renderer draws; meshes as their convex hulls, Bullet's
+  default for a mesh file) and the robot's footprint body, a box ``length_m x width_m``
+  from ``clearance_m`` (above the flat distractors, at most 2 mm high) up to
+  ``height_m``. A pose collides when ``getClosestPoints(robot, body, 0)`` finds a
+  contact with a body whose bounding box overlaps the robot's; a motion is checked at
+  samples at most 1 cm and 1 deg apart along its arc (:meth:`Collider.sweep`), so no
+  obstacle (5 cm and larger) is jumped over.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from smallobstacle.frame import InputError
+from smallobstacle.planning.apf import Plan
+from smallobstacle.ros2.messages import metric_path  # the ROS node's reading of a plan
+from smallobstacle.sim.scenes import Scene
+
+SWEEP_STEP_M = 0.01                 # collision samples along a motion: at most 1 cm ...
+SWEEP_STEP_RAD = math.radians(1.0)  # ... and 1 deg apart
+PARTIAL_RULES = ("follow", "turn")
+
+
+@dataclass(frozen=True)
+class Robot:
+    """The simulated robot: footprint box (metres), speed limit (m/s, rad/s).
+
+    The footprint is centred on the robot's origin (under the camera); its width is the
+    planner's ``robot_width_m`` (0.5 m by default)."""
+
+    length_m: float = 0.5
+    width_m: float = 0.5
+    height_m: float = 1.3
+    clearance_m: float = 0.005
+    max_speed_mps: float = 0.5
+    max_yaw_rate: float = 1.2
+
+    def __post_init__(self) -> None:
+        for name in ("length_m", "width_m", "height_m", "max_speed_mps", "max_yaw_rate"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise InputError(f"robot: {name} must be positive, got {getattr(self, name)}")
+        if not 0 <= self.clearance_m < self.height_m:
+            raise InputError(f"robot: need 0 <= clearance_m < height_m, got "
+                             f"{self.clearance_m}, {self.height_m}")
+
+    def limit(self, v: float, w: float) -> tuple[float, float]:
+        """``(v, w)`` within the speed limit: ``v`` clipped to ``[-max, max]``; a yaw rate
+        above the limit scales both down, keeping the arc (a turn on the spot is clipped)."""
+        v = float(np.clip(v, -self.max_speed_mps, self.max_speed_mps))
+        if abs(w) > self.max_yaw_rate:
+            scale = self.max_yaw_rate / abs(w)
+            v, w = (v * scale if v else 0.0), math.copysign(self.max_yaw_rate, w)
+        return v, float(w)
+
+
+def arc(state, v: float, w: float, times) -> np.ndarray:
+    """Unicycle states ``(N, 3)`` float64 ``(x, y, yaw)`` after ``times`` ``(N,)`` seconds
+    of the command ``(v m/s, w rad/s)`` from ``state`` (exact; negative times go back)."""
+    x, y, yaw = (float(s) for s in state)
+    t = np.atleast_1d(np.asarray(times, np.float64))
+    heading = yaw + w * t
+    if abs(w) < 1e-9:
+        xs, ys = x + v * t * math.cos(yaw), y + v * t * math.sin(yaw)
+    else:
+        xs = x + v / w * (np.sin(heading) - math.sin(yaw))
+        ys = y - v / w * (np.cos(heading) - math.cos(yaw))
+    return np.column_stack([xs, ys, heading])
+
+
+def pure_pursuit(plan: Plan, robot: Robot, lookahead_m: float) -> tuple[float, float]:
+    """``(v, w)`` following a ``reached`` plan's metric path (module docstring); standing
+    still when it has no metric path or ends where the robot stands."""
+    xy = metric_path(plan)
+    if len(xy) < 2:
+        return 0.0, 0.0
+    reach = np.hypot(xy[:, 0], xy[:, 1])
+    ahead = np.nonzero(reach >= lookahead_m)[0]
+    x, y = xy[ahead[0]] if len(ahead) else xy[-1]
+    v = robot.max_speed_mps
+    return robot.limit(v, v * 2.0 * y / max(x * x + y * y, 1e-9))
+
+
+class Driver:
+    """Plans to commands, one control step of ``dt`` seconds at a time.
+
+    ``command(plan)``: standing still on ``stop``; pure pursuit on a ``reached`` plan;
+    the recovery turn of ``plan.rotate_deg`` within the step on any other plan, except
+    that with ``partial="follow"`` (the default) a ``blocked`` or ``oscillating`` plan
+    whose free steps reach at least ``follow_m`` ahead is followed at half speed: the
+    robot executes only the first steps before it plans again, and with the ``reachable``
+    destination the APF mostly stalls far ahead, in the clutter near the horizon, after a
+    long free stretch. ``partial="turn"`` is the paper's rule literally (turn whenever
+    the plan is not reached). A recovery keeps the direction of its first turn until a
+    plan is followed again (ours: the planner picks the side with more road afresh on
+    every frame, and after a turn to the left the right side often holds more, so a
+    robot obeying each frame swings back and forth forever)."""
+
+    def __init__(self, robot: Robot, dt: float, lookahead_m: float,
+                 follow_m: float | None = None, partial: str = "follow") -> None:
+        follow_m = lookahead_m + 1.0 if follow_m is None else follow_m
+        if not (dt > 0 and lookahead_m >= 0 and follow_m >= 0):
+            raise InputError(f"driver: need dt > 0, lookahead_m >= 0 and follow_m >= 0, got "
+                             f"{dt}, {lookahead_m}, {follow_m}")
+        if partial not in PARTIAL_RULES:
+            raise InputError(f"driver: partial-plan rule {partial!r}: expected "
+                             f"{' or '.join(PARTIAL_RULES)}")
+        self.robot, self.dt = robot, float(dt)
+        self.lookahead_m, self.follow_m, self.partial = float(lookahead_m), float(follow_m), partial
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget a recovery in progress (a new episode)."""
+        self.turn_deg = 0.0
+
+    def command(self, plan: Plan) -> tuple[float, float]:
+        """``(v m/s, w rad/s, positive = left)`` executing ``plan`` for one step."""
+        if plan.status == "stop":
+            return 0.0, 0.0
+        if plan.status == "reached":
+            self.turn_deg = 0.0
+            return pure_pursuit(plan, self.robot, self.lookahead_m)
+        if self.partial == "follow":
+            xy = metric_path(plan)
+            if len(xy) >= 2 and float(np.hypot(xy[:, 0], xy[:, 1]).max()) >= self.follow_m:
+                v, w = pure_pursuit(plan, self.robot, self.lookahead_m)
+                self.turn_deg = 0.0
+                return self.robot.limit(v / 2, w / 2)
+        if self.turn_deg == 0.0:
+            self.turn_deg = float(plan.rotate_deg)
+        return self.robot.limit(0.0, math.radians(self.turn_deg) / self.dt)
+
+
+def sweep_times(v: float, w: float, dt: float) -> np.ndarray:
+    """Sample times ``(N,)`` in ``(0, dt]`` at most 1 cm and 1 deg of motion apart."""
+    n = max(1, math.ceil(max(abs(v) * dt / SWEEP_STEP_M, abs(w) * dt / SWEEP_STEP_RAD)))
+    return np.linspace(dt / n, dt, n)
+
+
+class Collider:
+    """The scene's true geometry for collision queries, in its own pybullet client.
+
+    ``contacts(state)`` lists the indices into ``scene.parts`` of the bodies the robot's
+    footprint touches at ``state``; ``sweep(states)`` finds the first colliding state of a
+    motion. ``occupancy`` rasterises the bodies' bounding boxes (for the episode's
+    passability check)."""
+
+    def __init__(self, scene: Scene, robot: Robot | None = None) -> None:
+        import pybullet as p
+
+        self.robot = robot or Robot()
+        self.scene = scene
+        self._p = p
+        self._client = p.connect(p.DIRECT)
+        kw = dict(physicsClientId=self._client)
+        r = self.robot
+        self._z = (r.clearance_m + r.height_m) / 2  # the footprint box's centre height
+        box = p.createCollisionShape(p.GEOM_BOX, halfExtents=[
+            r.length_m / 2, r.width_m / 2, (r.height_m - r.clearance_m) / 2], **kw)
+        self._robot = p.createMultiBody(0, box, -1, [0.0, 0.0, self._z], **kw)
+        uids, parts, boxes = [], [], []
+        for i, part in enumerate(scene.parts):
+            if part.walkable or part.shape == "flat":
+                continue
+            uid = p.createMultiBody(0, self._shape(part), -1, list(part.position),
+                                    list(part.orientation), **kw)
+            lo, hi = p.getAABB(uid, **kw)
+            if hi[2] <= r.clearance_m or lo[2] >= r.height_m:  # out of the robot's reach
+                p.removeBody(uid, **kw)
+                continue
+            uids.append(uid)
+            parts.append(i)
+            boxes.append([lo[0], lo[1], hi[0], hi[1]])
+        self._uids = np.asarray(uids, np.int64)
+        self.parts = np.asarray(parts, np.int64)     # scene.parts index of each body
+        self.boxes = np.asarray(boxes, np.float64).reshape(-1, 4)  # x0, y0, x1, y1
+
+    def _shape(self, part) -> int:
+        p, kw = self._p, dict(physicsClientId=self._client)
+        if part.shape == "box":
+            return p.createCollisionShape(p.GEOM_BOX, halfExtents=[s / 2 for s in part.size],
+                                          **kw)
+        if part.shape == "cylinder":
+            return p.createCollisionShape(p.GEOM_CYLINDER, radius=part.size[0],
+                                          height=part.size[1], **kw)
+        if part.shape == "sphere":
+            return p.createCollisionShape(p.GEOM_SPHERE, radius=part.size[0], **kw)
+        if part.shape == "mesh":
+            return p.createCollisionShape(p.GEOM_MESH, fileName=part.mesh_file,
+                                          meshScale=[part.size[0]] * 3, **kw)
+        raise ValueError(f"unknown part shape {part.shape!r}")
+
+    def footprint_box(self, state) -> np.ndarray:
+        """``(4,)`` ``x0, y0, x1, y1``: the robot footprint's bounding box at ``state``."""
+        x, y, yaw = (float(s) for s in state)
+        c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+        hx = (c * self.robot.length_m + s * self.robot.width_m) / 2
+        hy = (s * self.robot.length_m + c * self.robot.width_m) / 2
+        return np.array([x - hx, y - hy, x + hx, y + hy])
+
+    def contacts(self, state) -> list[int]:
+        """Indices into ``scene.parts`` of the bodies touching the footprint at ``state``."""
+        p, kw = self._p, dict(physicsClientId=self._client)
+        x0, y0, x1, y1 = self.footprint_box(state)
+        b = self.boxes
+        near = np.nonzero((b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1)
+                          & (b[:, 3] >= y0))[0]
+        if len(near) == 0:
+            return []
+        yaw = float(state[2])
+        p.resetBasePositionAndOrientation(
+            self._robot, [float(state[0]), float(state[1]), self._z],
+            [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)], **kw)
+        return [int(self.parts[k]) for k in near
+                if p.getClosestPoints(self._robot, int(self._uids[k]), 0.0, **kw)]
+
+    def sweep(self, states: np.ndarray) -> tuple[int, list[int]] | None:
+        """The first of ``states`` ``(N, 3)`` that collides, as ``(index, parts)``, or None."""
+        for k, state in enumerate(np.asarray(states, np.float64).reshape(-1, 3)):
+            hit = self.contacts(state)
+            if hit:
+                return k, hit
+        return None
+
+    def occupancy(self, x_range, y_range, cell_m: float = 0.02) -> np.ndarray:
+        """``(ny, nx)`` bool grid over ``x_range x y_range`` (metres; row = y, column = x,
+        cell centres at ``lo + (i + 0.5) cell_m``): True where a body the robot can touch
+        has its bounding box (conservative for rotated and mesh bodies)."""
+        nx = max(1, math.ceil((x_range[1] - x_range[0]) / cell_m))
+        ny = max(1, math.ceil((y_range[1] - y_range[0]) / cell_m))
+        grid = np.zeros((ny, nx), bool)
+        b = self.boxes
+        c0 = np.clip(np.floor((b[:, 0] - x_range[0]) / cell_m), 0, nx).astype(int)
+        c1 = np.clip(np.ceil((b[:, 2] - x_range[0]) / cell_m), 0, nx).astype(int)
+        r0 = np.clip(np.floor((b[:, 1] - y_range[0]) / cell_m), 0, ny).astype(int)
+        r1 = np.clip(np.ceil((b[:, 3] - y_range[0]) / cell_m), 0, ny).astype(int)
+        for a, bb, c, d in zip(r0, r1, c0, c1, strict=True):  # one slice per body
+            grid[a:bb, c:d] = True
+        return grid
+
+    def close(self) -> None:
+        """Disconnect the pybullet client (idempotent)."""
+        if getattr(self, "_client", None) is not None:
+            try:
+                self._p.disconnect(physicsClientId=self._client)
+            except Exception:  # already gone
+                pass
+            self._client = None
+
+    def __enter__(self) -> Collider:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        self.close()

@@ -1,0 +1,245 @@
+"""Closed-loop episodes: the unicycle, collisions with the true geometry, the loop, the fused
+perception and the ``simulate`` command (tiny worlds, 160x120, a few metres)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from smallobstacle import labels
+from smallobstacle.cli import main
+from smallobstacle.config import load_config, planning_config, postprocess_config
+from smallobstacle.frame import Frame, InputError
+from smallobstacle.ground_plane import GroundPlaneTracker
+from smallobstacle.pipeline import Pipeline
+from smallobstacle.planning.backhalf import BackHalf
+from smallobstacle.segmenters.base import SegResult
+from smallobstacle.segmenters.fused import FusedSegmenter, reliable_range_m
+from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
+from smallobstacle.segmenters.range import RangeSegmenter
+from smallobstacle.sim.drive import Collider, Robot, arc, sweep_times
+from smallobstacle.sim.episode import (
+    EpisodeConfig,
+    EpisodeSpec,
+    Obstacle,
+    camera_pose,
+    make_episode,
+    run_episode,
+)
+from smallobstacle.sim.scenes import Part, Scene
+from smallobstacle.sim.sensor import DepthSensor
+from smallobstacle.sim.world import World
+
+TINY = EpisodeConfig(width=160, height=120, goal_m=(3.0, 3.0), obstacles=(1, 1))
+
+
+def back_half() -> BackHalf:
+    cfg = load_config("compact")
+    return BackHalf(postprocess_config(cfg), planning_config(cfg))
+
+
+def corridor(*obstacles: Part, half_width: float = 1.0, length: float = 12.0) -> Scene:
+    """A plain indoor corridor along +x (floor, two side walls, an end wall) with the
+    given obstacles appended (their indices start at 4)."""
+    parts = [
+        Part("box", (length + 3.0, 2 * half_width + 0.4, 0.05), (length / 2 - 1.5, 0.0, -0.025),
+             "floor", rgba=(0.45, 0.4, 0.35, 1.0), walkable=True),
+        Part("box", (length + 3.0, 0.1, 2.5), (length / 2 - 1.5, half_width + 0.05, 1.25),
+             "wall", rgba=(0.8, 0.8, 0.75, 1.0)),
+        Part("box", (length + 3.0, 0.1, 2.5), (length / 2 - 1.5, -half_width - 0.05, 1.25),
+             "wall", rgba=(0.75, 0.8, 0.8, 1.0)),
+        Part("box", (0.1, 2 * half_width, 2.5), (length, 0.0, 1.25), "wall",
+             rgba=(0.7, 0.7, 0.8, 1.0)),
+    ]
+    return Scene("indoor", "test", parts + list(obstacles), {}, length_m=length,
+                 walk_half_width_m=0.5)
+
+
+def red_box(x: float, y: float = 0.0, side: float = 0.2) -> Part:
+    return Part("box", (side, side, side), (x, y, side / 2), "objects", rgba=(0.8, 0.1, 0.1, 1),
+                obstacle=True, group=1)
+
+
+class AllRoad:
+    """A segmenter that sees road everywhere (it misses every obstacle)."""
+
+    scene_classes = ()
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, frame: Frame) -> SegResult:
+        shape = (frame.height, frame.width)
+        return SegResult(np.full(shape, 255, np.uint8), np.ones(shape, np.uint8),
+                         np.zeros(shape, np.uint8), np.ones(shape, np.uint8), {"total": 0.0})
+
+
+class FailsOnce(GroundTruthSegmenter):
+    """The oracle, but the third frame of the stream raises."""
+
+    def reset(self) -> None:
+        super().reset()
+        self.calls = 0
+
+    def step(self, frame: Frame) -> SegResult:
+        self.calls += 1
+        if self.calls == 3:
+            raise RuntimeError("sensor glitch")
+        return super().step(frame)
+
+
+# --- the unicycle and the footprint ------------------------------------------------------
+def test_unicycle_arcs_are_exact_and_the_speed_limit_keeps_the_arc():
+    full_turn = arc((1.0, 2.0, 0.3), 0.5, 1.0, [2 * math.pi])[0]
+    np.testing.assert_allclose(full_turn, [1.0, 2.0, 0.3 + 2 * math.pi], atol=1e-12)
+    quarter, half = arc((0.0, 0.0, 0.0), 0.5, 0.5, [math.pi, 2 * math.pi])  # radius 1 m
+    np.testing.assert_allclose(quarter, [1.0, 1.0, math.pi / 2], atol=1e-12)
+    np.testing.assert_allclose(half, [0.0, 2.0, math.pi], atol=1e-12)
+    robot = Robot(max_speed_mps=0.5, max_yaw_rate=1.2)
+    assert robot.limit(0.5, 2.4) == (0.25, 1.2)           # same radius, half the speed
+    assert robot.limit(0.9, 0.0) == (0.5, 0.0)
+    assert robot.limit(0.0, -3.0) == (0.0, -1.2)
+    times = sweep_times(0.5, 0.0, 0.25)
+    assert len(times) == 13 and times[-1] == 0.25          # 12.5 cm in samples <= 1 cm
+
+
+def test_scripted_drive_into_an_obstacle_is_a_collision():
+    scene = corridor(red_box(2.0), red_box(4.0, y=0.5))    # the second stands 0.4 m aside
+    with Collider(scene, Robot()) as collider:
+        assert collider.contacts((0.0, 0.0, 0.0)) == []
+        states = arc((0.0, 0.0, 0.0), 0.5, 0.0, sweep_times(0.5, 0.0, 8.0))
+        k, parts = collider.sweep(states)
+        assert parts == [4]
+        # the footprint's front (x + 0.25) meets the box's face (2.0 - 0.1) within 1 cm
+        assert 1.64 <= states[k, 0] <= 1.66
+        beside = arc((3.0, 0.0, 0.0), 0.5, 0.0, sweep_times(0.5, 0.0, 4.0))
+        assert collider.sweep(beside) is None
+        assert collider.contacts((4.0, 0.2, 0.0)) == [5]    # 5 cm closer, it touches
+        assert collider.contacts((0.0, 0.8, 0.0)) == [1]    # the left wall
+    # The loop: a perception that misses the box drives into it and the episode ends there.
+    spec = EpisodeSpec("indoor", 0, scene, goal_x=5.0, obstacles=[Obstacle(4, 1, 2.0, 0.0, 0.2)])
+    result = run_episode(spec, Pipeline(AllRoad(), back_half()), "all-road", TINY)
+    assert result.outcome == "collision"
+    assert result.collision["kind"] == "obstacle" and result.collision["part"] == 4
+    assert result.collision["height_m"] == 0.2
+    assert 1.64 <= result.trajectory[-1, 0] <= 1.66
+    assert result.distance_m == pytest.approx(result.trajectory[-1, 0], abs=1e-4)
+
+
+def test_oracle_reaches_the_goal_in_an_empty_corridor():
+    spec = EpisodeSpec("indoor", 0, corridor(), goal_x=3.0)
+    result = run_episode(spec, Pipeline(GroundTruthSegmenter(), back_half()), "oracle", TINY)
+    assert result.outcome == "goal" and result.collision is None
+    assert result.statuses == {"reached": result.steps}
+    assert 3.0 <= result.trajectory[-1, 0] <= 3.01
+    assert np.abs(result.trajectory[:, 1]).max() < 0.05    # straight down the middle
+    assert result.distance_m == pytest.approx(3.0, abs=0.01)
+    assert result.mean_speed_mps == pytest.approx(0.5, abs=0.01)  # the speed limit
+
+
+def test_a_perception_failure_stops_the_robot_for_that_step_and_the_episode_goes_on():
+    spec = EpisodeSpec("indoor", 0, corridor(), goal_x=3.0)
+    result = run_episode(spec, Pipeline(FailsOnce(), back_half()), "oracle", TINY)
+    assert result.perception_failures == 1 and result.statuses["stop"] == 1
+    np.testing.assert_array_equal(result.trajectory[3], result.trajectory[2])  # step 2 stood
+    assert result.trajectory[2, 0] == pytest.approx(0.25)
+    assert result.outcome == "goal"
+    assert result.time_s == pytest.approx(3.0 / 0.5 + 0.25, abs=0.02)  # one step later
+
+
+def test_the_same_seed_gives_the_same_episode():
+    cfg = dataclasses.replace(TINY, stuck_s=3.0)  # short: the range baseline stalls here
+
+    def drive(seed: int):
+        spec = make_episode("indoor", seed, cfg)
+        seg = RangeSegmenter(tracker=GroundPlaneTracker(rng=seed))  # RANSAC draws
+        return spec, run_episode(spec, Pipeline(seg, back_half()), "range", cfg)
+
+    (a, ra), (b, rb) = drive(5), drive(5)
+    c = make_episode("indoor", 6, cfg)
+    assert [(o.x, o.y, o.height_m) for o in a.obstacles] == \
+           [(o.x, o.y, o.height_m) for o in b.obstacles]
+    assert len(a.obstacles) == 1 and 2.0 <= a.obstacles[0].x <= 2.7
+    assert a.goal_x == b.goal_x == 3.0
+    np.testing.assert_array_equal(ra.trajectory, rb.trajectory)
+    assert len(ra.trajectory) > 10 and np.ptp(ra.trajectory[:, 2]) > 0.2  # it moved, turned
+    assert ra.statuses == rb.statuses and ra.outcome == rb.outcome
+    assert [(o.x, o.y) for o in c.obstacles] != [(o.x, o.y) for o in a.obstacles]
+
+
+def test_built_episodes_follow_the_issues_ranges():
+    cfg = EpisodeConfig(width=160, height=120)
+    spec = make_episode("outdoor", 3, cfg)
+    assert 10.0 <= spec.goal_x <= 20.0
+    assert 3 <= len(spec.obstacles) <= 10
+    assert all(0.02 <= o.height_m <= 0.5 and 2.0 <= o.x <= spec.goal_x for o in spec.obstacles)
+    assert sum(p.shape == "flat" for p in spec.scene.parts) > 0  # flat distractors stay
+    with pytest.raises(InputError, match="unknown scenario 'moon'"):
+        make_episode("moon", 0, cfg)
+
+
+# --- the fused perception ----------------------------------------------------------------
+def test_reliable_range_is_where_three_sigma_of_the_noise_stay_under_5_cm():
+    assert reliable_range_m(DepthSensor.structured_light().sigma, 0.05) == pytest.approx(3.25)
+    assert reliable_range_m(DepthSensor.stereo(262.5).sigma, 0.05) == pytest.approx(2.29)
+    assert reliable_range_m(DepthSensor.stereo(525.0).sigma, 0.05) == pytest.approx(3.24)
+
+
+def test_fused_adds_the_range_detectors_confident_obstacle_within_range_only():
+    """A network that misses two 20 cm boxes: the fused rule gives back the one at 2.5 m
+    (inside the 3 m reliable range) and not the one at 5 m, and takes no true road."""
+    camera = TINY.camera("indoor")
+    scene = corridor(red_box(2.5, y=-0.3), red_box(5.0, y=0.4))
+    with World("indoor", 0, "test", camera=camera, scene=scene) as world:
+        obs = world.render(camera_pose(camera, (0.0, 0.0, 0.0)))
+    frame = obs.to_frame()
+    fused = FusedSegmenter(AllRoad(), RangeSegmenter(), reliable_range_m=3.0)
+    seg = fused.step(frame)
+    near = obs.instance > 0
+    near &= (obs.depth_true > 0) & (obs.depth_true < 3.0)
+    far = (obs.label == labels.OBSTACLE) & (obs.depth_true > 4.0)
+    assert near.sum() > 30 and far.sum() > 10
+    added = fused.added
+    assert (added & near).sum() >= 0.5 * near.sum()      # most of the near box
+    assert (added & far).sum() == 0                      # beyond the reliable range
+    assert (added & (obs.label == labels.ROAD)).sum() == 0
+    assert (seg.road[added] == 0).all() and (seg.stage2[added] == labels.OBSTACLE).all()
+    assert seg.road.sum() == frame.width * frame.height - added.sum()
+    assert "fusion" in seg.timings_ms
+
+
+# --- the command ------------------------------------------------------------------------
+def test_a_tiny_episode_runs_end_to_end_through_the_command(tmp_path, capsys):
+    video = tmp_path / "episode.mp4"
+    code = main(["simulate", "--scenario", "indoor", "--episodes", "1", "--perception",
+                 "oracle", "--size", "160x120", "--goal-m", "3", "--obstacles", "1",
+                 "--json", "--video", str(video), "--out", str(tmp_path / "run")])
+    assert code == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[0].startswith("| scenario | perception | episodes | success % |")
+    assert out[2].startswith("| indoor | oracle | 1 | ")
+    report = json.loads(out[-1])
+    summary = report["summary"]["indoor"]["oracle"]
+    assert summary["episodes"] == 1
+    assert summary["success_rate"] + summary["timeout_rate"] + summary["collisions"] == 1.0
+    assert report["videos"] == [str(video)] and video.stat().st_size > 1000
+    records = (tmp_path / "run" / "episodes.jsonl").read_text().splitlines()
+    episode = json.loads(records[0])
+    assert len(episode["trajectory"]) == episode["steps"] + 1
+    assert episode["goal_m"] == 3.0 and episode["obstacles"] == 1
+    assert (tmp_path / "run" / "summary.json").is_file()
+
+
+@pytest.mark.parametrize("flag, value, message", [
+    ("--perception", "oracle,magic", "unknown perception mode 'magic'"),
+    ("--scenario", "moon", "unknown scenario 'moon'"),
+    ("--size", "big", "--size 'big': expected WxH"),
+])
+def test_unknown_mode_or_scenario_is_a_usage_error(flag, value, message, capsys):
+    code = main(["simulate", "--episodes", "1", flag, value])
+    assert code == 2
+    assert message in capsys.readouterr().err
