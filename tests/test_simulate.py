@@ -16,12 +16,13 @@ from smallobstacle.config import load_config, planning_config, postprocess_confi
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.ground_plane import GroundPlaneTracker
 from smallobstacle.pipeline import Pipeline
+from smallobstacle.planning.apf import Plan
 from smallobstacle.planning.backhalf import BackHalf
 from smallobstacle.segmenters.base import SegResult
 from smallobstacle.segmenters.fused import FusedSegmenter, reliable_range_m
 from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
 from smallobstacle.segmenters.range import RangeSegmenter
-from smallobstacle.sim.drive import Collider, Robot, arc, sweep_times
+from smallobstacle.sim.drive import Collider, Driver, Robot, arc, sweep_times
 from smallobstacle.sim.episode import (
     EpisodeConfig,
     EpisodeSpec,
@@ -105,6 +106,34 @@ def test_unicycle_arcs_are_exact_and_the_speed_limit_keeps_the_arc():
     assert robot.limit(0.0, -3.0) == (0.0, -1.2)
     times = sweep_times(0.5, 0.0, 0.25)
     assert len(times) == 13 and times[-1] == 0.25          # 12.5 cm in samples <= 1 cm
+
+
+def plan(status: str, reach_m: float, y_end: float = 0.0, rotate_deg: float = 0.0) -> Plan:
+    """A plan whose metric path runs from 1.5 m ahead to ``reach_m``, ending ``y_end`` left."""
+    x = np.linspace(1.5, reach_m, 10)
+    path_m = np.column_stack([x, y_end * (x - 1.5) / (reach_m - 1.5)])
+    return Plan(status, (0, 0), np.zeros((10, 2)), path_m, rotate_deg, 10)
+
+
+def test_driver_pursues_reached_plans_and_recovers_by_15_degree_turns():
+    robot = Robot(max_speed_mps=0.5, max_yaw_rate=1.2)
+    driver = Driver(robot, dt=0.25, lookahead_m=2.0)      # partial plans followed >= 3 m
+    v, w = driver.command(plan("reached", 6.0, y_end=0.9))  # look-ahead point (2.0, 0.1)
+    assert v == 0.5 and w == pytest.approx(0.5 * 2 * 0.1 / (2.0**2 + 0.1**2))
+    assert driver.command(plan("stop", 6.0)) == (0.0, 0.0)
+    v, w = driver.command(plan("blocked", 4.0, rotate_deg=15.0))  # free steps reach 4 m
+    assert v == 0.25
+    assert driver.command(plan("blocked", 2.5, rotate_deg=15.0)) == \
+        (0.0, pytest.approx(math.radians(15) / 0.25))      # 15 deg within the step
+    # the recovery keeps its first direction although the planner now says right ...
+    assert driver.command(plan("blocked", 2.5, rotate_deg=-15.0))[1] > 0
+    # ... but not past 90 deg from the goal's direction
+    assert driver.command(plan("blocked", 2.5, rotate_deg=-15.0),
+                          heading=math.radians(80))[1] < 0
+    literal = Driver(robot, dt=0.25, lookahead_m=2.0, partial="turn")
+    assert literal.command(plan("oscillating", 6.0, rotate_deg=-15.0))[0] == 0.0
+    with pytest.raises(InputError, match="partial-plan rule 'maybe'"):
+        Driver(robot, 0.25, 2.0, partial="maybe")
 
 
 def test_scripted_drive_into_an_obstacle_is_a_collision():

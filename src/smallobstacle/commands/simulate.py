@@ -67,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--partial", choices=("follow", "turn"), default="follow",
                         help="plans not reached: follow their free steps when they reach "
                              "far enough (default), or always turn (the paper's rule)")
+    parser.add_argument("--heading-limit-deg", type=float, default=90.0,
+                        help="recovery turns reverse rather than face further than this from "
+                             "the goal's direction (default: 90; 0: no limit)")
     parser.add_argument("--goal-m", default="10,20", metavar="LO,HI",
                         help="goal distance range in metres (default: 10,20)")
     parser.add_argument("--obstacles", default="3,10", metavar="LO,HI",
@@ -112,7 +115,10 @@ def episode_config(args: argparse.Namespace):
     from smallobstacle.sim.episode import EpisodeConfig
 
     width, height = _size(args.size)
+    if not args.heading_limit_deg >= 0:
+        raise InputError(f"--heading-limit-deg must be >= 0, got {args.heading_limit_deg}")
     return EpisodeConfig(width=width, height=height, blur=args.blur, partial=args.partial,
+                         heading_limit_deg=args.heading_limit_deg or None,
                          goal_m=_pair(args.goal_m, float, "--goal-m"),
                          obstacles=_pair(args.obstacles, int, "--obstacles"))
 
@@ -247,7 +253,8 @@ def run(args: argparse.Namespace) -> int:
     print(table)
     report = {"scenarios": scenarios, "perception": modes, "episodes": args.episodes,
               "seed": args.seed, "size": list(_size(args.size)), "blur": args.blur,
-              "partial": args.partial, "config": cfg.get("name"),
+              "partial": args.partial, "heading_limit_deg": args.heading_limit_deg,
+              "config": cfg.get("name"),
               "model": getattr(network, "model_sha256", None), "summary": summaries,
               "targets": _targets(summaries), "videos": videos,
               "out": None if out is None else str(out)}

@@ -14,7 +14,8 @@ collisions with the scene's true geometry.
   ``v * 2 y / (x^2 + y^2)`` (the arc through the robot and that point). A plan that is
   not reached carries the paper's recovery, ``rotate_deg`` (15 deg): the robot turns on
   the spot by that much within the step, keeping the direction of a recovery's first
-  turn until a plan is followed again; but by default a ``blocked`` or ``oscillating``
+  turn until a plan is followed again (and never past 90 deg from the goal's direction);
+  but by default a ``blocked`` or ``oscillating``
   plan whose free steps reach ``follow_m`` ahead is followed at half speed (the robot
   executes only its first steps). ``stop`` (a frame that could not be segmented) stands
   still. The ROS node's Twist rule (:func:`smallobstacle.ros2.messages.twist_command`)
@@ -119,10 +120,14 @@ class Driver:
     the plan is not reached). A recovery keeps the direction of its first turn until a
     plan is followed again (ours: the planner picks the side with more road afresh on
     every frame, and after a turn to the left the right side often holds more, so a
-    robot obeying each frame swings back and forth forever)."""
+    robot obeying each frame swings back and forth forever), and, given the robot's
+    ``heading`` from the goal's direction, turns back the other way rather than past
+    ``heading_limit_deg`` from it (ours: a robot that knows where its goal lies does not
+    turn round and drive back; None: no limit)."""
 
     def __init__(self, robot: Robot, dt: float, lookahead_m: float,
-                 follow_m: float | None = None, partial: str = "follow") -> None:
+                 follow_m: float | None = None, partial: str = "follow",
+                 heading_limit_deg: float | None = 90.0) -> None:
         follow_m = lookahead_m + 1.0 if follow_m is None else follow_m
         if not (dt > 0 and lookahead_m >= 0 and follow_m >= 0):
             raise InputError(f"driver: need dt > 0, lookahead_m >= 0 and follow_m >= 0, got "
@@ -132,14 +137,16 @@ class Driver:
                              f"{' or '.join(PARTIAL_RULES)}")
         self.robot, self.dt = robot, float(dt)
         self.lookahead_m, self.follow_m, self.partial = float(lookahead_m), float(follow_m), partial
+        self.heading_limit_deg = heading_limit_deg
         self.reset()
 
     def reset(self) -> None:
         """Forget a recovery in progress (a new episode)."""
         self.turn_deg = 0.0
 
-    def command(self, plan: Plan) -> tuple[float, float]:
-        """``(v m/s, w rad/s, positive = left)`` executing ``plan`` for one step."""
+    def command(self, plan: Plan, heading: float | None = None) -> tuple[float, float]:
+        """``(v m/s, w rad/s, positive = left)`` executing ``plan`` for one step;
+        ``heading``: the robot's yaw from the goal's direction (radians), if known."""
         if plan.status == "stop":
             return 0.0, 0.0
         if plan.status == "reached":
@@ -153,6 +160,10 @@ class Driver:
                 return self.robot.limit(v / 2, w / 2)
         if self.turn_deg == 0.0:
             self.turn_deg = float(plan.rotate_deg)
+        if heading is not None and self.heading_limit_deg is not None:
+            after = math.degrees(math.remainder(heading, 2 * math.pi)) + self.turn_deg
+            if abs(after) > self.heading_limit_deg and after * self.turn_deg > 0:
+                self.turn_deg = -self.turn_deg  # back towards the goal's side
         return self.robot.limit(0.0, math.radians(self.turn_deg) / self.dt)
 
 

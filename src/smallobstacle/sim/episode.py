@@ -31,7 +31,7 @@ than 2 px, as in straight driving at 0.5 m/s); run the pipeline (its flow state 
 over from step to step; reset at the start); turn the plan into a command
 (:class:`smallobstacle.sim.drive.Driver`: pure pursuit on the plan's first steps, the
 15 deg recovery turn when it is not ``reached`` and its free steps do not reach 1 m
-past the look-ahead point)
+past the look-ahead point, never past ``heading_limit_deg`` from the goal's direction)
 and drive it with the unicycle for one step, checking the footprint against the true
 geometry along the way (:class:`smallobstacle.sim.drive.Collider`). A frame the pipeline
 fails on is a ``stop`` plan: the robot stands still for that step and the episode goes on.
@@ -102,6 +102,7 @@ class EpisodeConfig:
     stuck_s: float = 20.0             # no 0.25 m of progress along the route for this long
     lookahead_margin_m: float = 0.5   # pure pursuit looks this far past the nearest ground seen
     partial: str = "follow"           # plans not reached: "follow" their free steps or "turn"
+    heading_limit_deg: float | None = 90.0  # recovery turns stay this close to the goal's side
     robot: Robot = field(default_factory=Robot)
 
     def __post_init__(self) -> None:
@@ -361,7 +362,8 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
     nearest_x = float(ground.pixel_to_ground(camera.height - 1, camera.width // 2)[0])
     nearest_depth = nearest_x * math.cos(math.radians(camera.pitch_deg)) \
         + camera.height_m * math.sin(math.radians(camera.pitch_deg))
-    driver = Driver(robot, dt, nearest_x + cfg.lookahead_margin_m, partial=cfg.partial)
+    driver = Driver(robot, dt, nearest_x + cfg.lookahead_margin_m, partial=cfg.partial,
+                    heading_limit_deg=cfg.heading_limit_deg)
     time_limit = cfg.time_limit_factor * spec.goal_x / robot.max_speed_mps + 10.0
     started = time.perf_counter()
     pipeline.reset()
@@ -410,7 +412,7 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
                 fusion += _fusion_counts(added, obs.label)
                 fusion_frames += 1
             statuses[plan.status] += 1
-            v, w = driver.command(plan)
+            v, w = driver.command(plan, heading=float(state[2]))  # the goal lies along +x
             times = sweep_times(v, w, dt)
             states = arc(state, v, w, times)
             hit = collider.sweep(states)
