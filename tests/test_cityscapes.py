@@ -260,3 +260,14 @@ def test_train_reads_a_cityscapes_release_with_previous_frames_as_unlabelled_pai
     # outdoor categories land on the 13-class list of "both" (flat is id 6)
     scene = np.asarray(cache.arrays["scene"][1])
     assert set(np.unique(scene)) <= set(range(6, 13)) | {255} and (scene == 6).any()
+
+
+def test_eval_reads_a_cityscapes_release_through_its_reader(release, capsys):
+    from smallobstacle.cli import main
+
+    assert main(["eval", "--data", f"cityscapes:{release}:val", "--segmenter",
+                 "ground-truth", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["frames"] == 3
+    assert result["miou1"] == 1.0 and result["miou2"] == 1.0
+    assert result["hausdorff_m"] is None and result["temporal_consistency"] is None

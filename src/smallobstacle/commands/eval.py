@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
 from tqdm import tqdm
 
@@ -38,7 +39,9 @@ SEGMENTERS = ("network", "range", "fused", "ground-truth")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, help="a smallobstacle-v1 dataset folder")
+    parser.add_argument("--data", required=True,
+                        help="a smallobstacle-v1 dataset folder, or a labelled reader: "
+                             "sunrgbd:PATH[:test], cityscapes:PATH[:val]")
     add_network_arguments(parser)
     parser.add_argument("--segmenter", choices=SEGMENTERS, default="network")
     parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
@@ -143,18 +146,31 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"{flag} must be a positive number, got {value}")
     if not (math.isfinite(args.min_area_px) and args.min_area_px >= 0):
         raise InputError(f"--min-area-px must be >= 0, got {args.min_area_px}")
-    dataset = open_dataset(args.data)
-    unavailable = dataset.unavailable_metrics()
-    scene_classes = data_scene_classes(dataset, unavailable)
+    if ":" in args.data and not Path(args.data).exists():  # a reader: sunrgbd:PATH, ...
+        source = open_source(args.data, args.max_frames)
+        carried = source.ground_truth
+        if "label" not in carried:
+            raise InputError(f"{args.data}: no labels to evaluate against")
+        unavailable = {metric: f"{args.data} carries no {need}" for metric, need in (
+            ("miou1", "scene"), ("hausdorff", "path_mean"), ("temporal_consistency", "flow"))
+            if need not in carried}
+        scene_classes = list(getattr(source, "scene_classes", None) or []) or None
+        scenario = "outdoor" if args.data.startswith("cityscapes:") else "indoor"
+        total = args.max_frames or len(source) if hasattr(source, "__len__") else None
+    else:
+        dataset = open_dataset(args.data)
+        unavailable = dataset.unavailable_metrics()
+        scene_classes = data_scene_classes(dataset, unavailable)
+        scenario = dataset.meta.get("scenario")
+        source = open_source(args.data, args.max_frames)
+        total = min(len(dataset), args.max_frames or len(dataset))
     segmenter = build_segmenter(args)
     cfg = getattr(segmenter, "config", None) or network_config(args)  # a model's own config
     pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), planning_config(cfg)))
     evaluator = Evaluator(scene_classes, getattr(segmenter, "scene_classes", ()),
-                          range_m=args.range_m or planning_range_m(dataset.meta.get("scenario")),
+                          range_m=args.range_m or planning_range_m(scenario),
                           min_area_px=args.min_area_px, path_range_m=args.path_range_m,
                           unavailable=list(unavailable))
-    source = open_source(args.data, args.max_frames)
-    total = min(len(dataset), args.max_frames or len(dataset))
     for starts, frame in with_sequence_starts(tqdm(source, desc="eval", unit="frame",
                                                    total=total, leave=False)):
         if starts:
