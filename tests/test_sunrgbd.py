@@ -287,18 +287,12 @@ def test_docs_table_is_the_labels_lut():
 def test_train_reads_a_sunrgbd_release_into_its_cache(release, tmp_path, capsys):
     import json
 
-    import yaml
+    from tinyconfig import tiny_config_file
 
     from smallobstacle.cli import main
-    from smallobstacle.config import load_config
     from smallobstacle.training.data import TrainCache
 
-    cfg = load_config("compact")
-    cfg["model"].update(width=64, height=48)
-    cfg["model"]["stage2"].update(encoder="mobilenet_v3_small", backbone_weights=None)
-    cfg["train"].update(batch_size=2, warmup_steps=0)
-    path = tmp_path / "tiny.yaml"
-    path.write_text(yaml.safe_dump(cfg))
+    path = tiny_config_file(tmp_path)
     out = tmp_path / "run"
     assert main(["train", "--config", str(path), "--data", f"sunrgbd:{release}", "--out",
                  str(out), "--epochs", "1", "--no-progress", "--json"]) == 0

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from tinyconfig import SIZE, tiny_config
 
 from smallobstacle.cli import main
 from smallobstacle.config import load_config
@@ -30,17 +31,6 @@ from smallobstacle.training.trainer import (
     to_batch,
     train_config,
 )
-
-SIZE = (48, 64)  # network input (h, w)
-
-
-def tiny_config(**train) -> dict:
-    cfg = load_config("compact")
-    cfg["model"].update(width=SIZE[1], height=SIZE[0])
-    cfg["model"]["stage2"].update(encoder="mobilenet_v3_small", backbone_weights=None)
-    cfg["train"].update({"batch_size": 2, "warmup_steps": 0, "checkpoint_minutes": 60.0,
-                         "val_frames": 2, **train})
-    return cfg
 
 
 @pytest.fixture(scope="module")
