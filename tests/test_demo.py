@@ -8,15 +8,37 @@ from smallobstacle.cli import main
 from smallobstacle.commands.demo import obstacle_record
 
 
+def test_demo_runs_the_shipped_network_and_names_its_hash(tmp_path, capsys):
+    from smallobstacle.segmenters.network import DEFAULT_MODEL, file_sha256
+
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--frames", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["segmenter"] == "network"
+    assert result["model_sha256"] == file_sha256(DEFAULT_MODEL)
+    assert result["frames"] == 2 and sum(result["statuses"].values()) == 2
+    assert {"miou1", "miou2", "odr", "nofp"} <= set(result["metrics"])
+    assert 0.0 <= result["metrics"]["miou2"] <= 1.0
+    plans = (out / "plans.jsonl").read_text().splitlines()
+    assert len(plans) == 2 and json.loads(plans[0])["status"] in (
+        "reached", "blocked", "oscillating")
+    assert result["median_latency_ms"]["segmentation"] > 0
+
+
 def test_demo_writes_panels_video_and_metrics(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--frames", "3", "--json"]) == 0
+    assert main(["demo", "--out", str(out), "--frames", "3", "--segmenter", "ground-truth",
+                 "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(result) >= {"out", "frames", "statuses", "obstacles", "median_latency_ms",
-                           "video", "metrics"}
+                           "video", "metrics", "plans", "segmenter", "model_sha256"}
+    assert result["model_sha256"] is None
     assert result["frames"] == 3 and sum(result["statuses"].values()) == 3
     assert result["statuses"] == {"reached": 3}  # the test-split walk, seed 0: open floor
-    assert {"morphology", "destination", "apf", "back_half"} == set(result["median_latency_ms"])
+    assert {"segmentation", "morphology", "destination", "apf", "back_half",
+            "total"} == set(result["median_latency_ms"])
+    # on the true labels the paper's stage-2 mIoU is 1
+    assert result["metrics"]["miou2"] == 1.0
     for k in range(3):
         strip = cv2.imread(str(out / f"frame_{k:06d}.png"))
         assert strip.shape == (480, 4 * 640 + 3 * 4, 3)
@@ -24,7 +46,7 @@ def test_demo_writes_panels_video_and_metrics(tmp_path, capsys):
     reader = imageio_ffmpeg.read_frames(str(out / "demo.mp4"))
     meta = next(reader)
     assert tuple(meta["size"]) == (4 * 640 + 3 * 4, 480) and sum(1 for _ in reader) == 3
-    metrics = json.loads((out / "metrics.json").read_text())
+    metrics = json.loads(open(result["metrics_file"]).read())
     assert metrics["frames"] == 3 and len(metrics["per_frame"]) == 3
     # The simulated walk has obstacles in view, and on the true road no path crosses one.
     assert metrics["obstacles"]["true_obstacles"] > 0

@@ -10,7 +10,9 @@ ROI, stage 2). Reports the median of ``--runs`` timed steps after ``--warmup`` u
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
+import math
 import platform
 import statistics
 
@@ -64,6 +66,9 @@ def run(args: argparse.Namespace) -> dict:
     seg = network_segmenter(args, random_ok=True, backend=args.backend, device=args.device,
                             threads=args.threads)
     cfg = seg.config
+    # the synthetic frames are no real video: a trained flow net may call them scene cuts;
+    # time the propagating path on every frame (its cost does not depend on the flow)
+    seg.flow_config = dataclasses.replace(seg.flow_config, scene_cut=math.inf)
     frames = synthetic_sequence(args.warmup + args.runs + 1, seg.size)
     seg.step(frames[0])  # the first frame has nothing to propagate
     times: dict[str, list[float]] = {k: [] for k in PARTS}

@@ -120,6 +120,7 @@ def save_model(net: TwoStageNet, config: dict, path: str | Path, half: bool = Tr
     tmp = path.with_name(path.name + ".tmp")
     save_file(state, str(tmp), metadata={"format": MODEL_FORMAT,
                                          "config": yaml.safe_dump(config, sort_keys=False)})
+    tmp.chmod(0o644)  # a model is data to share, whatever the temporary file's mode was
     tmp.replace(path)
     sha = file_sha256(path)
     path.with_name(path.name + ".sha256").write_text(f"{sha}  {path.name}\n")
