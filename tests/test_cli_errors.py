@@ -45,8 +45,9 @@ def test_negative_seeds_and_bad_values_are_one_line(capsys, tmp_path, argv, mess
 
 def test_bench_without_a_target_is_a_usage_line_listing_the_targets(capsys):
     line = one_error_line(capsys, ["bench"], "bench")
-    assert "usage: smallobstacle bench {planning,model} [--json] [options]" in line
+    assert "usage: smallobstacle bench {planning,model,morphology} [--json] [options]" in line
     assert "planning: the back half" in line and "model: the two-stage network" in line
+    assert "morphology: which true obstacles" in line
     assert one_error_line(capsys, ["bench", "--json"], "bench") == line
 
 
