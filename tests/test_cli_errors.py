@@ -111,3 +111,20 @@ def test_a_failed_run_leaves_no_config_or_empty_plans_behind(capsys, tmp_path):
                                    "--out", str(out)], "run")
     assert str(rgb) in line
     assert not out.exists()
+
+
+def test_demo_never_overwrites_the_config_it_reads(tmp_path, capsys):
+    import shutil
+
+    from smallobstacle.config import CONFIG_DIR
+
+    out = tmp_path / "out"
+    out.mkdir()
+    mine = out / "config.yaml"
+    shutil.copy(CONFIG_DIR / "compact.yaml", mine)
+    mine.write_text(mine.read_text() + "# my own notes\n")
+    before = mine.read_text()
+    assert main(["demo", "--segmenter", "ground-truth", "--frames", "1", "--config",
+                 str(mine), "--out", str(out)]) == 2
+    assert "the --config being read" in capsys.readouterr().err
+    assert mine.read_text() == before
