@@ -155,6 +155,7 @@ def test_scripted_drive_into_an_obstacle_is_a_collision():
     assert result.outcome == "collision"
     assert result.collision["kind"] == "obstacle" and result.collision["part"] == 4
     assert result.collision["height_m"] == 0.2
+    assert result.collision["in_view"] is False  # the last 1.2 m lie below the image
     assert 1.64 <= result.trajectory[-1, 0] <= 1.66
     assert result.distance_m == pytest.approx(result.trajectory[-1, 0], abs=1e-4)
 

@@ -17,9 +17,11 @@ the robot drives, and an episode ends on the goal, a collision or a time-out.
   in ``small_only_fraction`` of the episodes all of them are at most 10 cm tall, so
   the comparison on small obstacles has episodes to count; the scene's flat distractors
   (markings, stains, shadows, mats, covers) stay;
-* the episode must be passable: a disc of the robot's half width plus 5 cm fits through
-  from the start to the goal line among the bounding boxes of everything the robot can
-  touch (:meth:`~smallobstacle.sim.drive.Collider.occupancy`, a distance transform and
+* the episode must be passable: a disc of the robot's half width plus
+  ``passage_margin_m`` (0.2 m: a 0.9 m clear passage for the 0.5 m robot, the ADA's
+  minimum clear width of 36 in) fits through from the start to the goal line among the
+  bounding boxes of everything the robot can touch
+  (:meth:`~smallobstacle.sim.drive.Collider.occupancy`, a distance transform and
   connected components); otherwise the obstacles, then the scene, are drawn again.
 
 **The loop** (:func:`run_episode`), one step every ``1 / control_hz`` seconds of simulated
@@ -101,6 +103,7 @@ class EpisodeConfig:
     time_limit_factor: float = 2.0
     stuck_s: float = 20.0             # no 0.25 m of progress along the route for this long
     lookahead_margin_m: float = 0.5   # pure pursuit looks this far past the nearest ground seen
+    passage_margin_m: float = 0.2     # free passage: the robot's width plus this on each side
     partial: str = "follow"           # plans not reached: "follow" their free steps or "turn"
     heading_limit_deg: float | None = 90.0  # recovery turns stay this close to the goal's side
     robot: Robot = field(default_factory=Robot)
@@ -220,7 +223,7 @@ def _draw_obstacles(rng: np.random.Generator, scene: Scene, goal_x: float, n: in
 
 
 def passable(scene: Scene, goal_x: float, robot: Robot, start=(0.0, 0.0, 0.0),
-             cell_m: float = 0.02, margin_m: float = 0.05) -> bool:
+             cell_m: float = 0.02, margin_m: float = 0.2) -> bool:
     """Whether a disc of ``robot.width_m / 2 + margin_m`` can travel from ``start`` to the
     line ``x = goal_x`` among the bounding boxes of everything the robot can touch, and the
     robot does not touch anything at ``start``."""
@@ -261,7 +264,7 @@ def make_episode(scenario: str, seed: int, cfg: EpisodeConfig | None = None) -> 
             chosen = _draw_obstacles(rng, scene, goal_x, n, small_only)
             candidate = dataclasses.replace(scene, parts=base + chosen,
                                             obstacle_groups=[p.group for p in chosen])
-            if passable(candidate, goal_x, cfg.robot):
+            if passable(candidate, goal_x, cfg.robot, margin_m=cfg.passage_margin_m):
                 obstacles = [Obstacle(len(base) + i, p.group, float(p.position[0]),
                                       float(p.position[1]), float(part_top(p)))
                              for i, p in enumerate(chosen)]
@@ -424,7 +427,8 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
                 end, hit, outcome = int(crossed[0]), None, "goal"
             elif hit is not None:
                 outcome = "collision"
-                collision = _describe_hit(spec, hit[1], states[end], t + times[end])
+                collision = _describe_hit(spec, hit[1], states[end], t + times[end],
+                                          obs.instance)
             state = states[end]
             t += float(times[end])
             distance += abs(v) * float(times[end])
@@ -456,8 +460,12 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
                          time.perf_counter() - started)
 
 
-def _describe_hit(spec: EpisodeSpec, parts: list[int], state, t: float) -> dict:
-    """What the robot hit: the small obstacle if one of the touched parts is one."""
+def _describe_hit(spec: EpisodeSpec, parts: list[int], state, t: float,
+                  instance: np.ndarray) -> dict:
+    """What the robot hit: the small obstacle if one of the touched parts is one, and
+    whether the last frame showed it (``in_view``; None for the scene's bodies): an
+    obstacle out of view is one the robot passed into the camera's blind zone, closer
+    than the bottom row's ground, and then turned into."""
     small = {o.part: o for o in spec.obstacles}
     index = next((i for i in parts if i in small), parts[0])
     part = spec.scene.parts[index]
@@ -465,6 +473,7 @@ def _describe_hit(spec: EpisodeSpec, parts: list[int], state, t: float) -> dict:
     return {"part": int(index), "kind": "obstacle" if obstacle else "scene",
             "scene_class": part.scene_class,
             "height_m": round(obstacle.height_m if obstacle else part_top(part), 4),
+            "in_view": bool((instance == obstacle.group).any()) if obstacle else None,
             "x": round(float(state[0]), 4), "y": round(float(state[1]), 4),
             "t": round(float(t), 4)}
 
@@ -508,6 +517,7 @@ def summarize(results: list[EpisodeResult],
         "collisions": len(hits),
         "collisions_per_episode": len(hits) / n,
         "collisions_per_100m": 100.0 * len(hits) / distance if distance > 0 else None,
+        "collisions_out_of_view": sum(h["in_view"] is False for h in hits),
         "collisions_by_kind": dict(Counter(
             "scene" if h["kind"] == "scene" else
             ("obstacle>=10cm" if h["height_m"] >= SMALL_M else "obstacle<10cm")
