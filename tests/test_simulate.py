@@ -60,9 +60,9 @@ def corridor(*obstacles: Part, half_width: float = 1.0, length: float = 12.0) ->
                  walk_half_width_m=0.5)
 
 
-def red_box(x: float, y: float = 0.0, side: float = 0.2) -> Part:
+def red_box(x: float, y: float = 0.0, side: float = 0.2, group: int = 1) -> Part:
     return Part("box", (side, side, side), (x, y, side / 2), "objects", rgba=(0.8, 0.1, 0.1, 1),
-                obstacle=True, group=1)
+                obstacle=True, group=group)
 
 
 class AllRoad:
@@ -137,7 +137,7 @@ def test_driver_pursues_reached_plans_and_recovers_by_15_degree_turns():
 
 
 def test_scripted_drive_into_an_obstacle_is_a_collision():
-    scene = corridor(red_box(2.0), red_box(4.0, y=0.5))    # the second stands 0.4 m aside
+    scene = corridor(red_box(2.0), red_box(4.0, y=0.5, group=2))  # the second 0.4 m aside
     with Collider(scene, Robot()) as collider:
         assert collider.contacts((0.0, 0.0, 0.0)) == []
         states = arc((0.0, 0.0, 0.0), 0.5, 0.0, sweep_times(0.5, 0.0, 8.0))
@@ -223,7 +223,7 @@ def test_fused_adds_the_range_detectors_confident_obstacle_within_range_only():
     """A network that misses two 20 cm boxes: the fused rule gives back the one at 2.5 m
     (inside the 3 m reliable range) and not the one at 5 m, and takes no true road."""
     camera = TINY.camera("indoor")
-    scene = corridor(red_box(2.5, y=-0.3), red_box(5.0, y=0.4))
+    scene = corridor(red_box(2.5, y=-0.3), red_box(5.0, y=0.4, group=2))
     with World("indoor", 0, "test", camera=camera, scene=scene) as world:
         obs = world.render(camera_pose(camera, (0.0, 0.0, 0.0)))
     frame = obs.to_frame()
