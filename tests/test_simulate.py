@@ -273,3 +273,36 @@ def test_unknown_mode_or_scenario_is_a_usage_error(flag, value, message, capsys)
     code = main(["simulate", "--episodes", "1", flag, value])
     assert code == 2
     assert message in capsys.readouterr().err
+
+
+TINY_RUN = ["simulate", "--scenario", "indoor", "--perception", "oracle", "--size",
+            "160x120", "--goal-m", "3", "--obstacles", "1", "--json"]
+
+
+def _trajectories(folder) -> dict:
+    lines = (folder / "episodes.jsonl").read_text().splitlines()
+    return {json.loads(t)["seed"]: json.loads(t)["trajectory"] for t in lines}
+
+
+def test_a_resumed_run_in_two_workers_drives_the_same_episodes_as_one_run(tmp_path, capsys):
+    assert main([*TINY_RUN, "--episodes", "3", "--out", str(tmp_path / "one")]) == 0
+    assert main([*TINY_RUN, "--episodes", "1", "--out", str(tmp_path / "two")]) == 0
+    capsys.readouterr()
+    first = _trajectories(tmp_path / "two")
+    assert main([*TINY_RUN, "--episodes", "3", "--out", str(tmp_path / "two"), "--resume",
+                 "--workers", "2"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["summary"]["indoor"]["oracle"]["episodes"] == 3 and report["workers"] == 2
+    resumed = _trajectories(tmp_path / "two")
+    assert sorted(resumed) == [0, 1, 2] and resumed[0] == first[0]  # episode 0 was kept
+    assert resumed == _trajectories(tmp_path / "one")  # and the workers drove the same
+
+
+def test_resume_refuses_a_run_with_other_settings(tmp_path, capsys):
+    assert main([*TINY_RUN, "--episodes", "1", "--out", str(tmp_path / "run")]) == 0
+    capsys.readouterr()
+    assert main([*TINY_RUN, "--episodes", "1", "--out", str(tmp_path / "run"), "--resume",
+                 "--seed", "5"]) == 2
+    assert "was run with seed = 0" in capsys.readouterr().err
+    assert main([*TINY_RUN, "--episodes", "1", "--resume"]) == 2
+    assert "--resume continues the run in --out" in capsys.readouterr().err

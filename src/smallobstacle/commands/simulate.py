@@ -78,6 +78,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="MP4 of the first episode (per scenario and mode) with the overlay")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="write episodes.jsonl, summary.json and config.yaml here")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="episodes run in this many processes at once (one thread each)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out: keep its finished episodes (the "
+                             "same settings; --episodes may grow)")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
 
 
@@ -182,85 +187,203 @@ def _targets(summaries: dict) -> dict:
     return out
 
 
+class _Runner:
+    """Runs single episodes ``(scenario, mode, index)`` for one process: the network (if
+    a mode needs it), the back half and the episodes are built once per process."""
+
+    def __init__(self, args: argparse.Namespace, threads: int | None = None) -> None:
+        from smallobstacle.config import planning_config, postprocess_config
+        from smallobstacle.planning.backhalf import BackHalf
+
+        self.args = args
+        self.episode_cfg = episode_config(args)
+        modes = _choices(args.perception, _perceptions(), "perception mode")
+        self.network = None
+        if {"ours", "fused"} & set(modes):
+            kwargs = {} if threads is None else {"threads": threads}
+            self.network = network_segmenter(args, backend=args.backend,
+                                             device=check_device(args.device), **kwargs)
+        # One back half for every mode: the network's config (a model file carries its own).
+        self.cfg = getattr(self.network, "config", None) or network_config(args)
+        self.back_half = BackHalf(postprocess_config(self.cfg), planning_config(self.cfg))
+        self._specs: dict[tuple[str, int], object] = {}
+        self._reliable: dict[str, float] = {}
+
+    def spec(self, scenario: str, index: int):
+        from smallobstacle.sim.episode import make_episode
+
+        key = (scenario, index)
+        if key not in self._specs:
+            self._specs[key] = make_episode(scenario, self.args.seed + index, self.episode_cfg)
+        return self._specs[key]
+
+    def reliable_m(self, scenario: str) -> float:
+        from smallobstacle.segmenters.fused import reliable_range_m
+        from smallobstacle.sim.sensor import DepthSensor
+
+        if scenario not in self._reliable:
+            camera = self.episode_cfg.camera(scenario)
+            sensor = DepthSensor.for_scenario(scenario, camera.intrinsics.fx)
+            self._reliable[scenario] = reliable_range_m(sensor.sigma, MIN_HEIGHT_M,
+                                                        sensor.max_range_m)
+        return self._reliable[scenario]
+
+    def episode(self, scenario: str, mode: str, index: int, video: str | None) -> dict:
+        """One episode's :meth:`EpisodeResult.to_json`, with its overlay video when named."""
+        from smallobstacle.pipeline import Pipeline
+        from smallobstacle.sim.episode import run_episode
+        from smallobstacle.viz import VideoWriter
+
+        spec = self.spec(scenario, index)
+        pipeline = Pipeline(_segmenter(mode, spec.seed, self.network, self.reliable_m(scenario)),
+                            self.back_half)
+        writer, hook = None, None
+        if video is not None:
+            writer = VideoWriter(video, fps=self.episode_cfg.control_hz)
+
+            def hook(frame, result, plan, state):
+                writer.write(overlay(frame, result, plan, state, mode))
+        try:
+            return run_episode(spec, pipeline, mode, self.episode_cfg, on_step=hook).to_json()
+        finally:
+            if writer is not None:
+                writer.close()
+
+
+_RUNNER: _Runner | None = None  # the worker process's runner (--workers > 1)
+
+
+def _init_worker(args: argparse.Namespace) -> None:
+    import torch
+
+    global _RUNNER
+    torch.set_num_threads(1)
+    _RUNNER = _Runner(args, threads=1)
+
+
+def _work(task: tuple) -> dict:
+    return _RUNNER.episode(*task)
+
+
+def _perceptions() -> tuple[str, ...]:
+    from smallobstacle.sim.episode import PERCEPTIONS
+
+    return PERCEPTIONS
+
+
+# What defines a run's episodes: --resume continues only a run with the same values.
+RUN_KEYS = ("scenarios", "perception", "seed", "size", "blur", "partial",
+            "heading_limit_deg", "goal_m", "obstacles", "config", "model")
+
+
+def _resume_records(out: Path, run: dict) -> dict[tuple, dict]:
+    """The episodes an earlier run with the same settings wrote to ``out``, keyed by
+    ``(scenario, perception, seed)``; an :class:`InputError` when its settings differ."""
+    path, run_file = out / "episodes.jsonl", out / "run.json"
+    if not run_file.exists():
+        raise InputError(f"--resume: {out} holds no simulate run (no run.json)")
+    before = json.loads(run_file.read_text())
+    for key in RUN_KEYS:
+        if key in ("scenarios", "perception"):
+            continue  # a resumed run may add or drop scenarios and modes
+        if before.get(key) != run.get(key):
+            raise InputError(f"--resume: {out} was run with {key} = {before.get(key)!r}, "
+                             f"this run has {run.get(key)!r}")
+    records = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                r = json.loads(line)
+            except ValueError:
+                continue  # a line cut short by a kill
+            records[(r["scenario"], r["perception"], r["seed"])] = r
+    return records
+
+
 def run(args: argparse.Namespace) -> int:
-    from smallobstacle.config import planning_config, postprocess_config
-    from smallobstacle.pipeline import Pipeline
-    from smallobstacle.planning.backhalf import BackHalf
-    from smallobstacle.segmenters.fused import reliable_range_m
-    from smallobstacle.sim.episode import (
-        PERCEPTIONS,
-        SCENARIOS,
-        format_table,
-        make_episode,
-        run_episode,
-        summarize,
-    )
-    from smallobstacle.sim.sensor import DepthSensor
-    from smallobstacle.viz import VideoWriter
+    from smallobstacle.sim.episode import SCENARIOS, EpisodeResult, format_table, summarize
 
     scenarios = _choices(args.scenario, SCENARIOS, "scenario")
-    modes = _choices(args.perception, PERCEPTIONS, "perception mode")
+    modes = _choices(args.perception, _perceptions(), "perception mode")
     if args.episodes < 1:
         raise InputError(f"--episodes must be at least 1, got {args.episodes}")
     if args.seed < 0:
         raise InputError(f"--seed must be >= 0, got {args.seed}")
-    episode_cfg = episode_config(args)
-    network = None
-    if {"ours", "fused"} & set(modes):
-        network = network_segmenter(args, backend=args.backend,
-                                    device=check_device(args.device))
-    # One back half for every mode: the network's config (a model file carries its own).
-    cfg = getattr(network, "config", None) or network_config(args)
-    back_half = BackHalf(postprocess_config(cfg), planning_config(cfg))
-    out = output_dir(args.out, cfg) if args.out else None
-    order = sorted(modes, key=lambda m: m != "oracle")  # the oracle first: path ratios
-    summaries: dict[str, dict[str, dict]] = {}
-    rows, videos, records = [], [], []
-    for scenario in scenarios:
-        camera = episode_cfg.camera(scenario)
-        sensor = DepthSensor.for_scenario(scenario, camera.intrinsics.fx)
-        reliable = reliable_range_m(sensor.sigma, MIN_HEIGHT_M, sensor.max_range_m)
-        specs = [make_episode(scenario, args.seed + i, episode_cfg)
-                 for i in tqdm(range(args.episodes), desc=f"{scenario} setup", leave=False)]
-        oracle = {}
-        summaries[scenario] = {}
-        for mode in order:
-            results = []
-            for i, spec in enumerate(tqdm(specs, desc=f"{scenario} {mode}", unit="episode",
-                                          leave=False)):
-                pipeline = Pipeline(_segmenter(mode, spec.seed, network, reliable), back_half)
-                video, hook = None, None
+    if args.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {args.workers}")
+    if args.resume and not args.out:
+        raise InputError("--resume continues the run in --out DIR: name it")
+    runner = _Runner(args)  # validates everything (and builds the network) before work
+    cfg, network = runner.cfg, runner.network
+    run_info = {"scenarios": scenarios, "perception": modes, "seed": args.seed,
+                "size": list(_size(args.size)), "blur": args.blur, "partial": args.partial,
+                "heading_limit_deg": args.heading_limit_deg,
+                "goal_m": list(_pair(args.goal_m, float, "--goal-m")),
+                "obstacles": list(_pair(args.obstacles, int, "--obstacles")),
+                "config": cfg.get("name"), "model": getattr(network, "model_sha256", None)}
+    out, done = None, {}
+    if args.out:
+        out = Path(args.out)
+        if args.resume:
+            done = _resume_records(out, run_info)
+        out = output_dir(args.out, cfg, config_source=args.config)
+        (out / "run.json").write_text(json.dumps(run_info, indent=1))
+        log_file = open(out / "episodes.jsonl", "a" if args.resume else "w")
+    single = len(scenarios) * len(modes) == 1
+    order = sorted(modes, key=lambda m: m != "oracle")
+    # Episode by episode across scenarios and modes: a run stopped early has compared
+    # the modes on the same episodes.
+    tasks, videos = [], []
+    for i in range(args.episodes):
+        for scenario in scenarios:
+            for mode in order:
+                video = None
                 if args.video and i == 0:
-                    path = _video_path(args.video, scenario, mode,
-                                       len(scenarios) * len(modes) == 1)
-                    video = VideoWriter(path, fps=episode_cfg.control_hz)
-                    videos.append(str(path))
+                    video = str(_video_path(args.video, scenario, mode, single))
+                    videos.append(video)
+                if (scenario, mode, args.seed + i) not in done:
+                    tasks.append((scenario, mode, i, video))
+    records = dict(done)
+    bar = tqdm(total=len(tasks), desc="episodes", unit="episode")
+    pool = None
+    try:
+        if args.workers > 1 and len(tasks) > 1:
+            import multiprocessing
 
-                    def hook(frame, result, plan, state, video=video, mode=mode):
-                        video.write(overlay(frame, result, plan, state, mode))
-                try:
-                    result = run_episode(spec, pipeline, mode, episode_cfg, on_step=hook)
-                finally:
-                    if video is not None:
-                        video.close()
-                results.append(result)
-                records.append(result.to_json())
-            if mode == "oracle":
-                oracle = {(r.scenario, r.seed): r for r in results}
-            summaries[scenario][mode] = summarize(results, oracle or None)
+            pool = multiprocessing.get_context("spawn").Pool(
+                args.workers, initializer=_init_worker, initargs=(args,))
+            results = pool.imap_unordered(_work, tasks)
+        else:
+            results = (runner.episode(*task) for task in tasks)
+        for r in results:
+            records[(r["scenario"], r["perception"], r["seed"])] = r
+            if out is not None:
+                log_file.write(json.dumps(r) + "\n")
+                log_file.flush()
+            bar.update(1)
+            bar.set_postfix_str(f"{r['scenario']} {r['perception']} {r['outcome']}")
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.terminate()
+        if out is not None:
+            log_file.close()
+    summaries: dict[str, dict[str, dict]] = {}
+    rows = []
+    for scenario in scenarios:
+        seeds = [args.seed + i for i in range(args.episodes)]
+        per_mode = {m: [EpisodeResult.from_json(records[(scenario, m, s)]) for s in seeds]
+                    for m in order}
+        oracle = ({(r.scenario, r.seed): r for r in per_mode["oracle"]}
+                  if "oracle" in per_mode else None)
+        summaries[scenario] = {m: summarize(per_mode[m], oracle) for m in modes}
         rows += [(scenario, m, summaries[scenario][m]) for m in modes]
     table = format_table(rows)
     print(table)
-    report = {"scenarios": scenarios, "perception": modes, "episodes": args.episodes,
-              "seed": args.seed, "size": list(_size(args.size)), "blur": args.blur,
-              "partial": args.partial, "heading_limit_deg": args.heading_limit_deg,
-              "config": cfg.get("name"),
-              "model": getattr(network, "model_sha256", None), "summary": summaries,
-              "targets": _targets(summaries), "videos": videos,
+    report = {**run_info, "episodes": args.episodes, "workers": args.workers,
+              "summary": summaries, "targets": _targets(summaries), "videos": videos,
               "out": None if out is None else str(out)}
     if out is not None:
-        with open(out / "episodes.jsonl", "w") as f:
-            f.writelines(json.dumps(r) + "\n" for r in records)
         (out / "summary.json").write_text(json.dumps({**report, "table": table}, indent=1))
     if args.json:
         emit(report, True)

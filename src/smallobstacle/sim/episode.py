@@ -313,6 +313,15 @@ class EpisodeResult:
             out["trajectory"] = np.round(self.trajectory, 4).tolist()
         return out
 
+    @classmethod
+    def from_json(cls, record: dict) -> EpisodeResult:
+        """The result :meth:`to_json` wrote (the trajectory empty when it was left out)."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        values = {k: v for k, v in record.items() if k in fields}
+        values["trajectory"] = np.asarray(record.get("trajectory", []),
+                                          np.float64).reshape(-1, 3)
+        return cls(**values)
+
 
 def camera_pose(camera: CameraModel, state) -> np.ndarray:
     """The camera's ``(4, 4)`` pose on the robot at ``state = (x, y, yaw)``."""
