@@ -181,6 +181,30 @@ def test_train_command_writes_model_metrics_curves_and_a_loadable_model(data, co
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["steps"] == 6
 
 
+def test_init_parts_puts_a_new_stage_2_encoder_on_a_trained_stage_1(data, config_file,
+                                                                    tmp_path, capsys):
+    first = tmp_path / "first"
+    assert main(["train", "--config", str(config_file), "--data", str(data), "--out",
+                 str(first), "--epochs", "1", "--no-progress"]) == 0
+    other = ["--set", "model.stage2.encoder=mobilenet_v3_large"]
+    base = ["train", "--config", str(config_file), "--data", str(data), "--epochs", "1",
+            "--no-progress", "--stage", "2", "--init", str(first / "model.safetensors"),
+            *other]
+    capsys.readouterr()
+    assert main([*base, "--out", str(tmp_path / "whole")]) == 2
+    assert "--init-parts takes the parts that fit" in capsys.readouterr().err
+    assert main([*base, "--out", str(tmp_path / "bad"), "--init-parts", "stage1,stage2"]) == 2
+    assert "its stage2 has another architecture" in capsys.readouterr().err
+    assert main([*base, "--out", str(tmp_path / "new"), "--init-parts", "stage1,flow"]) == 0
+    assert "stage1, flow from" in capsys.readouterr().err
+    config, net, _ = load_model(tmp_path / "new" / "model.safetensors")
+    _, trained, _ = load_model(first / "model.safetensors")
+    assert config["model"]["stage2"]["encoder"] == "mobilenet_v3_large"
+    for part in ("stage1", "flow"):  # taken, and stage-2 training leaves them as they were
+        mine, theirs = getattr(net, part).state_dict(), getattr(trained, part).state_dict()
+        assert all(torch.equal(mine[k], theirs[k]) for k in theirs), part
+
+
 def test_a_model_whose_hash_differs_is_refused(data, config_file, tmp_path):
     out = tmp_path / "run"
     assert main(["train", "--config", str(config_file), "--data", str(data), "--out",

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import logging
 import shutil
+import sys
 from pathlib import Path
 
 from smallobstacle.commands._common import add_config_argument, emit, output_dir
@@ -50,6 +51,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "config.yaml and the model carry them)")
     parser.add_argument("--init", default=None, metavar="MODEL",
                         help="start from a model file (e.g. a stage-1 run's model.safetensors)")
+    parser.add_argument("--init-parts", default=None, metavar="PARTS",
+                        help="with --init: take only these parts (stage1, flow, stage2; "
+                             "comma-separated) from MODEL, the rest start fresh; e.g. a new "
+                             "stage-2 encoder on a trained stage 1 (default: every part)")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch CPU threads (default: torch's own choice)")
@@ -132,14 +137,18 @@ def run(args: argparse.Namespace) -> int:
             val = build_cache(args.val, val_root, mc.size, mc.scene,
                               progress=not args.no_progress)
 
-    if args.init is not None:
+    parts = _init_parts(args)
+    if args.init is not None and parts is not None:
+        net = build_two_stage(mc)  # the parts not taken: ImageNet or random, as configured
+        _take_parts(net, args.init, parts)
+    elif args.init is not None:
         init_cfg, net, _ = load_model(args.init) if _is_model(args.init) else (None, None, None)
         if net is None:
             net = build_two_stage(mc)
             load_weights(net, args.init)
         elif model_config(init_cfg) != mc:
             raise InputError(f"{args.init}: a model of another architecture than "
-                             f"--config {args.config}")
+                             f"--config {args.config} (--init-parts takes the parts that fit)")
     else:
         net = build_two_stage(mc)  # ImageNet encoders when model.backbone_weights says so
     summary = train(cfg, net, cache, out, stage=args.stage, epochs=args.epochs,
@@ -152,6 +161,41 @@ def run(args: argparse.Namespace) -> int:
     if world > 1:
         torch.distributed.destroy_process_group()
     return 0
+
+
+PARTS = ("stage1", "flow", "stage2")
+
+
+def _init_parts(args: argparse.Namespace) -> tuple[str, ...] | None:
+    """The parts ``--init-parts`` names (None: the whole model)."""
+    if args.init_parts is None:
+        return None
+    if args.init is None:
+        raise InputError("--init-parts says which parts of --init MODEL to take: name --init")
+    names = tuple(dict.fromkeys(p.strip() for p in args.init_parts.split(",") if p.strip()))
+    bad = [p for p in names if p not in PARTS]
+    if bad or not names:
+        raise InputError(f"--init-parts {args.init_parts!r}: expected one or more of "
+                         f"{', '.join(PARTS)}, comma-separated")
+    return names
+
+
+def _take_parts(net, path: str, parts: tuple[str, ...]) -> None:
+    """Copy ``parts`` of the model file ``path`` into ``net``; each must fit exactly."""
+    from smallobstacle.segmenters.network import load_model
+
+    if not _is_model(path):
+        raise InputError(f"{path}: --init-parts needs a model file (weights with their config)")
+    _, source, _ = load_model(path)
+    for part in parts:
+        try:
+            getattr(net, part).load_state_dict(getattr(source, part).state_dict())
+        except RuntimeError:
+            raise InputError(f"{path}: its {part} has another architecture than this "
+                             "config's (take the parts that fit)") from None
+    fresh = [p for p in PARTS if p not in parts]
+    print(f"--init: {', '.join(parts)} from {path}"
+          + (f"; {', '.join(fresh)} start fresh" if fresh else ""), file=sys.stderr)
 
 
 def _is_model(path: str) -> bool:
