@@ -30,6 +30,7 @@ else ``PATH`` with ``_SCENARIO_MODE`` before the suffix).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -70,6 +71,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heading-limit-deg", type=float, default=90.0,
                         help="recovery turns reverse rather than face further than this from "
                              "the goal's direction (default: 90; 0: no limit)")
+    parser.add_argument("--memory", action=argparse.BooleanOptionalAction, default=True,
+                        help="check each command against the obstacles seen in past frames "
+                             "(the camera's blind zone; default: on)")
+    parser.add_argument("--clearance-m", type=float, default=0.0,
+                        help="the planner keeps this much more than the robot's half width "
+                             "from obstacles (plans for a robot 2 x this wider; default: 0)")
     parser.add_argument("--goal-m", default="10,20", metavar="LO,HI",
                         help="goal distance range in metres (default: 10,20)")
     parser.add_argument("--obstacles", default="3,10", metavar="LO,HI",
@@ -120,9 +127,12 @@ def episode_config(args: argparse.Namespace):
     from smallobstacle.sim.episode import EpisodeConfig
 
     width, height = _size(args.size)
+    if not 0 <= args.clearance_m <= 1:
+        raise InputError(f"--clearance-m must be in [0, 1] m, got {args.clearance_m}")
     if not args.heading_limit_deg >= 0:
         raise InputError(f"--heading-limit-deg must be >= 0, got {args.heading_limit_deg}")
     return EpisodeConfig(width=width, height=height, blur=args.blur, partial=args.partial,
+                         memory=args.memory,
                          heading_limit_deg=args.heading_limit_deg or None,
                          goal_m=_pair(args.goal_m, float, "--goal-m"),
                          obstacles=_pair(args.obstacles, int, "--obstacles"))
@@ -205,7 +215,11 @@ class _Runner:
                                              device=check_device(args.device), **kwargs)
         # One back half for every mode: the network's config (a model file carries its own).
         self.cfg = getattr(self.network, "config", None) or network_config(args)
-        self.back_half = BackHalf(postprocess_config(self.cfg), planning_config(self.cfg))
+        # The planner inflates obstacles by the robot's half width plus the clearance.
+        planning = dataclasses.replace(
+            planning_config(self.cfg),
+            robot_width_m=self.episode_cfg.robot.width_m + 2.0 * args.clearance_m)
+        self.back_half = BackHalf(postprocess_config(self.cfg), planning)
         self._specs: dict[tuple[str, int], object] = {}
         self._reliable: dict[str, float] = {}
 
@@ -273,7 +287,7 @@ def _perceptions() -> tuple[str, ...]:
 
 # What defines a run's episodes: --resume continues only a run with the same values.
 RUN_KEYS = ("scenarios", "perception", "seed", "size", "blur", "partial",
-            "heading_limit_deg", "goal_m", "obstacles", "config", "model")
+            "heading_limit_deg", "memory", "clearance_m", "goal_m", "obstacles", "config", "model")
 
 
 def _resume_records(out: Path, run: dict) -> dict[tuple, dict]:
@@ -317,7 +331,8 @@ def run(args: argparse.Namespace) -> int:
     cfg, network = runner.cfg, runner.network
     run_info = {"scenarios": scenarios, "perception": modes, "seed": args.seed,
                 "size": list(_size(args.size)), "blur": args.blur, "partial": args.partial,
-                "heading_limit_deg": args.heading_limit_deg,
+                "heading_limit_deg": args.heading_limit_deg, "clearance_m": args.clearance_m,
+                "memory": args.memory,
                 "goal_m": list(_pair(args.goal_m, float, "--goal-m")),
                 "obstacles": list(_pair(args.obstacles, int, "--obstacles")),
                 "config": cfg.get("name"), "model": getattr(network, "model_sha256", None)}

@@ -40,11 +40,15 @@ import numpy as np
 
 from smallobstacle.frame import InputError
 from smallobstacle.planning.apf import Plan
+from smallobstacle.planning.memory import ObstacleMemory
 from smallobstacle.ros2.messages import metric_path  # the ROS node's reading of a plan
 from smallobstacle.sim.scenes import Scene
 
 SWEEP_STEP_M = 0.01                 # collision samples along a motion: at most 1 cm ...
 SWEEP_STEP_RAD = math.radians(1.0)  # ... and 1 deg apart
+GUARD_HORIZON_S = 0.5               # the memory guard checks a command this far past the step
+GUARD_MARGIN_M = 0.03               # ... with the footprint grown by this on every side
+GUARD_REVERSE_MPS = 0.15            # ... and backs up this fast when no turn is safe
 PARTIAL_RULES = ("follow", "turn")
 
 
@@ -127,7 +131,7 @@ class Driver:
 
     def __init__(self, robot: Robot, dt: float, lookahead_m: float,
                  follow_m: float | None = None, partial: str = "follow",
-                 heading_limit_deg: float | None = 90.0) -> None:
+                 heading_limit_deg: float | None = 90.0, rotate_deg: float = 15.0) -> None:
         follow_m = lookahead_m + 1.0 if follow_m is None else follow_m
         if not (dt > 0 and lookahead_m >= 0 and follow_m >= 0):
             raise InputError(f"driver: need dt > 0, lookahead_m >= 0 and follow_m >= 0, got "
@@ -137,7 +141,7 @@ class Driver:
                              f"{' or '.join(PARTIAL_RULES)}")
         self.robot, self.dt = robot, float(dt)
         self.lookahead_m, self.follow_m, self.partial = float(lookahead_m), float(follow_m), partial
-        self.heading_limit_deg = heading_limit_deg
+        self.heading_limit_deg, self.rotate_deg = heading_limit_deg, float(rotate_deg)
         self.reset()
 
     def reset(self) -> None:
@@ -165,6 +169,43 @@ class Driver:
             if abs(after) > self.heading_limit_deg and after * self.turn_deg > 0:
                 self.turn_deg = -self.turn_deg  # back towards the goal's side
         return self.robot.limit(0.0, math.radians(self.turn_deg) / self.dt)
+
+    def guard(self, v: float, w: float, state, memory: ObstacleMemory) -> tuple[float, float]:
+        """``(v, w)`` if its motion over the step and :data:`GUARD_HORIZON_S` more keeps
+        the footprint (grown by :data:`GUARD_MARGIN_M`) off every obstacle point in
+        ``memory``; else the first safe one of: a recovery turn on the spot (the
+        recovery's direction, or away from the side that holds more of the points just
+        ahead), the other turn, backing up at :data:`GUARD_REVERSE_MPS`, standing still."""
+        r = self.robot
+
+        def clear(v_: float, w_: float, seconds: float) -> bool:
+            states = arc(state, v_, w_, sweep_times(v_, w_, seconds))
+            return not memory.hits(states, r.length_m, r.width_m, GUARD_MARGIN_M)
+
+        if clear(v, w, self.dt + GUARD_HORIZON_S):
+            return v, w
+        turn = self.turn_deg
+        if turn == 0.0:
+            turn = self._turn_away(state, memory)
+        for deg in (turn, -turn):
+            w_turn = math.radians(deg) / self.dt
+            if clear(0.0, w_turn, self.dt):
+                self.turn_deg = deg
+                return r.limit(0.0, w_turn)
+        if clear(-GUARD_REVERSE_MPS, 0.0, self.dt):
+            return -GUARD_REVERSE_MPS, 0.0
+        return 0.0, 0.0
+
+    def _turn_away(self, state, memory: ObstacleMemory) -> float:
+        """``rotate_deg`` towards the side with fewer of the points up to 1 m ahead."""
+        x, y, yaw = (float(v) for v in state)
+        dx, dy = memory.points[:, 0] - x, memory.points[:, 1] - y
+        along = math.cos(yaw) * dx + math.sin(yaw) * dy
+        across = -math.sin(yaw) * dx + math.cos(yaw) * dy
+        ahead = (along > 0) & (along < self.robot.length_m / 2 + 1.0)
+        left = int((across[ahead] > 0).sum())
+        right = int(ahead.sum()) - left
+        return -self.rotate_deg if left > right else self.rotate_deg
 
 
 def sweep_times(v: float, w: float, dt: float) -> np.ndarray:

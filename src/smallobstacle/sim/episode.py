@@ -60,6 +60,7 @@ from smallobstacle import labels
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.planning.apf import Plan, stop_plan
 from smallobstacle.planning.ground import GroundModel
+from smallobstacle.planning.memory import ObstacleMemory
 from smallobstacle.sim.camera import CameraModel
 from smallobstacle.sim.drive import Collider, Driver, Robot, arc, sweep_times
 from smallobstacle.sim.scenes import (
@@ -106,6 +107,8 @@ class EpisodeConfig:
     passage_margin_m: float = 0.2     # free passage: the robot's width plus this on each side
     partial: str = "follow"           # plans not reached: "follow" their free steps or "turn"
     heading_limit_deg: float | None = 90.0  # recovery turns stay this close to the goal's side
+    memory: bool = True               # guard commands with the blind zone's obstacle memory
+    memory_keep_m: float = 2.0        # ... holding obstacle points this close to the robot
     robot: Robot = field(default_factory=Robot)
 
     def __post_init__(self) -> None:
@@ -298,6 +301,7 @@ class EpisodeResult:
     stuck: bool = False                # a time-out called early: no progress for stuck_s
     fusion: dict | None = None         # the fused rule's added blobs, judged by the truth
     wall_s: float = 0.0
+    guarded: int = 0                   # steps whose command the obstacle memory changed
 
     @property
     def mean_speed_mps(self) -> float:
@@ -376,6 +380,8 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
         + camera.height_m * math.sin(math.radians(camera.pitch_deg))
     driver = Driver(robot, dt, nearest_x + cfg.lookahead_margin_m, partial=cfg.partial,
                     heading_limit_deg=cfg.heading_limit_deg)
+    memory = ObstacleMemory(ground, keep_m=cfg.memory_keep_m) if cfg.memory else None
+    guarded = 0
     time_limit = cfg.time_limit_factor * spec.goal_x / robot.max_speed_mps + 10.0
     started = time.perf_counter()
     pipeline.reset()
@@ -425,6 +431,12 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
                 fusion_frames += 1
             statuses[plan.status] += 1
             v, w = driver.command(plan, heading=float(state[2]))  # the goal lies along +x
+            if memory is not None:
+                if result is not None:  # what the segmenter saw, before the morphology
+                    memory.update(result.seg.road, state, t)
+                safe = driver.guard(v, w, state, memory)
+                guarded += safe != (v, w)
+                v, w = safe
             times = sweep_times(v, w, dt)
             states = arc(state, v, w, times)
             hit = collider.sweep(states)
@@ -466,7 +478,7 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
                          len(spec.obstacles), spec.small_only, t, distance, steps,
                          dict(statuses), failures, collision, per_step,
                          renders / max(steps, 1), np.asarray(trajectory), stuck, fusion_json,
-                         time.perf_counter() - started)
+                         time.perf_counter() - started, guarded)
 
 
 def _describe_hit(spec: EpisodeSpec, parts: list[int], state, t: float,
@@ -542,6 +554,7 @@ def summarize(results: list[EpisodeResult],
                                     if small else None),
         "statuses": dict(sum((Counter(r.statuses) for r in results), Counter())),
         "perception_failures": sum(r.perception_failures for r in results),
+        "guarded_steps": sum(r.guarded for r in results),
         "ms_per_step": per_step,
         "renders_per_step": sum(r.blur_renders * r.steps for r in results) / max(steps, 1),
         "steps": steps,

@@ -1,0 +1,114 @@
+"""Obstacle memory for the camera's blind zone (beyond the paper).
+
+The paper plans on one frame. A camera 1.2 m up and pitched 15 deg down first sees the
+ground about 0.95 m ahead (320x240), so an obstacle the robot is passing leaves the
+view while it is still in front of the footprint's corner; in closed-loop runs
+(``smallobstacle simulate``) every collision was with an obstacle the last frame did not
+show. :class:`ObstacleMemory` keeps what the planner avoided and checks the motion the
+robot is about to make against it, as a robot's local costmap does:
+
+* **update** (each frame): the obstacle pixels of the segmenter's binary road image
+  (non-road inside the road's ROI, Eq. 3's rule, as :func:`smallobstacle.roi.stage2_label`;
+  not the walls, grass or kerbs outside it, which the planner keeps to anyway; before the
+  morphology, which thins small obstacles) below the horizon (every ``stride``-th pixel)
+  are projected onto the ground with the camera model
+  (:class:`~smallobstacle.planning.ground.GroundModel`) and stored in the odometry frame
+  (the robot's pose ``(x, y, yaw)``). A pixel above the ground (the top of an obstacle,
+  a wall) projects *behind* the thing it belongs to, never in front of it, so the stored
+  points are conservative. A stored point the current frame sees again (it projects
+  inside the image, below the horizon) is replaced by what the frame shows there, except
+  that one last seen as an obstacle less than ``hold_s`` ago is kept (a detection that
+  flickers from frame to frame, or that the morphology thins, is not forgotten at
+  once); points farther than ``keep_m`` from the robot are dropped.
+* **hits** (each command): whether the robot's footprint rectangle, grown by
+  ``margin_m``, covers a stored point at any of the poses of a motion.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from smallobstacle.frame import InputError
+from smallobstacle.planning.ground import GroundModel
+from smallobstacle.roi import road_roi
+
+
+class ObstacleMemory:
+    """Ground points (metres, odometry frame) of the obstacles seen in past frames.
+
+    ``ground``: the camera model of the frames; ``keep_m``: points farther than this from
+    the robot are forgotten; ``hold_s``: a point seen as an obstacle is kept this long
+    even where later frames see road; ``stride``: every ``stride``-th pixel row and
+    column is used.
+    """
+
+    def __init__(self, ground: GroundModel, keep_m: float = 2.0, hold_s: float = 1.0,
+                 stride: int = 2) -> None:
+        if not (keep_m > 0 and hold_s >= 0 and int(stride) >= 1):
+            raise InputError(f"obstacle memory: need keep_m > 0, hold_s >= 0 and stride >= 1, "
+                             f"got {keep_m}, {hold_s}, {stride}")
+        self.ground, self.keep_m, self.stride = ground, float(keep_m), int(stride)
+        self.hold_s = float(hold_s)
+        self._cache: dict[tuple[int, int], tuple] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything (a new stream or episode)."""
+        self.points = np.zeros((0, 2), np.float64)
+        self.seen_s = np.zeros(0, np.float64)  # when each point was last seen as an obstacle
+
+    def _grid(self, shape: tuple[int, int]):
+        """The sampled pixels below the horizon whose ground point lies within ``keep_m``:
+        ``(rows, cols, x, y)``, computed once per image size."""
+        if shape not in self._cache:
+            h, w = shape
+            first = max(0, math.floor(self.ground.horizon_row) + 1)
+            rows, cols = np.mgrid[first:h:self.stride, 0:w:self.stride]
+            x, y = self.ground.pixel_to_ground(rows, cols)
+            near = np.isfinite(x) & (np.hypot(x, y) <= self.keep_m)
+            self._cache[shape] = (rows[near], cols[near], x[near], y[near])
+        return self._cache[shape]
+
+    def update(self, road: np.ndarray, pose, t: float = 0.0) -> None:
+        """Take in one frame: ``road`` ``(H, W)`` (nonzero = road), ``pose`` the robot's
+        ``(x, y, yaw)`` (metres, radians) and ``t`` the time (seconds) when it was taken."""
+        x0, y0, yaw = (float(v) for v in pose)
+        c, s = math.cos(yaw), math.sin(yaw)
+        h, w = road.shape
+        obstacle = (road == 0) & (road_roi(road) != 0)
+        keep = np.zeros(len(self.points), bool)
+        if len(self.points):  # into the robot frame: drop the re-observed and the far
+            dx, dy = self.points[:, 0] - x0, self.points[:, 1] - y0
+            fx, fy = c * dx + s * dy, -s * dx + c * dy
+            r, q = self.ground.ground_to_pixel(fx, fy)
+            seen = (np.isfinite(r) & (r > self.ground.horizon_row) & (r >= 0) & (r <= h - 1)
+                    & (q >= 0) & (q <= w - 1))
+            held = t - self.seen_s < self.hold_s
+            ri = np.clip(np.nan_to_num(r), 0, h - 1).round().astype(int)
+            qi = np.clip(np.nan_to_num(q), 0, w - 1).round().astype(int)
+            again = seen & obstacle[ri, qi]  # the frame shows it again: re-added below
+            keep = (~seen | (held & ~again)) & (np.hypot(fx, fy) <= self.keep_m)
+        rows, cols, gx, gy = self._grid((h, w))
+        hit = obstacle[rows, cols]
+        gx, gy = gx[hit], gy[hit]
+        new = np.column_stack([x0 + c * gx - s * gy, y0 + s * gx + c * gy])
+        self.points = np.concatenate([self.points[keep], new])
+        self.seen_s = np.concatenate([self.seen_s[keep], np.full(len(new), float(t))])
+
+    def hits(self, states: np.ndarray, length_m: float, width_m: float,
+             margin_m: float = 0.0) -> bool:
+        """Whether the ``length_m x width_m`` footprint centred on the robot, grown by
+        ``margin_m`` on every side, covers a stored point at any pose of ``states``
+        ``(N, 3)`` (x, y, yaw)."""
+        if not len(self.points):
+            return False
+        states = np.asarray(states, np.float64).reshape(-1, 3)
+        dx = self.points[None, :, 0] - states[:, None, 0]
+        dy = self.points[None, :, 1] - states[:, None, 1]
+        c, s = np.cos(states[:, None, 2]), np.sin(states[:, None, 2])
+        along, across = c * dx + s * dy, -s * dx + c * dy
+        inside = ((np.abs(along) <= length_m / 2 + margin_m)
+                  & (np.abs(across) <= width_m / 2 + margin_m))
+        return bool(inside.any())

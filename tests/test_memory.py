@@ -1,0 +1,93 @@
+"""The obstacle memory for the camera's blind zone: projection, forgetting, footprint checks,
+and the driver's guard built on it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from smallobstacle.frame import CameraIntrinsics, InputError
+from smallobstacle.planning.apf import Plan
+from smallobstacle.planning.ground import GroundModel
+from smallobstacle.planning.memory import ObstacleMemory
+from smallobstacle.sim.drive import Driver, Robot
+
+K = CameraIntrinsics(262.5, 262.5, 159.5, 119.5)  # 320x240
+GROUND = GroundModel(K, 1.2, 15.0)
+H, W = 240, 320
+
+
+def road_with_hole(x: float, y: float, half: float = 0.05) -> np.ndarray:
+    """All road except the ground square of side ``2 half`` around ``(x, y)`` (robot frame)."""
+    road = np.ones((H, W), np.uint8)
+    rows, cols = np.mgrid[0:H, 0:W]
+    gx, gy = GROUND.pixel_to_ground(rows, cols)
+    road[(np.abs(gx - x) <= half) & (np.abs(gy - y) <= half)] = 0
+    return road
+
+
+def test_an_obstacle_seen_ahead_is_remembered_where_it_lies_after_the_robot_moves():
+    memory = ObstacleMemory(GROUND, keep_m=2.0, stride=1)
+    memory.update(road_with_hole(1.5, 0.2), (10.0, 5.0, math.pi / 2))  # facing +y
+    pts = memory.points
+    assert len(pts) > 20
+    # robot frame (1.5, 0.2) at yaw 90 deg is world (10 - 0.2, 5 + 1.5)
+    assert np.abs(pts.mean(axis=0) - (9.8, 6.5)).max() < 0.02
+    # 1 m further on the obstacle is 0.5 m ahead: below the bottom row, out of view, kept
+    memory.update(np.ones((H, W), np.uint8), (10.0, 6.0, math.pi / 2), t=5.0)
+    assert len(memory.points) == len(pts)
+    assert memory.hits(np.array([[10.0, 6.3, math.pi / 2]]), 0.5, 0.5)   # front edge on it
+    assert not memory.hits(np.array([[10.0, 6.0, math.pi / 2]]), 0.5, 0.5)  # 0.25 m short
+    assert memory.hits(np.array([[10.0, 6.0, math.pi / 2]]), 0.5, 0.5, margin_m=0.3)
+
+
+def test_what_the_frame_sees_again_replaces_the_memory_and_far_points_are_dropped():
+    memory = ObstacleMemory(GROUND, keep_m=2.0, stride=1)
+    memory.update(road_with_hole(1.5, 0.0), (0.0, 0.0, 0.0))
+    assert len(memory.points) > 0
+    before = len(memory.points)
+    memory.update(np.ones((H, W), np.uint8), (0.0, 0.0, 0.0), t=0.5)  # road, but held 1 s
+    assert len(memory.points) == before
+    memory.update(road_with_hole(1.5, 0.0), (0.0, 0.0, 0.0), t=0.75)  # seen again: renewed
+    assert len(memory.points) == before
+    memory.update(np.ones((H, W), np.uint8), (0.0, 0.0, 0.0), t=1.5)  # road 0.75 s later: held
+    assert len(memory.points) == before
+    memory.update(np.ones((H, W), np.uint8), (0.0, 0.0, 0.0), t=1.8)  # 1.05 s: forgotten
+    assert len(memory.points) == 0
+    memory.update(road_with_hole(1.5, 0.0), (0.0, 0.0, 0.0))
+    memory.update(np.ones((H, W), np.uint8), (-1.0, 0.0, math.pi), t=0.1)  # 2.5 m behind
+    assert len(memory.points) == 0
+    memory.update(road_with_hole(3.0, 0.0), (0.0, 0.0, 0.0))  # beyond keep_m: not stored
+    assert len(memory.points) == 0
+
+
+def test_only_obstacles_inside_the_road_are_remembered_not_the_road_border():
+    road = np.ones((H, W), np.uint8)
+    road[:, :40] = 0  # grass along the left edge: outside the road's ROI
+    memory = ObstacleMemory(GROUND, stride=1)
+    memory.update(road, (0.0, 0.0, 0.0))
+    assert len(memory.points) == 0
+    with pytest.raises(InputError):
+        ObstacleMemory(GROUND, keep_m=0)
+
+
+def reached(path_m) -> Plan:
+    path = np.asarray(path_m, np.float64)
+    return Plan("reached", (0, 0), np.zeros((len(path), 2)), path, 0.0, len(path))
+
+
+def test_the_guard_passes_a_clear_command_and_turns_away_from_a_remembered_obstacle():
+    robot = Robot()
+    driver = Driver(robot, 0.25, 1.45)
+    memory = ObstacleMemory(GROUND, stride=1)
+    v, w = driver.command(reached([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]))
+    assert v == pytest.approx(0.5) and w == pytest.approx(0.0)
+    assert driver.guard(v, w, (0.0, 0.0, 0.0), memory) == (v, w)  # nothing remembered
+    memory.points = np.array([[0.55, 0.1], [0.55, 0.15]])  # ahead, a little to the left
+    gv, gw = driver.guard(v, w, (0.0, 0.0, 0.0), memory)
+    assert gv == 0.0 and gw == pytest.approx(-math.radians(15) / 0.25)  # turns right
+    # boxed in on the spot, nothing behind: backs up
+    memory.points = np.array([[0.3, 0.22], [0.3, -0.22]])  # at both front corners
+    assert driver.guard(v, w, (0.0, 0.0, 0.0), memory) == (-0.15, 0.0)
