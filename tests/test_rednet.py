@@ -211,6 +211,11 @@ def test_bad_backbone_weight_files_are_input_errors(tmp_path):
     junk.write_bytes(b"not a checkpoint")
     with pytest.raises(InputError, match="cannot read weights"):
         rednet("resnet18", 6, backbone_weights=junk)
+    text = tmp_path / "file.txt"
+    text.write_text("hello weights\n")  # pickle fails on it with a bare opcode, "104"
+    with pytest.raises(InputError, match="cannot read weights: not a torch .pth or "
+                                         ".safetensors file"):
+        rednet("resnet18", 6, backbone_weights=text)
 
 
 # ----------------------------------------------------------------------- model config

@@ -439,7 +439,10 @@ def _read_state_dict(path: Path) -> dict[str, Tensor]:
             return load_file(str(path))
         state = torch.load(path, map_location="cpu", weights_only=True)  # no arbitrary pickle
     except Exception as e:  # any unreadable file is the user's error
-        raise InputError(f"{path}: cannot read weights: {e}".splitlines()[0]) from None
+        detail = str(e).splitlines()[0] if str(e).strip() else type(e).__name__
+        if len(detail) < 8:  # pickle's bare opcodes ("105") tell a user nothing
+            detail = "not a torch .pth or .safetensors file"
+        raise InputError(f"{path}: cannot read weights: {detail}") from None
     if not isinstance(state, dict):
         raise InputError(f"{path}: expected a state dict, got {type(state).__name__}")
     return state
