@@ -46,7 +46,7 @@ from smallobstacle.metrics import ConfusionMatrix, hausdorff_m, instance_scores
 from smallobstacle.metrics import temporal_consistency as flow_consistency
 from smallobstacle.pipeline import PipelineResult, ground_model
 from smallobstacle.planning.ground import GroundModel
-from smallobstacle.roi import road_roi
+from smallobstacle.roi import predicted_obstacles  # noqa: F401 (re-exported)
 
 REFERENCE_AREA = 640 * 480          # the image area ``min_area_px`` is given at
 SIZE_BINS_M: tuple[float, ...] = (0.0, 0.05, 0.10, 0.20, 0.50, math.inf)
@@ -57,12 +57,6 @@ PLANNING_RANGE_M = {"indoor": 5.0, "outdoor": 10.0}   # the headline ODR's defau
 def planning_range_m(scenario: str | None) -> float:
     """The default planning range of a scenario: 10 m outdoors, 5 m otherwise."""
     return PLANNING_RANGE_M.get(scenario or "indoor", PLANNING_RANGE_M["indoor"])
-
-
-def predicted_obstacles(road: np.ndarray) -> np.ndarray:
-    """``(H, W)`` bool: the non-road pixels inside the Eq. 3 ROI of the binary ``road``
-    image (nonzero = road), the obstacles a segmenter's road image implies."""
-    return (road == 0) & (road_roi(road) != 0)
 
 
 def path_distance_m(frame: Frame, plan, range_m: float = 5.0) -> float | None:

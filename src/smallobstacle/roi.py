@@ -32,6 +32,12 @@ def road_roi(road: np.ndarray) -> np.ndarray:
     return roi[:h]
 
 
+def predicted_obstacles(road: np.ndarray) -> np.ndarray:
+    """``(H, W)`` bool: the non-road pixels inside the Eq. 3 ROI of the binary ``road``
+    image (nonzero = road), the obstacles a segmenter's road image implies."""
+    return (road == 0) & (road_roi(road) != 0)
+
+
 def stage2_label(road: np.ndarray, surface: np.ndarray | None = None) -> np.ndarray:
     """Stage-2 ground truth (Eq. 4's classes) from the true road mask ``(H, W)`` (nonzero =
     road) → ``(H, W)`` uint8: road; obstacle = non-road inside :func:`road_roi` ("objects

@@ -207,9 +207,9 @@ class _Runner:
 
         self.args = args
         self.episode_cfg = episode_config(args)
-        modes = _choices(args.perception, _perceptions(), "perception mode")
+        self.modes = _choices(args.perception, _perceptions(), "perception mode")
         self.network = None
-        if {"ours", "fused"} & set(modes):
+        if {"ours", "fused"} & set(self.modes):
             kwargs = {} if threads is None else {"threads": threads}
             self.network = network_segmenter(args, backend=args.backend,
                                              device=check_device(args.device), **kwargs)
@@ -318,7 +318,6 @@ def run(args: argparse.Namespace) -> int:
     from smallobstacle.sim.episode import SCENARIOS, EpisodeResult, format_table, summarize
 
     scenarios = _choices(args.scenario, SCENARIOS, "scenario")
-    modes = _choices(args.perception, _perceptions(), "perception mode")
     if args.episodes < 1:
         raise InputError(f"--episodes must be at least 1, got {args.episodes}")
     if args.seed < 0:
@@ -328,7 +327,7 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and not args.out:
         raise InputError("--resume continues the run in --out DIR: name it")
     runner = _Runner(args)  # validates everything (and builds the network) before work
-    cfg, network = runner.cfg, runner.network
+    cfg, network, modes = runner.cfg, runner.network, runner.modes
     run_info = {"scenarios": scenarios, "perception": modes, "seed": args.seed,
                 "size": list(_size(args.size)), "blur": args.blur, "partial": args.partial,
                 "heading_limit_deg": args.heading_limit_deg, "clearance_m": args.clearance_m,

@@ -8,9 +8,10 @@ show. :class:`ObstacleMemory` keeps what the planner avoided and checks the moti
 robot is about to make against it, as a robot's local costmap does:
 
 * **update** (each frame): the obstacle pixels of the segmenter's binary road image
-  (non-road inside the road's ROI, Eq. 3's rule, as :func:`smallobstacle.roi.stage2_label`;
-  not the walls, grass or kerbs outside it, which the planner keeps to anyway; before the
-  morphology, which thins small obstacles) below the horizon (every ``stride``-th pixel)
+  (:func:`smallobstacle.roi.predicted_obstacles`: non-road inside the road's Eq. 3 ROI, the
+  rule ``eval`` and the ground truth use; not the walls, grass or kerbs outside it, which
+  the planner keeps to anyway; before the morphology, which thins small obstacles) below
+  the horizon (every ``stride``-th pixel)
   are projected onto the ground with the camera model
   (:class:`~smallobstacle.planning.ground.GroundModel`) and stored in the odometry frame
   (the robot's pose ``(x, y, yaw)``). A pixel above the ground (the top of an obstacle,
@@ -32,7 +33,18 @@ import numpy as np
 
 from smallobstacle.frame import InputError
 from smallobstacle.planning.ground import GroundModel
-from smallobstacle.roi import road_roi
+from smallobstacle.roi import predicted_obstacles
+
+
+def robot_frame(points: np.ndarray, states) -> tuple[np.ndarray, np.ndarray]:
+    """Odometry-frame ``points`` ``(P, 2)`` seen from each robot pose of ``states``
+    ``(N, 3)`` (x, y, yaw; one pose as ``(3,)``): ``(along, across)``, each ``(N, P)``
+    metres, x forward and y left."""
+    states = np.asarray(states, np.float64).reshape(-1, 3)
+    dx = points[None, :, 0] - states[:, None, 0]
+    dy = points[None, :, 1] - states[:, None, 1]
+    c, s = np.cos(states[:, None, 2]), np.sin(states[:, None, 2])
+    return c * dx + s * dy, -s * dx + c * dy
 
 
 class ObstacleMemory:
@@ -77,11 +89,10 @@ class ObstacleMemory:
         x0, y0, yaw = (float(v) for v in pose)
         c, s = math.cos(yaw), math.sin(yaw)
         h, w = road.shape
-        obstacle = (road == 0) & (road_roi(road) != 0)
+        obstacle = predicted_obstacles(road)
         keep = np.zeros(len(self.points), bool)
         if len(self.points):  # into the robot frame: drop the re-observed and the far
-            dx, dy = self.points[:, 0] - x0, self.points[:, 1] - y0
-            fx, fy = c * dx + s * dy, -s * dx + c * dy
+            fx, fy = (a[0] for a in robot_frame(self.points, (x0, y0, yaw)))
             r, q = self.ground.ground_to_pixel(fx, fy)
             seen = (np.isfinite(r) & (r > self.ground.horizon_row) & (r >= 0) & (r <= h - 1)
                     & (q >= 0) & (q <= w - 1))
@@ -104,11 +115,7 @@ class ObstacleMemory:
         ``(N, 3)`` (x, y, yaw)."""
         if not len(self.points):
             return False
-        states = np.asarray(states, np.float64).reshape(-1, 3)
-        dx = self.points[None, :, 0] - states[:, None, 0]
-        dy = self.points[None, :, 1] - states[:, None, 1]
-        c, s = np.cos(states[:, None, 2]), np.sin(states[:, None, 2])
-        along, across = c * dx + s * dy, -s * dx + c * dy
+        along, across = robot_frame(self.points, states)
         inside = ((np.abs(along) <= length_m / 2 + margin_m)
                   & (np.abs(across) <= width_m / 2 + margin_m))
         return bool(inside.any())

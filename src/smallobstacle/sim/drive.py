@@ -40,7 +40,7 @@ import numpy as np
 
 from smallobstacle.frame import InputError
 from smallobstacle.planning.apf import Plan
-from smallobstacle.planning.memory import ObstacleMemory
+from smallobstacle.planning.memory import ObstacleMemory, robot_frame
 from smallobstacle.ros2.messages import metric_path  # the ROS node's reading of a plan
 from smallobstacle.sim.scenes import Scene
 
@@ -198,10 +198,7 @@ class Driver:
 
     def _turn_away(self, state, memory: ObstacleMemory) -> float:
         """``rotate_deg`` towards the side with fewer of the points up to 1 m ahead."""
-        x, y, yaw = (float(v) for v in state)
-        dx, dy = memory.points[:, 0] - x, memory.points[:, 1] - y
-        along = math.cos(yaw) * dx + math.sin(yaw) * dy
-        across = -math.sin(yaw) * dx + math.cos(yaw) * dy
+        along, across = (a[0] for a in robot_frame(memory.points, state))
         ahead = (along > 0) & (along < self.robot.length_m / 2 + 1.0)
         left = int((across[ahead] > 0).sum())
         right = int(ahead.sum()) - left
