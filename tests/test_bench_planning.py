@@ -50,9 +50,10 @@ def test_report_keys_and_values_on_a_short_run():
     assert metric["speedup_vs_reference"] == round(
         metric["reference_median_ms"]["total"] / metric["median_ms"]["total"], 1)
     # Deterministic: the timed runs plan seeds 1, 2, 3, 0, 1 of each kind; with the robot
-    # 153 px wide at the start, corridor 1 and 3 and scattered 1 oscillate, the others
-    # are blocked (at the start, or when no turn up to 90 deg is free).
-    assert metric["statuses"] == {"blocked": 10, "oscillating": 5}
+    # 153 px wide at the start, the APF alone oscillates on corridor 1 and 3 and
+    # scattered 1 and is blocked on the others (at the start, or when no turn up to
+    # 90 deg is free); the route fallback reaches corridor 2 and scattered 1 and 2.
+    assert metric["statuses"] == {"blocked": 8, "oscillating": 3, "reached": 4}
 
 
 def test_runs_must_be_positive():

@@ -12,7 +12,7 @@ from smallobstacle.frame import CameraIntrinsics, InputError
 from smallobstacle.planning.apf import Plan
 from smallobstacle.planning.ground import GroundModel
 from smallobstacle.planning.memory import ObstacleMemory
-from smallobstacle.sim.drive import Driver, Robot
+from smallobstacle.sim.drive import Driver, Robot, arc, sweep_times
 
 K = CameraIntrinsics(262.5, 262.5, 159.5, 119.5)  # 320x240
 GROUND = GroundModel(K, 1.2, 15.0)
@@ -63,12 +63,17 @@ def test_what_the_frame_sees_again_replaces_the_memory_and_far_points_are_droppe
     assert len(memory.points) == 0
 
 
-def test_only_obstacles_inside_the_road_are_remembered_not_the_road_border():
+def test_the_road_border_is_remembered_unless_only_obstacles_are_asked_for():
     road = np.ones((H, W), np.uint8)
     road[:, :40] = 0  # grass along the left edge: outside the road's ROI
     memory = ObstacleMemory(GROUND, stride=1)
     memory.update(road, (0.0, 0.0, 0.0))
-    assert len(memory.points) == 0
+    assert len(memory.points) > 0
+    _, y = GROUND.pixel_to_ground(np.full(1, H - 1), np.full(1, 39))
+    assert memory.points[:, 1].min() >= y[0] - 1e-9  # all on the left, beyond column 39
+    inside = ObstacleMemory(GROUND, stride=1, borders=False)
+    inside.update(road, (0.0, 0.0, 0.0))
+    assert len(inside.points) == 0
     with pytest.raises(InputError):
         ObstacleMemory(GROUND, keep_m=0)
 
@@ -82,12 +87,58 @@ def test_the_guard_passes_a_clear_command_and_turns_away_from_a_remembered_obsta
     robot = Robot()
     driver = Driver(robot, 0.25, 1.45)
     memory = ObstacleMemory(GROUND, stride=1)
+    memory.points = np.array([[0.1, 0.2], [-0.2, -0.2]])  # under the footprint: no motion
     v, w = driver.command(reached([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]))
     assert v == pytest.approx(0.5) and w == pytest.approx(0.0)
-    assert driver.guard(v, w, (0.0, 0.0, 0.0), memory) == (v, w)  # nothing remembered
+    assert driver.guard(v, w, (0.0, 0.0, 0.0), memory) == (v, w)  # avoids them: ignored
     memory.points = np.array([[0.55, 0.1], [0.55, 0.15]])  # ahead, a little to the left
+    # Without a plan to rejoin: the recovery turn, away from the points' side.
     gv, gw = driver.guard(v, w, (0.0, 0.0, 0.0), memory)
-    assert gv == 0.0 and gw == pytest.approx(-math.radians(15) / 0.25)  # turns right
+    assert gv == 0.0 and gw == pytest.approx(-math.radians(15) / 0.25)
+    driver.reset()
+    # A row of points right across the front: no arc forward is safe, it turns on the
+    # spot, away from the side with more points (a tie here: left).
+    memory.points = np.array([[0.45, y] for y in np.linspace(-1.0, 1.0, 41)])
+    gv, gw = driver.guard(v, w, (0.0, 0.0, 0.0), memory)
+    assert gv == 0.0 and gw == pytest.approx(math.radians(15) / 0.25)
+    driver.reset()
+    memory.points = np.array([[0.45, y] for y in np.linspace(-1.0, 1.0, 41)]
+                             + [[0.6, 0.3], [0.6, 0.4]])
+    gv, gw = driver.guard(v, w, (0.0, 0.0, 0.0), memory)  # more on the left: turns right
+    assert gv == 0.0 and gw == pytest.approx(-math.radians(15) / 0.25)
     # boxed in on the spot, nothing behind: backs up
     memory.points = np.array([[0.3, 0.22], [0.3, -0.22]])  # at both front corners
     assert driver.guard(v, w, (0.0, 0.0, 0.0), memory) == (-0.15, 0.0)
+
+
+def test_the_detour_takes_the_robot_round_an_obstacle_the_plan_cannot_see():
+    """A blind planner (its path always straight ahead, as the image's when the obstacle is
+    under the bottom row): the guard's detour drives round a 20 cm box remembered 0.5 m
+    ahead of the robot's front without touching it, and rejoins the straight line."""
+    robot = Robot()
+    driver = Driver(robot, 0.25, 1.45)
+    memory = ObstacleMemory(GROUND, stride=1)
+    gx, gy = np.meshgrid(np.linspace(0.65, 0.85, 9), np.linspace(-0.05, 0.15, 9))
+    memory.points = np.column_stack([gx.ravel(), gy.ravel()])  # the box's ground cells
+    straight = reached([[1.45, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    state = np.zeros(3)
+    detoured = 0
+    for _ in range(40):
+        v, w = driver.command(straight)
+        safe = driver.guard(v, w, state, memory, straight)
+        detoured += safe != (v, w)
+        states = arc(state, *safe, sweep_times(*safe, 0.25))
+        assert not memory.hits(states, robot.length_m, robot.width_m)  # never touches it
+        state = states[-1]
+        if state[0] > 1.5:
+            break
+    assert state[0] > 1.5  # past the box (its far side at 0.85 m + the half length)
+    assert detoured >= 2 and driver.detour_goal is None  # it detoured, and it is over
+    # Held in the odometry frame while under way: a recovery turn does not undo it.
+    driver.reset()
+    v, w = driver.command(straight)
+    driver.guard(v, w, np.zeros(3), memory, straight)
+    assert driver.detour_goal is not None
+    turn = Plan("blocked", (0, 0), np.zeros((0, 2)), np.zeros((0, 2)), 15.0, 0)
+    v, w = driver.command(turn)
+    assert v == 0.0 and driver.guard(v, w, np.zeros(3), memory, turn)[0] > 0

@@ -68,8 +68,8 @@ def test_run_command_on_the_simulated_world_writes_one_plan_per_frame(tmp_path, 
     # Pinned: in this world a box stands just left of the robot's line to the destination;
     # with the 0.5 m metric footprint (62 px half-width at row 404) the APF stops in front
     # of it, pushed to and fro (the paper's APF has no way round a local minimum), and
-    # recovers by rotating +15 deg. With the image-plane footprint it reaches.
-    assert [(p["status"], p["rotate_deg"]) for p in plans] == [("oscillating", 15.0)] * 3
+    # the planner falls back on the least-cost route round it (planning/route.py).
+    assert [(p["status"], p["rotate_deg"]) for p in plans] == [("reached", 0.0)] * 3
     assert [p["destination"] for p in plans] == [[116, 277], [115, 276], [112, 284]]
     assert all(p["path_m"] is not None for p in plans)  # the sim knows its mounting
     assert sorted(q.name for q in out.glob("overlay_*.png")) == [

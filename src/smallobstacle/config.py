@@ -32,6 +32,9 @@ DEFAULT_CONFIG = "compact"
 # The local destination rules of planning/destination.py (Sec. 3.4.1), named here so that
 # a config can be checked without importing the planner.
 DESTINATION_RULES = ("reachable", "paper")
+# What the planner does when the APF does not reach the destination (planning/route.py):
+# search a minimum-cost route on the inflated map, or nothing (the paper).
+FALLBACKS = ("route", "none")
 # The top-level keys a config may have: one section per part of the system (``augment`` is
 # read by training.augment, ``train`` by the training loop) and the config's ``name``.
 SECTIONS = ("postprocess", "planning", "model", "augment", "train")
@@ -113,12 +116,16 @@ class PlanningConfig:
     # row just wide enough for Eq. 10 still fits the footprint plus a 1 px margin each side.
     robot_width_fraction: float = 1 / 32
     rotate_deg: float = 15.0       # recovery rotation when blocked (Sec. 3.4.2)
+    fallback: str = "route"        # APF failed: "route" (planning/route.py) or "none" (paper)
 
     def __post_init__(self) -> None:
         check_number("planning.alpha", self.alpha, 0, 1, high_inclusive=True)
         if self.destination not in DESTINATION_RULES:
             raise InputError(f"config planning.destination: unknown rule {self.destination!r}, "
                              f"expected one of {', '.join(DESTINATION_RULES)}")
+        if self.fallback not in FALLBACKS:
+            raise InputError(f"config planning.fallback: unknown fallback {self.fallback!r}, "
+                             f"expected one of {', '.join(FALLBACKS)}")
         for key in ("mu_r", "mu_a", "step_px", "robot_width_m"):
             check_number(f"planning.{key}", getattr(self, key), 0)
         check_number("planning.max_iters", self.max_iters, 1, low_inclusive=True, integer=True)

@@ -8,6 +8,10 @@ is no destination (the bottom row is already too narrow) or the APF finds no
 collision-free path, the plan is ``"blocked"`` and carries the paper's recovery,
 ``rotate_deg = +-plan_cfg.rotate_deg`` towards the side with more road
 (``planning.apf.plan_path`` hands a missing destination to ``apf.blocked_plan``).
+With ``plan_cfg.fallback == "route"`` (ours) an APF plan that is not ``"reached"``
+although there is a destination is replaced by the least-cost route towards it on
+the inflated map when that gets nearer (``planning.route``; its time counts as
+``"apf"``).
 
 Each step is timed with ``time.perf_counter``; the timings are milliseconds.
 """
@@ -24,6 +28,7 @@ from smallobstacle.planning.apf import Plan, plan_path
 from smallobstacle.planning.destination import local_destination
 from smallobstacle.planning.ground import GroundModel
 from smallobstacle.planning.morphology import refine_road
+from smallobstacle.planning.route import route_plan
 
 STEPS = ("morphology", "destination", "apf", "total")
 
@@ -67,6 +72,8 @@ class BackHalf:
         destination = local_destination(road, cfg.alpha, cfg.destination)
         t2 = time.perf_counter()
         plan = plan_path(road, destination, cfg, ground)  # blocked_plan when None
+        if cfg.fallback == "route" and plan.status != "reached" and destination is not None:
+            plan = route_plan(road, destination, cfg, ground, plan) or plan
         t3 = time.perf_counter()
         timings = {"morphology": (t1 - t0) * 1e3, "destination": (t2 - t1) * 1e3,
                    "apf": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3}

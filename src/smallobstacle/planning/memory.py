@@ -7,12 +7,13 @@ view while it is still in front of the footprint's corner; in closed-loop runs
 show. :class:`ObstacleMemory` keeps what the planner avoided and checks the motion the
 robot is about to make against it, as a robot's local costmap does:
 
-* **update** (each frame): the obstacle pixels of the segmenter's binary road image
-  (:func:`smallobstacle.roi.predicted_obstacles`: non-road inside the road's Eq. 3 ROI, the
-  rule ``eval`` and the ground truth use; not the walls, grass or kerbs outside it, which
-  the planner keeps to anyway; before the morphology, which thins small obstacles) below
-  the horizon (every ``stride``-th pixel)
-  are projected onto the ground with the camera model
+* **update** (each frame): the non-road pixels of the segmenter's binary road image
+  (before the morphology, which thins small obstacles) below the horizon (every
+  ``stride``-th pixel): with ``borders`` (the default) all of them, the walls, furniture,
+  grass and kerbs that bound the road too, since the robot passing a cabinet or turning
+  beside a wall has them in the blind zone as much as a brick; without, only
+  :func:`smallobstacle.roi.predicted_obstacles` (non-road inside the road's Eq. 3 ROI,
+  the rule ``eval`` uses). They are projected onto the ground with the camera model
   (:class:`~smallobstacle.planning.ground.GroundModel`) and stored in the odometry frame
   (the robot's pose ``(x, y, yaw)``). A pixel above the ground (the top of an obstacle,
   a wall) projects *behind* the thing it belongs to, never in front of it, so the stored
@@ -22,7 +23,9 @@ robot is about to make against it, as a robot's local costmap does:
   flickers from frame to frame, or that the morphology thins, is not forgotten at
   once); points farther than ``keep_m`` from the robot are dropped.
 * **hits** (each command): whether the robot's footprint rectangle, grown by
-  ``margin_m``, covers a stored point at any of the poses of a motion.
+  ``margin_m``, covers a stored point at any of the poses of a motion
+  (:func:`footprint_hits`; :meth:`ObstacleMemory.near` narrows the points to those a
+  motion can reach first).
 """
 
 from __future__ import annotations
@@ -47,22 +50,34 @@ def robot_frame(points: np.ndarray, states) -> tuple[np.ndarray, np.ndarray]:
     return c * dx + s * dy, -s * dx + c * dy
 
 
+def footprint_hits(points: np.ndarray, states, length_m: float, width_m: float,
+                   margin_m: float = 0.0) -> bool:
+    """Whether the ``length_m x width_m`` footprint centred on the robot, grown by
+    ``margin_m`` on every side, covers one of ``points`` ``(P, 2)`` (odometry frame) at any
+    pose of ``states`` ``(N, 3)`` (x, y, yaw)."""
+    if not len(points):
+        return False
+    along, across = robot_frame(points, states)
+    return bool(((np.abs(along) <= length_m / 2 + margin_m)
+                 & (np.abs(across) <= width_m / 2 + margin_m)).any())
+
+
 class ObstacleMemory:
     """Ground points (metres, odometry frame) of the obstacles seen in past frames.
 
     ``ground``: the camera model of the frames; ``keep_m``: points farther than this from
     the robot are forgotten; ``hold_s``: a point seen as an obstacle is kept this long
     even where later frames see road; ``stride``: every ``stride``-th pixel row and
-    column is used.
+    column is used; ``borders``: all non-road, not only the obstacles inside the ROI.
     """
 
     def __init__(self, ground: GroundModel, keep_m: float = 2.0, hold_s: float = 1.0,
-                 stride: int = 2) -> None:
+                 stride: int = 2, borders: bool = True) -> None:
         if not (keep_m > 0 and hold_s >= 0 and int(stride) >= 1):
             raise InputError(f"obstacle memory: need keep_m > 0, hold_s >= 0 and stride >= 1, "
                              f"got {keep_m}, {hold_s}, {stride}")
         self.ground, self.keep_m, self.stride = ground, float(keep_m), int(stride)
-        self.hold_s = float(hold_s)
+        self.hold_s, self.borders = float(hold_s), bool(borders)
         self._cache: dict[tuple[int, int], tuple] = {}
         self.reset()
 
@@ -89,7 +104,7 @@ class ObstacleMemory:
         x0, y0, yaw = (float(v) for v in pose)
         c, s = math.cos(yaw), math.sin(yaw)
         h, w = road.shape
-        obstacle = predicted_obstacles(road)
+        obstacle = np.equal(road, 0) if self.borders else predicted_obstacles(road)
         keep = np.zeros(len(self.points), bool)
         if len(self.points):  # into the robot frame: drop the re-observed and the far
             fx, fy = (a[0] for a in robot_frame(self.points, (x0, y0, yaw)))
@@ -108,14 +123,14 @@ class ObstacleMemory:
         self.points = np.concatenate([self.points[keep], new])
         self.seen_s = np.concatenate([self.seen_s[keep], np.full(len(new), float(t))])
 
+    def near(self, state, radius_m: float) -> np.ndarray:
+        """The stored points ``(P, 2)`` within ``radius_m`` of the robot at ``state``."""
+        d = np.hypot(self.points[:, 0] - float(state[0]), self.points[:, 1] - float(state[1]))
+        return self.points[d <= radius_m]
+
     def hits(self, states: np.ndarray, length_m: float, width_m: float,
              margin_m: float = 0.0) -> bool:
         """Whether the ``length_m x width_m`` footprint centred on the robot, grown by
         ``margin_m`` on every side, covers a stored point at any pose of ``states``
         ``(N, 3)`` (x, y, yaw)."""
-        if not len(self.points):
-            return False
-        along, across = robot_frame(self.points, states)
-        inside = ((np.abs(along) <= length_m / 2 + margin_m)
-                  & (np.abs(across) <= width_m / 2 + margin_m))
-        return bool(inside.any())
+        return footprint_hits(self.points, states, length_m, width_m, margin_m)

@@ -40,7 +40,8 @@ import numpy as np
 
 from smallobstacle.frame import InputError
 from smallobstacle.planning.apf import Plan
-from smallobstacle.planning.memory import ObstacleMemory, robot_frame
+from smallobstacle.planning.costmap import cost_to_go
+from smallobstacle.planning.memory import ObstacleMemory, footprint_hits, robot_frame
 from smallobstacle.ros2.messages import metric_path  # the ROS node's reading of a plan
 from smallobstacle.sim.scenes import Scene
 
@@ -49,6 +50,9 @@ SWEEP_STEP_RAD = math.radians(1.0)  # ... and 1 deg apart
 GUARD_HORIZON_S = 0.5               # the memory guard checks a command this far past the step
 GUARD_MARGIN_M = 0.03               # ... with the footprint grown by this on every side
 GUARD_REVERSE_MPS = 0.15            # ... and backs up this fast when no turn is safe
+GUARD_ARC_STEP = 0.15               # the detour's candidate yaw rates this far apart (rad/s)
+DETOUR_SPEEDS = (0.5, 0.25, 0.0)    # ... and forward speeds (fractions of the limit)
+DETOUR_EXTENT_M = 2.0               # the detour's grid reaches this far ahead and to the sides
 PARTIAL_RULES = ("follow", "turn")
 
 
@@ -145,8 +149,9 @@ class Driver:
         self.reset()
 
     def reset(self) -> None:
-        """Forget a recovery in progress (a new episode)."""
+        """Forget a recovery or a detour in progress (a new episode)."""
         self.turn_deg = 0.0
+        self.detour_goal: tuple[float, float] | None = None  # odometry frame, metres
 
     def command(self, plan: Plan, heading: float | None = None) -> tuple[float, float]:
         """``(v m/s, w rad/s, positive = left)`` executing ``plan`` for one step;
@@ -170,20 +175,54 @@ class Driver:
                 self.turn_deg = -self.turn_deg  # back towards the goal's side
         return self.robot.limit(0.0, math.radians(self.turn_deg) / self.dt)
 
-    def guard(self, v: float, w: float, state, memory: ObstacleMemory) -> tuple[float, float]:
+    def guard(self, v: float, w: float, state, memory: ObstacleMemory,
+              plan: Plan | None = None) -> tuple[float, float]:
         """``(v, w)`` if its motion over the step and :data:`GUARD_HORIZON_S` more keeps
         the footprint (grown by :data:`GUARD_MARGIN_M`) off every obstacle point in
-        ``memory``; else the first safe one of: a recovery turn on the spot (the
-        recovery's direction, or away from the side that holds more of the points just
-        ahead), the other turn, backing up at :data:`GUARD_REVERSE_MPS`, standing still."""
+        ``memory`` (those it already covers aside: no motion avoids them); else:
+
+        1. a **detour**, for a forward command with ``plan``'s metric path or while a
+           detour is under way (then also instead of a recovery turn): of the
+           candidate motions (:data:`DETOUR_SPEEDS` x yaw rates :data:`GUARD_ARC_STEP`
+           apart up to the limit, and backing up at :data:`GUARD_REVERSE_MPS`) whose
+           footprint stays clear over the same horizon, the one ending where the
+           cost-to-go (:func:`smallobstacle.planning.costmap.cost_to_go`, round the
+           remembered points to the path's point nearest :data:`DETOUR_EXTENT_M` ahead)
+           is least, at its end and 0.25 m ahead of it along its heading (the image
+           cannot show an obstacle the robot is passing, so its plan heads straight
+           through it; this is the dynamic-window approach of a robot's local
+           planner). The goal is kept, in the odometry frame, until the robot is within
+           0.3 m of it or a forward command is clear again;
+        2. otherwise a recovery turn on the spot (the recovery's direction, or away
+           from the side that holds more of the points just ahead), the other turn,
+           backing up, standing still."""
         r = self.robot
+        size = (r.length_m, r.width_m, GUARD_MARGIN_M)
+        horizon = self.dt + GUARD_HORIZON_S
+        reach = (r.max_speed_mps * horizon
+                 + math.hypot(r.length_m / 2, r.width_m / 2) + GUARD_MARGIN_M)
+        points = memory.near(state, reach + 0.05)
+        # Points the footprint already covers no motion avoids: the truth decides those.
+        covered = robot_frame(points, state)
+        points = points[~((np.abs(covered[0][0]) <= r.length_m / 2 + GUARD_MARGIN_M)
+                          & (np.abs(covered[1][0]) <= r.width_m / 2 + GUARD_MARGIN_M))]
 
         def clear(v_: float, w_: float, seconds: float) -> bool:
             states = arc(state, v_, w_, sweep_times(v_, w_, seconds))
-            return not memory.hits(states, r.length_m, r.width_m, GUARD_MARGIN_M)
+            return not footprint_hits(points, states, *size)
 
-        if clear(v, w, self.dt + GUARD_HORIZON_S):
+        goal = self._detour_goal(v, state, plan)
+        if clear(v, w, horizon) and (v > 0 or goal is None):
+            self.detour_goal = None
             return v, w
+        if goal is not None:
+            best = self._detour(state, memory, goal, w, clear, horizon)
+            if best is not None:
+                x, y, yaw = (float(a) for a in state)
+                c, s = math.cos(yaw), math.sin(yaw)
+                self.detour_goal = (x + c * goal[0] - s * goal[1], y + s * goal[0] + c * goal[1])
+                return best
+        self.detour_goal = None
         turn = self.turn_deg
         if turn == 0.0:
             turn = self._turn_away(state, memory)
@@ -195,6 +234,44 @@ class Driver:
         if clear(-GUARD_REVERSE_MPS, 0.0, self.dt):
             return -GUARD_REVERSE_MPS, 0.0
         return 0.0, 0.0
+
+    def _detour(self, state, memory: ObstacleMemory, goal: np.ndarray, w: float, clear,
+                horizon: float) -> tuple[float, float] | None:
+        """The detour's command (:meth:`guard`, step 1), or None when no candidate is
+        clear or none leads anywhere."""
+        r = self.robot
+        along, across = (a[0] for a in robot_frame(memory.near(state, 1.5 * DETOUR_EXTENT_M),
+                                                   state))
+        field = cost_to_go(np.column_stack([along, across]), goal,
+                           r.width_m / 2 + GUARD_MARGIN_M, DETOUR_EXTENT_M)
+        n = int(round(r.max_yaw_rate / GUARD_ARC_STEP))
+        rates = np.linspace(-r.max_yaw_rate, r.max_yaw_rate, 2 * n + 1)
+        candidates = [(s * r.max_speed_mps, float(q)) for s in DETOUR_SPEEDS for q in rates]
+        candidates.append((-GUARD_REVERSE_MPS, 0.0))
+        ends = np.array([arc((0.0, 0.0, 0.0), v_, w_, [horizon])[0] for v_, w_ in candidates])
+        ahead = ends[:, :2] + 0.25 * np.column_stack([np.cos(ends[:, 2]), np.sin(ends[:, 2])])
+        score = field.at(ends[:, :2]) + field.at(ahead)
+        score += 0.01 * np.abs(np.array([q for _, q in candidates]) - w)  # ties: nearest w
+        for k in np.argsort(score, kind="stable"):
+            if not np.isfinite(score[k]):
+                return None
+            if clear(*candidates[k], horizon):
+                return self.robot.limit(*candidates[k])
+        return None
+
+    def _detour_goal(self, v: float, state, plan: Plan | None) -> np.ndarray | None:
+        """The detour's goal in the robot frame: the one under way (until the robot is
+        within 0.3 m of it), else for a forward command the point of ``plan``'s metric
+        path nearest :data:`DETOUR_EXTENT_M` ahead; None without either."""
+        if self.detour_goal is not None:
+            goal = np.array([a[0, 0] for a in robot_frame(np.array([self.detour_goal]), state)])
+            if math.hypot(*goal) > 0.3:
+                return goal
+            self.detour_goal = None
+        xy = metric_path(plan) if (v > 0 and plan is not None) else np.zeros((0, 2))
+        if not len(xy):
+            return None
+        return xy[np.argmin(np.abs(np.hypot(xy[:, 0], xy[:, 1]) - DETOUR_EXTENT_M))]
 
     def _turn_away(self, state, memory: ObstacleMemory) -> float:
         """``rotate_deg`` towards the side with fewer of the points up to 1 m ahead."""

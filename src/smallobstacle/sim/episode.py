@@ -434,7 +434,7 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
             if memory is not None:
                 if result is not None:  # what the segmenter saw, before the morphology
                     memory.update(result.seg.road, state, t)
-                safe = driver.guard(v, w, state, memory)
+                safe = driver.guard(v, w, state, memory, plan)
                 guarded += safe != (v, w)
                 v, w = safe
             times = sweep_times(v, w, dt)

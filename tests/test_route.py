@@ -1,0 +1,99 @@
+"""The minimum-cost route the planner falls back on when the APF fails (planning/route.py)."""
+
+import cv2
+import numpy as np
+import pytest
+
+from smallobstacle.config import InputError, PlanningConfig, load_config, planning_config
+from smallobstacle.planning.apf import footprint_half_sides, inflate_obstacles, plan_path
+from smallobstacle.planning.backhalf import BackHalf
+from smallobstacle.planning.ground import GroundModel
+from smallobstacle.planning.route import resample, route_costs, route_plan
+from smallobstacle.sim.camera import CameraModel
+
+CFG = PlanningConfig()
+
+
+def bar_ahead() -> np.ndarray:
+    """A wide bar on the robot's centre line: the APF's forces balance in front of it."""
+    road = np.ones((200, 200), np.uint8)
+    road[100:110, 40:160] = 0
+    return road
+
+
+def test_the_route_goes_round_an_obstacle_the_apf_stalls_at():
+    road = bar_ahead()
+    apf = plan_path(road, (20, 100), CFG)
+    assert apf.status == "oscillating"
+    plan = route_plan(road, (20, 100), CFG, apf=apf)
+    assert plan.status == "reached" and plan.rotate_deg == 0.0
+    np.testing.assert_array_equal(plan.path_px[0], [199, 100])  # from the robot's pixel
+    assert np.hypot(*(plan.path_px[-1] - [20, 100])) <= CFG.step_px
+    # One step_px apart along the route (chords: shorter round corners), and every
+    # point off the inflated map.
+    steps = np.hypot(*np.diff(plan.path_px, axis=0).T)
+    assert (steps <= CFG.step_px + 1e-6).all() and (steps[:-1] > 0.9 * CFG.step_px).all()
+    assert np.median(steps) == pytest.approx(CFG.step_px)
+    free = ~inflate_obstacles(road, *footprint_half_sides(road.shape, CFG))
+    pixels = np.rint(plan.path_px).astype(int)
+    assert free[pixels[:, 0], pixels[:, 1]].all()
+    # It passes the bar at one of its ends (columns 40 and 159), beyond the footprint.
+    k = int(footprint_half_sides(road.shape, CFG)[1][0])  # 4 px at 200 wide
+    at_bar = plan.path_px[(plan.path_px[:, 0] >= 100) & (plan.path_px[:, 0] < 110), 1]
+    assert len(at_bar) and ((at_bar < 40 - k).all() or (at_bar > 159 + k).all())
+
+
+def test_no_way_through_leaves_the_apf_plan_and_its_recovery():
+    road = np.ones((240, 320), np.uint8)
+    road[100:130, :] = 0  # a wall across the whole image
+    apf = plan_path(road, (40, 160), CFG)
+    assert apf.status in ("blocked", "oscillating")
+    plan = route_plan(road, (40, 160), CFG, apf=apf)
+    # Nothing beyond the wall is reachable: the route does not reach, and it is given
+    # only if it gets nearer the destination than the APF's own path, with its status.
+    assert plan is None or (plan.status == apf.status and plan.rotate_deg == apf.rotate_deg
+                            and plan.path_px[:, 0].min() >= 130)
+
+
+def test_a_robot_whose_footprint_already_collides_gets_no_route():
+    road = np.ones((200, 200), np.uint8)
+    road[190:, 95:105] = 0  # non-road right under the robot
+    assert route_plan(road, (20, 100), CFG) is None
+
+
+def test_the_back_half_falls_back_on_the_route_unless_the_config_says_none():
+    road = bar_ahead()
+    routed, _, timings = BackHalf(plan_cfg=PlanningConfig(fallback="route")).run(road)
+    paper, _, _ = BackHalf(plan_cfg=PlanningConfig(fallback="none")).run(road)
+    assert routed.status == "reached" and paper.status == "oscillating"
+    assert routed.destination == paper.destination
+    assert set(timings) == {"morphology", "destination", "apf", "total"}
+    assert planning_config(load_config("compact")).fallback == "route"
+    assert planning_config(load_config("paper")).fallback == "none"
+    with pytest.raises(InputError, match="planning.fallback"):
+        PlanningConfig(fallback="astar")
+
+
+def test_a_metric_route_has_ground_coordinates_of_its_pixels():
+    cam = CameraModel(width=320, height=240)
+    ground = GroundModel(cam.intrinsics, cam.height_m, cam.pitch_deg)
+    road = np.ones((240, 320), np.uint8)
+    cv2.circle(road, (160, 150), 12, 0, -1)  # a small obstacle on the centre line
+    apf = plan_path(road, (90, 160), CFG, ground)
+    plan = route_plan(road, (90, 160), CFG, ground, apf)
+    assert plan is not None and plan.status == "reached"
+    x, y = ground.pixel_to_ground(plan.path_px[:, 0], plan.path_px[:, 1])
+    np.testing.assert_allclose(plan.path_m, np.stack([x, y], axis=1))
+    assert (np.diff(plan.path_m[:, 0]) > -0.05).all()  # it heads away from the robot
+
+
+def test_route_costs_grow_towards_obstacles_and_resample_keeps_the_ends():
+    free = np.ones((9, 9), bool)
+    free[4, 4] = False
+    costs = route_costs(free)
+    assert np.isinf(costs[4, 4]) and costs[4, 5] > costs[4, 7] > costs[4, 8] > 1.0
+    np.testing.assert_allclose(costs[4, 5], 1 + 4 * np.exp(-1 / 4))
+    line = np.array([[0.0, 0.0], [0.0, 10.0], [5.0, 10.0]])
+    points = resample(line, 4.0)
+    np.testing.assert_allclose(points, [[0, 0], [0, 4], [0, 8], [2, 10], [5, 10]])
+    np.testing.assert_array_equal(resample(line[:1], 4.0), line[:1])
