@@ -43,6 +43,35 @@ def test_an_obstacle_seen_ahead_is_remembered_where_it_lies_after_the_robot_move
     assert memory.hits(np.array([[10.0, 6.0, math.pi / 2]]), 0.5, 0.5, margin_m=0.3)
 
 
+def test_with_depth_an_obstacle_is_remembered_where_it_stands_not_where_its_ray_lands():
+    """Pixels of something 0.2 m nearer than the ground their rays meet (a ball's bulge, a
+    table's edge): the depth puts them where they are; the ceiling is not an obstacle."""
+    road = road_with_hole(1.5, 0.2)
+    rows, cols = np.mgrid[0:H, 0:W]
+    u, v = (cols - K.cx) / K.fx, (rows - K.cy) / K.fy
+    phi = math.radians(15.0)
+    depth = np.zeros((H, W), np.float32)  # no reading anywhere else
+    hole = road == 0
+    depth[hole] = (1.3 / (math.cos(phi) - v * math.sin(phi)))[hole]  # x = 1.3 m
+    memory = ObstacleMemory(GROUND, stride=1)
+    memory.update(road, (0.0, 0.0, 0.0), depth=depth)
+    np.testing.assert_allclose(memory.points[:, 0], 1.3, atol=1e-6)
+    assert abs(memory.points[:, 1].mean() - 0.2 * 1.3 / 1.5) < 0.02  # same rays, nearer
+    without = ObstacleMemory(GROUND, stride=1)
+    without.update(road, (0.0, 0.0, 0.0))  # the rays' ground points, 1.45-1.55 m
+    assert abs(without.points[:, 0].mean() - 1.5) < 0.02
+    road = np.ones((H, W), np.uint8)
+    road[:40] = 0  # non-road above the horizon (row 49): a ceiling 2.5 m up, 2-5 m ahead
+    depth = np.zeros((H, W), np.float32)
+    depth[:40] = (-1.3 / (v * math.cos(phi) + math.sin(phi)))[:40]  # z = 1.2 - d (...) = 2.5
+    ceiling = ObstacleMemory(GROUND, stride=1, keep_m=10.0)
+    ceiling.update(road, (0.0, 0.0, 0.0), depth=depth)
+    assert len(ceiling.points) == 0
+    low = ObstacleMemory(GROUND, stride=1, keep_m=10.0, max_height_m=3.0)
+    low.update(road, (0.0, 0.0, 0.0), depth=depth)  # a robot 3 m tall would touch it
+    assert len(low.points) > 1000 and np.hypot(*low.points.T).max() <= 10.0
+
+
 def test_what_the_frame_sees_again_replaces_the_memory_and_far_points_are_dropped():
     memory = ObstacleMemory(GROUND, keep_m=2.0, stride=1)
     memory.update(road_with_hole(1.5, 0.0), (0.0, 0.0, 0.0))

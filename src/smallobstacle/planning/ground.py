@@ -97,6 +97,22 @@ class GroundModel:
             t = np.where(den > 1e-12, h / den, np.nan)
         return t * (math.cos(phi) - v * math.sin(phi)), -t * u
 
+    def pixel_to_robot(self, rows, cols, depth) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pixels ``(rows, cols)`` with their ``depth`` (metres along the optical axis;
+        arrays broadcast together) -> the points ``(x, y, z)`` float64 metres, robot frame:
+        ``d (u x_cam + v y_cam + z_cam)`` from the camera at height ``h``, i.e.
+        ``x = d (cos phi - v sin phi)``, ``y = -d u``, ``z = h - d (v cos phi + sin phi)``
+        (on the ground, ``z = 0``, this is :meth:`pixel_to_ground`)."""
+        k, h = self.intrinsics, self.camera_height_m
+        phi = math.radians(self.camera_pitch_deg)
+        rows, cols, d = np.broadcast_arrays(np.asarray(rows, np.float64),
+                                            np.asarray(cols, np.float64),
+                                            np.asarray(depth, np.float64))
+        u = (cols - k.cx) / k.fx
+        v = (rows - k.cy) / k.fy
+        return (d * (math.cos(phi) - v * math.sin(phi)), -d * u,
+                h - d * (v * math.cos(phi) + math.sin(phi)))
+
     def ground_to_pixel(self, x, y) -> tuple[np.ndarray, np.ndarray]:
         """Ground points ``(x, y)`` metres, robot frame -> ``(rows, cols)`` float64 pixels;
         NaN for points the camera cannot see (at or behind its image plane)."""

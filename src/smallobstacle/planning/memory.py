@@ -13,11 +13,16 @@ robot is about to make against it, as a robot's local costmap does:
   grass and kerbs that bound the road too, since the robot passing a cabinet or turning
   beside a wall has them in the blind zone as much as a brick; without, only
   :func:`smallobstacle.roi.predicted_obstacles` (non-road inside the road's Eq. 3 ROI,
-  the rule ``eval`` uses). They are projected onto the ground with the camera model
-  (:class:`~smallobstacle.planning.ground.GroundModel`) and stored in the odometry frame
-  (the robot's pose ``(x, y, yaw)``). A pixel above the ground (the top of an obstacle,
-  a wall) projects *behind* the thing it belongs to, never in front of it, so the stored
-  points are conservative. A stored point the current frame sees again (it projects
+  the rule ``eval`` uses). Each becomes a point on the ground where the thing it shows
+  stands, stored in the odometry frame (the robot's pose ``(x, y, yaw)``): with the
+  frame's ``depth``, the 3-D point under the pixel (:meth:`~smallobstacle.planning.ground.
+  GroundModel.pixel_to_robot`; only points lower than ``max_height_m``, the robot's
+  height, so not the ceiling), which is exact for any shape; without a reading, the
+  pixel's ray projected onto the ground with the camera model
+  (:class:`~smallobstacle.planning.ground.GroundModel`), which puts a pixel above the
+  ground (the top of an obstacle, a wall) *behind* the thing it belongs to: the near
+  face of a box stands where its base meets the floor, but a ball's bulge or a table's
+  edge stands in front of its projection, which is why the depth is used first. A stored point the current frame sees again (it projects
   inside the image, below the horizon) is replaced by what the frame shows there, except
   that one last seen as an obstacle less than ``hold_s`` ago is kept (a detection that
   flickers from frame to frame, or that the morphology thins, is not forgotten at
@@ -68,16 +73,19 @@ class ObstacleMemory:
     ``ground``: the camera model of the frames; ``keep_m``: points farther than this from
     the robot are forgotten; ``hold_s``: a point seen as an obstacle is kept this long
     even where later frames see road; ``stride``: every ``stride``-th pixel row and
-    column is used; ``borders``: all non-road, not only the obstacles inside the ROI.
+    column is used; ``borders``: all non-road, not only the obstacles inside the ROI;
+    ``max_height_m``: points measured higher than this (with depth) are not obstacles.
     """
 
     def __init__(self, ground: GroundModel, keep_m: float = 2.0, hold_s: float = 1.0,
-                 stride: int = 2, borders: bool = True) -> None:
-        if not (keep_m > 0 and hold_s >= 0 and int(stride) >= 1):
-            raise InputError(f"obstacle memory: need keep_m > 0, hold_s >= 0 and stride >= 1, "
-                             f"got {keep_m}, {hold_s}, {stride}")
+                 stride: int = 2, borders: bool = True, max_height_m: float = 1.3) -> None:
+        if not (keep_m > 0 and hold_s >= 0 and int(stride) >= 1 and max_height_m > 0):
+            raise InputError(f"obstacle memory: need keep_m > 0, hold_s >= 0, stride >= 1 and "
+                             f"max_height_m > 0, got {keep_m}, {hold_s}, {stride}, "
+                             f"{max_height_m}")
         self.ground, self.keep_m, self.stride = ground, float(keep_m), int(stride)
         self.hold_s, self.borders = float(hold_s), bool(borders)
+        self.max_height_m = float(max_height_m)
         self._cache: dict[tuple[int, int], tuple] = {}
         self.reset()
 
@@ -87,20 +95,20 @@ class ObstacleMemory:
         self.seen_s = np.zeros(0, np.float64)  # when each point was last seen as an obstacle
 
     def _grid(self, shape: tuple[int, int]):
-        """The sampled pixels below the horizon whose ground point lies within ``keep_m``:
-        ``(rows, cols, x, y)``, computed once per image size."""
+        """Every ``stride``-th pixel ``(rows, cols)`` of the image and the ground point
+        ``(x, y)`` of its ray (NaN on and above the horizon), computed once per size."""
         if shape not in self._cache:
             h, w = shape
-            first = max(0, math.floor(self.ground.horizon_row) + 1)
-            rows, cols = np.mgrid[first:h:self.stride, 0:w:self.stride]
+            rows, cols = (a.ravel() for a in np.mgrid[0:h:self.stride, 0:w:self.stride])
             x, y = self.ground.pixel_to_ground(rows, cols)
-            near = np.isfinite(x) & (np.hypot(x, y) <= self.keep_m)
-            self._cache[shape] = (rows[near], cols[near], x[near], y[near])
+            self._cache[shape] = (rows, cols, x, y)
         return self._cache[shape]
 
-    def update(self, road: np.ndarray, pose, t: float = 0.0) -> None:
+    def update(self, road: np.ndarray, pose, t: float = 0.0,
+               depth: np.ndarray | None = None) -> None:
         """Take in one frame: ``road`` ``(H, W)`` (nonzero = road), ``pose`` the robot's
-        ``(x, y, yaw)`` (metres, radians) and ``t`` the time (seconds) when it was taken."""
+        ``(x, y, yaw)`` (metres, radians), ``t`` the time (seconds) when it was taken and
+        its ``depth`` ``(H, W)`` (metres; 0 or NaN: no reading), if any."""
         x0, y0, yaw = (float(v) for v in pose)
         c, s = math.cos(yaw), math.sin(yaw)
         h, w = road.shape
@@ -118,7 +126,16 @@ class ObstacleMemory:
             keep = (~seen | (held & ~again)) & (np.hypot(fx, fy) <= self.keep_m)
         rows, cols, gx, gy = self._grid((h, w))
         hit = obstacle[rows, cols]
-        gx, gy = gx[hit], gy[hit]
+        rows, cols, gx, gy = rows[hit], cols[hit], gx[hit], gy[hit]
+        if depth is not None:
+            d = np.asarray(depth, np.float64)[rows, cols]
+            measured = np.isfinite(d) & (d > 0)
+            px, py, pz = self.ground.pixel_to_robot(rows, cols, np.where(measured, d, 0.0))
+            gx, gy = np.where(measured, px, gx), np.where(measured, py, gy)
+            low = ~measured | (pz < self.max_height_m)
+            gx, gy = gx[low], gy[low]
+        near = np.isfinite(gx) & (np.hypot(gx, gy) <= self.keep_m)
+        gx, gy = gx[near], gy[near]
         new = np.column_stack([x0 + c * gx - s * gy, y0 + s * gx + c * gy])
         self.points = np.concatenate([self.points[keep], new])
         self.seen_s = np.concatenate([self.seen_s[keep], np.full(len(new), float(t))])

@@ -152,10 +152,12 @@ class Driver:
         """Forget a recovery or a detour in progress (a new episode)."""
         self.turn_deg = 0.0
         self.detour_goal: tuple[float, float] | None = None  # odometry frame, metres
+        self.heading: float | None = None  # the last command's heading from the goal, rad
 
     def command(self, plan: Plan, heading: float | None = None) -> tuple[float, float]:
         """``(v m/s, w rad/s, positive = left)`` executing ``plan`` for one step;
         ``heading``: the robot's yaw from the goal's direction (radians), if known."""
+        self.heading = heading
         if plan.status == "stop":
             return 0.0, 0.0
         if plan.status == "reached":
@@ -191,8 +193,10 @@ class Driver:
            is least, at its end and 0.25 m ahead of it along its heading (the image
            cannot show an obstacle the robot is passing, so its plan heads straight
            through it; this is the dynamic-window approach of a robot's local
-           planner). The goal is kept, in the odometry frame, until the robot is within
-           0.3 m of it or a forward command is clear again;
+           planner); no motion that ends facing farther than ``heading_limit_deg``
+           from the goal's direction (the last command's ``heading``) unless it turns
+           back towards it. The goal is kept, in the odometry frame, until the robot is
+           within 0.3 m of it or a forward command is clear again;
         2. otherwise a recovery turn on the spot (the recovery's direction, or away
            from the side that holds more of the points just ahead), the other turn,
            backing up, standing still."""
@@ -251,6 +255,12 @@ class Driver:
         ends = np.array([arc((0.0, 0.0, 0.0), v_, w_, [horizon])[0] for v_, w_ in candidates])
         ahead = ends[:, :2] + 0.25 * np.column_stack([np.cos(ends[:, 2]), np.sin(ends[:, 2])])
         score = field.at(ends[:, :2]) + field.at(ahead)
+        if self.heading is not None and self.heading_limit_deg is not None:
+            now = abs(math.remainder(self.heading, 2 * math.pi))
+            after = np.abs(np.remainder(self.heading + ends[:, 2] + math.pi, 2 * math.pi)
+                           - math.pi)
+            limit = math.radians(self.heading_limit_deg)
+            score[(after > limit) & (after >= now)] = np.inf  # not away from the goal
         score += 0.01 * np.abs(np.array([q for _, q in candidates]) - w)  # ties: nearest w
         for k in np.argsort(score, kind="stable"):
             if not np.isfinite(score[k]):

@@ -380,7 +380,8 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
         + camera.height_m * math.sin(math.radians(camera.pitch_deg))
     driver = Driver(robot, dt, nearest_x + cfg.lookahead_margin_m, partial=cfg.partial,
                     heading_limit_deg=cfg.heading_limit_deg)
-    memory = ObstacleMemory(ground, keep_m=cfg.memory_keep_m) if cfg.memory else None
+    memory = (ObstacleMemory(ground, keep_m=cfg.memory_keep_m, max_height_m=robot.height_m)
+              if cfg.memory else None)
     guarded = 0
     time_limit = cfg.time_limit_factor * spec.goal_x / robot.max_speed_mps + 10.0
     started = time.perf_counter()
@@ -433,7 +434,7 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
             v, w = driver.command(plan, heading=float(state[2]))  # the goal lies along +x
             if memory is not None:
                 if result is not None:  # what the segmenter saw, before the morphology
-                    memory.update(result.seg.road, state, t)
+                    memory.update(result.seg.road, state, t, frame.depth)
                 safe = driver.guard(v, w, state, memory, plan)
                 guarded += safe != (v, w)
                 v, w = safe
