@@ -48,7 +48,7 @@ def test_with_depth_an_obstacle_is_remembered_where_it_stands_not_where_its_ray_
     table's edge): the depth puts them where they are; the ceiling is not an obstacle."""
     road = road_with_hole(1.5, 0.2)
     rows, cols = np.mgrid[0:H, 0:W]
-    u, v = (cols - K.cx) / K.fx, (rows - K.cy) / K.fy
+    v = (rows - K.cy) / K.fy
     phi = math.radians(15.0)
     depth = np.zeros((H, W), np.float32)  # no reading anywhere else
     hole = road == 0

@@ -22,8 +22,9 @@ robot is about to make against it, as a robot's local costmap does:
   (:class:`~smallobstacle.planning.ground.GroundModel`), which puts a pixel above the
   ground (the top of an obstacle, a wall) *behind* the thing it belongs to: the near
   face of a box stands where its base meets the floor, but a ball's bulge or a table's
-  edge stands in front of its projection, which is why the depth is used first. A stored point the current frame sees again (it projects
-  inside the image, below the horizon) is replaced by what the frame shows there, except
+  edge stands in front of its projection, which is why the depth is used first. A
+  stored point the current frame sees again (it projects inside the image, below the
+  horizon) is replaced by what the frame shows there, except
   that one last seen as an obstacle less than ``hold_s`` ago is kept (a detection that
   flickers from frame to frame, or that the morphology thins, is not forgotten at
   once); points farther than ``keep_m`` from the robot are dropped.
