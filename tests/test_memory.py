@@ -171,3 +171,21 @@ def test_the_detour_takes_the_robot_round_an_obstacle_the_plan_cannot_see():
     turn = Plan("blocked", (0, 0), np.zeros((0, 2)), np.zeros((0, 2)), 15.0, 0)
     v, w = driver.command(turn)
     assert v == 0.0 and driver.guard(v, w, np.zeros(3), memory, turn)[0] > 0
+
+
+def test_a_detour_does_not_turn_the_robot_past_the_heading_limit():
+    """Facing 80 deg from the goal's direction, with the plan leading further left: the
+    detour may not end facing beyond 90 deg, unless the limit is off."""
+    memory = ObstacleMemory(GROUND, stride=1)
+    gx, gy = np.meshgrid(np.linspace(0.6, 0.75, 4), np.linspace(-0.3, 0.3, 13))
+    memory.points = np.column_stack([gx.ravel(), gy.ravel()])  # a bar right ahead
+    left = reached([[1.45, 0.0], [1.0, 1.0], [0.5, 1.5]])
+    ends = {}
+    for limit in (90.0, None):
+        driver = Driver(Robot(), 0.25, 1.45, heading_limit_deg=limit)
+        v, w = driver.command(left, heading=math.radians(80.0))
+        safe = driver.guard(v, w, np.zeros(3), memory, left)
+        assert safe != (v, w)
+        ends[limit] = 80.0 + math.degrees(safe[1]) * 0.75  # heading after the horizon
+    # Without the limit it turns left on the spot, towards the plan; with it, backs up.
+    assert ends[90.0] <= 90.0 + 1e-6 and ends[None] > 90.0

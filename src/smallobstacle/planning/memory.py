@@ -1,8 +1,9 @@
 """Obstacle memory for the camera's blind zone (beyond the paper).
 
-The paper plans on one frame. A camera 1.2 m up and pitched 15 deg down first sees the
-ground about 0.95 m ahead (320x240), so an obstacle the robot is passing leaves the
-view while it is still in front of the footprint's corner; in closed-loop runs
+The paper plans on one frame. A camera 1.2 m up and pitched 15 deg down (the simulated
+robot's, 320x240) first sees the ground 1.46 m ahead of the robot's centre, so an
+obstacle the robot is passing leaves the view while it is still in front of the
+footprint; in closed-loop runs
 (``smallobstacle simulate``) every collision was with an obstacle the last frame did not
 show. :class:`ObstacleMemory` keeps what the planner avoided and checks the motion the
 robot is about to make against it, as a robot's local costmap does:

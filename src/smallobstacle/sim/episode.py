@@ -33,10 +33,14 @@ than 2 px, as in straight driving at 0.5 m/s); run the pipeline (its flow state 
 over from step to step; reset at the start); turn the plan into a command
 (:class:`smallobstacle.sim.drive.Driver`: pure pursuit on the plan's first steps, the
 15 deg recovery turn when it is not ``reached`` and its free steps do not reach 1 m
-past the look-ahead point, never past ``heading_limit_deg`` from the goal's direction)
-and drive it with the unicycle for one step, checking the footprint against the true
-geometry along the way (:class:`smallobstacle.sim.drive.Collider`). A frame the pipeline
-fails on is a ``stop`` plan: the robot stands still for that step and the episode goes on.
+past the look-ahead point, never past ``heading_limit_deg`` from the goal's direction);
+with ``memory`` (the default) check it against the obstacles of past frames
+(:class:`~smallobstacle.planning.memory.ObstacleMemory`, fed the segmenter's road and
+the frame's depth) and replace it by a detour when it would touch one
+(:meth:`~smallobstacle.sim.drive.Driver.guard`); drive it with the unicycle for one step,
+checking the footprint against the true geometry along the way
+(:class:`smallobstacle.sim.drive.Collider`). A frame the pipeline fails on is a ``stop``
+plan: the robot stands still for that step and the episode goes on.
 
 **Metrics** (:func:`summarize`): success rate, collisions per episode and per 100 m,
 time-outs, mean speed, path length relative to the oracle's on the same seeds, compute
