@@ -26,7 +26,7 @@ the ones the test suite checks the fast path against (equal outputs):
 The route the configured planner falls back on when the APF fails
 (``planning.fallback: route``, ``planning/route.py``) is one scikit-image search with
 no literal twin: both sides call the same :func:`~smallobstacle.planning.route.
-route_plan` on their own refined map, APF plan and destination.
+with_fallback` on their own refined map, APF plan and destination.
 
 It runs ``--reference-runs`` times per kind, and its plans (destination, status,
 path within 1e-6 px) are checked against the fast path's (``reference_agrees``).
@@ -91,16 +91,15 @@ def _reference_back_half(raw: np.ndarray, post_cfg, plan_cfg, ground=None):
         plan_path_reference,
         refine_road_reference,
     )
-    from smallobstacle.planning.route import route_plan
+    from smallobstacle.planning.route import with_fallback
 
     t0 = time.perf_counter()
     road = refine_road_reference(raw, post_cfg)
     t1 = time.perf_counter()
     destination = local_destination_reference(road, plan_cfg.alpha, plan_cfg.destination)
     t2 = time.perf_counter()
-    plan = plan_path_reference(road, destination, plan_cfg, ground)
-    if plan_cfg.fallback == "route" and plan.status != "reached" and destination is not None:
-        plan = route_plan(road, destination, plan_cfg, ground, plan) or plan
+    plan = with_fallback(plan_path_reference(road, destination, plan_cfg, ground), road,
+                         destination, plan_cfg, ground)
     t3 = time.perf_counter()
     return plan, {"morphology": (t1 - t0) * 1e3, "destination": (t2 - t1) * 1e3,
                   "apf": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3}

@@ -28,7 +28,7 @@ from smallobstacle.planning.apf import Plan, plan_path
 from smallobstacle.planning.destination import local_destination
 from smallobstacle.planning.ground import GroundModel
 from smallobstacle.planning.morphology import refine_road
-from smallobstacle.planning.route import route_plan
+from smallobstacle.planning.route import with_fallback
 
 STEPS = ("morphology", "destination", "apf", "total")
 
@@ -72,8 +72,7 @@ class BackHalf:
         destination = local_destination(road, cfg.alpha, cfg.destination)
         t2 = time.perf_counter()
         plan = plan_path(road, destination, cfg, ground)  # blocked_plan when None
-        if cfg.fallback == "route" and plan.status != "reached" and destination is not None:
-            plan = route_plan(road, destination, cfg, ground, plan) or plan
+        plan = with_fallback(plan, road, destination, cfg, ground)
         t3 = time.perf_counter()
         timings = {"morphology": (t1 - t0) * 1e3, "destination": (t2 - t1) * 1e3,
                    "apf": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3}

@@ -57,16 +57,32 @@ def robot_frame(points: np.ndarray, states) -> tuple[np.ndarray, np.ndarray]:
     return c * dx + s * dy, -s * dx + c * dy
 
 
+def odometry_frame(xy: np.ndarray, state) -> np.ndarray:
+    """Robot-frame points ``xy`` ``(P, 2)`` (x forward, y left, metres) seen from the pose
+    ``state`` ``(x, y, yaw)``, in the odometry frame: ``(P, 2)`` (the inverse of
+    :func:`robot_frame`)."""
+    x0, y0, yaw = (float(v) for v in state)
+    c, s = math.cos(yaw), math.sin(yaw)
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    return np.column_stack([x0 + c * xy[:, 0] - s * xy[:, 1], y0 + s * xy[:, 0] + c * xy[:, 1]])
+
+
+def in_footprint(points: np.ndarray, states, length_m: float, width_m: float,
+                 margin_m: float = 0.0) -> np.ndarray:
+    """``(N, P)`` bool: which of ``points`` ``(P, 2)`` (odometry frame) the ``length_m x
+    width_m`` footprint centred on the robot, grown by ``margin_m`` on every side, covers
+    at each pose of ``states`` ``(N, 3)`` (x, y, yaw; one pose as ``(3,)``)."""
+    along, across = robot_frame(points, states)
+    return (np.abs(along) <= length_m / 2 + margin_m) & (np.abs(across) <= width_m / 2 + margin_m)
+
+
 def footprint_hits(points: np.ndarray, states, length_m: float, width_m: float,
                    margin_m: float = 0.0) -> bool:
-    """Whether the ``length_m x width_m`` footprint centred on the robot, grown by
-    ``margin_m`` on every side, covers one of ``points`` ``(P, 2)`` (odometry frame) at any
-    pose of ``states`` ``(N, 3)`` (x, y, yaw)."""
+    """Whether the footprint of :func:`in_footprint` covers one of ``points`` at any pose
+    of ``states``."""
     if not len(points):
         return False
-    along, across = robot_frame(points, states)
-    return bool(((np.abs(along) <= length_m / 2 + margin_m)
-                 & (np.abs(across) <= width_m / 2 + margin_m)).any())
+    return bool(in_footprint(points, states, length_m, width_m, margin_m).any())
 
 
 class ObstacleMemory:
@@ -112,7 +128,6 @@ class ObstacleMemory:
         ``(x, y, yaw)`` (metres, radians), ``t`` the time (seconds) when it was taken and
         its ``depth`` ``(H, W)`` (metres; 0 or NaN: no reading), if any."""
         x0, y0, yaw = (float(v) for v in pose)
-        c, s = math.cos(yaw), math.sin(yaw)
         h, w = road.shape
         obstacle = np.equal(road, 0) if self.borders else predicted_obstacles(road)
         keep = np.zeros(len(self.points), bool)
@@ -138,7 +153,7 @@ class ObstacleMemory:
             gx, gy = gx[low], gy[low]
         near = np.isfinite(gx) & (np.hypot(gx, gy) <= self.keep_m)
         gx, gy = gx[near], gy[near]
-        new = np.column_stack([x0 + c * gx - s * gy, y0 + s * gx + c * gy])
+        new = odometry_frame(np.column_stack([gx, gy]), (x0, y0, yaw))
         self.points = np.concatenate([self.points[keep], new])
         self.seen_s = np.concatenate([self.seen_s[keep], np.full(len(new), float(t))])
 

@@ -109,3 +109,13 @@ def route_plan(road: np.ndarray, destination: tuple[int, int], cfg: PlanningConf
     status = apf.status if apf is not None else "blocked"
     rotate = apf.rotate_deg if apf is not None else float(cfg.rotate_deg)
     return Plan(status, dest, path_px, path_m, rotate, len(path_px) - 1)
+
+
+def with_fallback(plan: Plan, road: np.ndarray, destination: tuple[int, int] | None,
+                  cfg: PlanningConfig, ground: GroundModel | None = None) -> Plan:
+    """``plan`` (the APF's on ``road`` towards ``destination``), or the route of
+    :func:`route_plan` in its place when ``cfg.fallback == "route"``, the APF did not
+    reach a destination it had and the route does better."""
+    if cfg.fallback != "route" or plan.status == "reached" or destination is None:
+        return plan
+    return route_plan(road, destination, cfg, ground, plan) or plan

@@ -41,7 +41,13 @@ import numpy as np
 from smallobstacle.frame import InputError
 from smallobstacle.planning.apf import Plan
 from smallobstacle.planning.costmap import cost_to_go
-from smallobstacle.planning.memory import ObstacleMemory, footprint_hits, robot_frame
+from smallobstacle.planning.memory import (
+    ObstacleMemory,
+    footprint_hits,
+    in_footprint,
+    odometry_frame,
+    robot_frame,
+)
 from smallobstacle.ros2.messages import metric_path  # the ROS node's reading of a plan
 from smallobstacle.sim.scenes import Scene
 
@@ -207,9 +213,7 @@ class Driver:
                  + math.hypot(r.length_m / 2, r.width_m / 2) + GUARD_MARGIN_M)
         points = memory.near(state, reach + 0.05)
         # Points the footprint already covers no motion avoids: the truth decides those.
-        covered = robot_frame(points, state)
-        points = points[~((np.abs(covered[0][0]) <= r.length_m / 2 + GUARD_MARGIN_M)
-                          & (np.abs(covered[1][0]) <= r.width_m / 2 + GUARD_MARGIN_M))]
+        points = points[~in_footprint(points, state, *size)[0]]
 
         def clear(v_: float, w_: float, seconds: float) -> bool:
             states = arc(state, v_, w_, sweep_times(v_, w_, seconds))
@@ -222,9 +226,7 @@ class Driver:
         if goal is not None:
             best = self._detour(state, memory, goal, w, clear, horizon)
             if best is not None:
-                x, y, yaw = (float(a) for a in state)
-                c, s = math.cos(yaw), math.sin(yaw)
-                self.detour_goal = (x + c * goal[0] - s * goal[1], y + s * goal[0] + c * goal[1])
+                self.detour_goal = tuple(float(a) for a in odometry_frame(goal, state)[0])
                 return best
         self.detour_goal = None
         turn = self.turn_deg
