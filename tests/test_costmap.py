@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from smallobstacle.planning.costmap import NEAR_COST, cost_to_go
+from smallobstacle.planning.costmap import FLAT_COST, NEAR_COST, cost_to_go
 
 
 def test_free_ground_costs_the_distance_to_the_goal():
@@ -49,3 +49,22 @@ def test_a_goal_inside_an_obstacle_moves_to_the_nearest_clear_cell():
     x, y = field.x0 + (col + 0.5) * 0.05, field.y0 + (row + 0.5) * 0.05
     gap = np.hypot(box[:, 0] - x, box[:, 1] - y).min()
     assert gap == pytest.approx(0.25, abs=0.06)  # just clear of the box by the radius
+
+
+def test_flat_non_road_is_crossed_only_where_the_way_round_is_dearer():
+    """A 0.4 m band of flat non-road (a painted patch, a grass verge) across the way is
+    crossed, at FLAT_COST a cell, when it spans the grid, and gone round through a gap
+    when it leaves one; the same cells as obstacles close the way."""
+    ys = np.arange(-2.0, 2.0, 0.02)
+    band = np.array([[x, y] for x in np.arange(0.8, 1.2, 0.02) for y in ys])
+    across = cost_to_go(np.zeros((0, 2)), (1.8, 0.0), 0.3, flat=band)
+    free = cost_to_go(np.zeros((0, 2)), (1.8, 0.0), 0.3)
+    start, start_free = across.at(np.zeros((1, 2)))[0], free.at(np.zeros((1, 2)))[0]
+    # 8 cells of the band at FLAT_COST instead of 1 (5 cm each): 8 x 4 x 0.05 = 1.6 m more
+    assert start - start_free == pytest.approx(8 * (FLAT_COST - 1) * 0.05, abs=0.06)
+    gap = band[np.abs(band[:, 1] - 0.5) > 0.3]  # a 0.6 m gap centred at y = 0.5
+    round_ = cost_to_go(np.zeros((0, 2)), (1.8, 0.0), 0.3, flat=gap)
+    start_gap = round_.at(np.zeros((1, 2)))[0]
+    assert start_free < start_gap < start  # the way through the gap: longer, cheaper
+    wall = cost_to_go(band, (1.8, 0.0), 0.3)
+    assert np.isinf(wall.at(np.zeros((1, 2)))[0])  # the same cells as obstacles: no way

@@ -11,7 +11,7 @@ import pytest
 from smallobstacle.frame import CameraIntrinsics, InputError
 from smallobstacle.planning.apf import Plan
 from smallobstacle.planning.ground import GroundModel
-from smallobstacle.planning.memory import ObstacleMemory
+from smallobstacle.planning.memory import ObstacleMemory, odometry_frame, thin
 from smallobstacle.sim.drive import Driver, Robot, arc, sweep_times
 
 K = CameraIntrinsics(262.5, 262.5, 159.5, 119.5)  # 320x240
@@ -70,6 +70,45 @@ def test_with_depth_an_obstacle_is_remembered_where_it_stands_not_where_its_ray_
     low = ObstacleMemory(GROUND, stride=1, keep_m=10.0, max_height_m=3.0)
     low.update(road, (0.0, 0.0, 0.0), depth=depth)  # a robot 3 m tall would touch it
     assert len(low.points) > 1000 and np.hypot(*low.points.T).max() <= 10.0
+
+
+def plane_depth(z_m: float) -> np.ndarray:
+    """``(H, W)`` depth of the horizontal plane ``z_m`` above the ground (0 where none)."""
+    rows = np.mgrid[0:H, 0:W][0]
+    phi = math.radians(15.0)
+    down = (rows - K.cy) / K.fy * math.cos(phi) + math.sin(phi)
+    with np.errstate(divide="ignore"):
+        return np.where(down > 0, (1.2 - z_m) / down, 0.0).astype(np.float32)
+
+
+def test_non_road_the_depth_shows_flat_is_kept_apart_from_the_obstacles():
+    """A stain the segmenter took for an obstacle lies at the ground's depth, and so does
+    grass beside the walkway: both go to ``flat_points``, which no motion is vetoed by;
+    the same pixels 5 cm up (a brick's top) or 10 cm down (the car road below the curb)
+    are obstacles, and with ``flat_m=0`` everything is."""
+    road = road_with_hole(1.5, 0.2)
+    robot = Robot()
+    for z, flat in ((0.0, True), (0.05, False), (-0.1, False)):
+        memory = ObstacleMemory(GROUND, stride=1)
+        memory.update(road, (0.0, 0.0, 0.0), depth=plane_depth(z))
+        kept = (memory.flat_points, memory.points)[not flat]  # the hole's 10 x 10 cm
+        assert len(kept) >= 20 and len(memory.flat_points) + len(memory.points) == len(kept)
+        # 1.4-1.6 m ahead: under the footprint's front edge within 3 s at 0.5 m/s
+        states = arc((0.0, 0.0, 0.0), 0.5, 0.0, sweep_times(0.5, 0.0, 3.0))
+        assert memory.hits(states, robot.length_m, robot.width_m) != flat
+    every = ObstacleMemory(GROUND, stride=1, flat_m=0.0)
+    every.update(road, (0.0, 0.0, 0.0), depth=plane_depth(0.0))
+    assert len(every.points) > 20 and len(every.flat_points) == 0
+    grass = np.ones((H, W), np.uint8)
+    grass[:, :40] = 0
+    border = ObstacleMemory(GROUND, stride=1)
+    border.update(grass, (0.0, 0.0, 0.0), depth=plane_depth(0.0))
+    assert len(border.points) == 0 and len(border.flat_points) > 100
+    assert len(border.near((0.0, 0.0, 0.0), 2.0, flat=True)) == len(border.flat_points)
+    border.update(np.ones((H, W), np.uint8), (0.0, 0.0, 0.0), t=2.0)  # seen as road again
+    assert len(border.flat_points) == 0  # the edge pixels' too
+    with pytest.raises(InputError):
+        ObstacleMemory(GROUND, flat_m=2.0)
 
 
 def test_what_the_frame_sees_again_replaces_the_memory_and_far_points_are_dropped():
@@ -189,3 +228,47 @@ def test_a_detour_does_not_turn_the_robot_past_the_heading_limit():
         ends[limit] = 80.0 + math.degrees(safe[1]) * 0.75  # heading after the horizon
     # Without the limit it turns left on the spot, towards the plan; with it, backs up.
     assert ends[90.0] <= 90.0 + 1e-6 and ends[None] > 90.0
+
+
+def blocked(rotate_deg: float = 15.0) -> Plan:
+    return Plan("blocked", (0, 0), np.zeros((0, 2)), np.zeros((0, 2)), rotate_deg, 0)
+
+
+def test_a_recovery_turn_the_memory_forbids_becomes_a_detour_towards_the_goal():
+    """The pocket of closed-loop indoor seeds 2 and 9: every frame's plan is blocked (the
+    view is of the wall), the recovery turns left, towards the goal, and a box just off
+    the front-left corner forbids it; turning right only leads to the wall and back. The
+    guard drives towards the goal's direction round the box instead, never touching it."""
+    robot = Robot()
+    driver = Driver(robot, 0.25, 1.45)
+    memory = ObstacleMemory(GROUND, stride=1)
+    yaw = math.radians(-38.0)  # the goal lies along +x
+    bx, by = np.meshgrid(np.linspace(0.15, 0.35, 9), np.linspace(0.30, 0.50, 9))
+    memory.points = odometry_frame(np.column_stack([bx.ravel(), by.ravel()]), (0, 0, yaw))
+    state = np.array([0.0, 0.0, yaw])
+    v, w = driver.command(blocked(), heading=yaw)
+    assert v == 0.0 and w > 0  # the recovery: left, towards the goal ...
+    states = arc(state, v, w, sweep_times(v, w, 0.75))
+    assert memory.hits(states, robot.length_m, robot.width_m, 0.03)  # ... which would touch
+    for _ in range(30):
+        v, w = driver.command(blocked(), heading=float(state[2]))
+        safe = driver.guard(v, w, state, memory, blocked())
+        states = arc(state, *safe, sweep_times(*safe, 0.25))
+        assert not memory.hits(states, robot.length_m, robot.width_m)
+        state = states[-1]
+    assert state[0] > 1.0  # it went on towards the goal instead of turning on the spot
+    # A frame that could not be segmented stops the robot, detour or not.
+    stop = Plan("stop", (0, 0), np.zeros((0, 2)), np.zeros((0, 2)), 0.0, 0)
+    driver.detour_goal = tuple(odometry_frame(np.array([[1.0, 0.0]]), state)[0])
+    assert driver.guard(0.0, 0.0, state, memory, stop) == (0.0, 0.0)
+
+
+def test_thinning_keeps_the_newest_point_of_each_2cm_cell_in_order():
+    points = np.array([[0.001, 0.001], [0.5, 0.5], [0.019, 0.005], [-0.001, 0.0], [0.5, 0.51]])
+    seen = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    kept, kept_s = thin(points, seen)
+    # cells (0, 0): rows 0 and 2, newest 2; (25, 25): row 1; (-1, 0): row 3; (25, 25): row 4
+    np.testing.assert_array_equal(kept_s, [2.0, 3.0, 4.0])
+    np.testing.assert_array_equal(kept, points[[2, 3, 4]])
+    empty = thin(np.zeros((0, 2)), np.zeros(0))
+    assert empty[0].shape == (0, 2) and empty[1].shape == (0,)

@@ -15,7 +15,9 @@ planner scores its candidate motions with (the dynamic-window approach on a cost
   ``cv2.distanceTransform``) costs :data:`NEAR_COST` per cell, so a way past the
   obstacles is always preferred but a robot already that close can still leave; any
   other cell costs :func:`smallobstacle.planning.route.route_costs` (1, rising near
-  the inflated cells).
+  the inflated cells), and at least :data:`FLAT_COST` where it holds one of the ``flat``
+  points (non-road lying flat on the ground: crossed only where that saves more than
+  that many times the way round).
 * **goal**: ``goal_xy`` clipped into the grid (a point on the image plan's path about
   ``extent_m`` ahead); when that cell is not clear of the robot's radius, the clear
   cell nearest to it.
@@ -36,6 +38,7 @@ from skimage.graph import MCP_Geometric
 from smallobstacle.planning.route import route_costs
 
 NEAR_COST = 20.0  # per cell within the robot's radius of an obstacle point
+FLAT_COST = 5.0   # per cell holding a flat non-road point
 
 
 @dataclass(frozen=True)
@@ -67,10 +70,10 @@ def _cells(xy, x0: float, y0: float, cell_m: float, shape: tuple[int, int]):
 
 
 def cost_to_go(points: np.ndarray, goal_xy, radius_m: float, extent_m: float = 2.0,
-               cell_m: float = 0.05) -> CostToGo:
+               cell_m: float = 0.05, flat: np.ndarray | None = None) -> CostToGo:
     """The :class:`CostToGo` towards ``goal_xy`` round the obstacle ``points`` ``(P, 2)``
-    (robot frame, metres), keeping ``radius_m`` from them where it can (module
-    docstring)."""
+    (robot frame, metres), keeping ``radius_m`` from them where it can and off the
+    ``flat`` points ``(F, 2)`` where that is not dear (module docstring)."""
     x0, y0 = -extent_m / 2, -extent_m
     nx = int(math.ceil(1.5 * extent_m / cell_m))
     ny = int(math.ceil(2 * extent_m / cell_m))
@@ -81,6 +84,10 @@ def cost_to_go(points: np.ndarray, goal_xy, radius_m: float, extent_m: float = 2
     clear = distance * cell_m > radius_m
     costs = route_costs(clear)
     costs[~clear] = NEAR_COST
+    if flat is not None and len(flat):
+        f_rows, f_cols, f_inside = _cells(flat, x0, y0, cell_m, (ny, nx))
+        f_rows, f_cols = f_rows[f_inside], f_cols[f_inside]
+        costs[f_rows, f_cols] = np.maximum(costs[f_rows, f_cols], FLAT_COST)
     costs[occupied == 1] = np.inf
     gx = float(np.clip(goal_xy[0], x0, x0 + nx * cell_m - 1e-6))
     gy = float(np.clip(goal_xy[1], y0, y0 + ny * cell_m - 1e-6))

@@ -24,11 +24,20 @@ robot is about to make against it, as a robot's local costmap does:
   ground (the top of an obstacle, a wall) *behind* the thing it belongs to: the near
   face of a box stands where its base meets the floor, but a ball's bulge or a table's
   edge stands in front of its projection, which is why the depth is used first. A
+  non-road pixel the depth puts within ``flat_m`` of the ground (2.5 cm: half the
+  smallest obstacle, about 4 sigma of the structured-light sensor's height noise 2 m
+  ahead) lies flat on it: a marking or a stain the segmenter took for an obstacle, a
+  patch of floor it did not call road, grass beside the walkway. Nothing stands there
+  to touch, so it is kept apart (``flat_points``): the detour avoids it where it can but
+  may cross it (a costmap's minimum obstacle height, with the semantics as a cost); a
+  drop (the car road below the curb) and everything higher stay obstacles. A
   stored point the current frame sees again (it projects inside the image, below the
   horizon) is replaced by what the frame shows there, except
   that one last seen as an obstacle less than ``hold_s`` ago is kept (a detection that
   flickers from frame to frame, or that the morphology thins, is not forgotten at
-  once); points farther than ``keep_m`` from the robot are dropped.
+  once); points farther than ``keep_m`` from the robot are dropped, and of the points
+  in one 2 cm cell only the newest is kept (:func:`thin`: a wall seen in many frames
+  is not stored many times over; the guard's 3 cm margin covers the cell).
 * **hits** (each command): whether the robot's footprint rectangle, grown by
   ``margin_m``, covers a stored point at any of the poses of a motion
   (:func:`footprint_hits`; :meth:`ObstacleMemory.near` narrows the points to those a
@@ -44,6 +53,9 @@ import numpy as np
 from smallobstacle.frame import InputError
 from smallobstacle.planning.ground import GroundModel
 from smallobstacle.roi import predicted_obstacles
+
+CELL_M = 0.02   # one remembered point per cell of this size (the newest)
+FLAT_M = 0.025  # non-road measured within this of the ground lies flat: crossed at a cost
 
 
 def robot_frame(points: np.ndarray, states) -> tuple[np.ndarray, np.ndarray]:
@@ -85,6 +97,18 @@ def footprint_hits(points: np.ndarray, states, length_m: float, width_m: float,
     return bool(in_footprint(points, states, length_m, width_m, margin_m).any())
 
 
+def thin(points: np.ndarray, seen_s: np.ndarray, cell_m: float = CELL_M):
+    """``(points, seen_s)`` with one point left in each ``cell_m`` square cell of the
+    plane: the last one in the arrays (the newest), in their order."""
+    if not len(points):
+        return points, seen_s
+    cells = np.floor(points / cell_m).astype(np.int64)
+    key = cells[:, 0] * (1 << 32) + cells[:, 1]
+    _, last = np.unique(key[::-1], return_index=True)
+    keep = np.sort(len(key) - 1 - last)
+    return points[keep], seen_s[keep]
+
+
 class ObstacleMemory:
     """Ground points (metres, odometry frame) of the obstacles seen in past frames.
 
@@ -92,25 +116,31 @@ class ObstacleMemory:
     the robot are forgotten; ``hold_s``: a point seen as an obstacle is kept this long
     even where later frames see road; ``stride``: every ``stride``-th pixel row and
     column is used; ``borders``: all non-road, not only the obstacles inside the ROI;
-    ``max_height_m``: points measured higher than this (with depth) are not obstacles.
+    ``max_height_m``: points measured higher than this (with depth) are not obstacles;
+    ``flat_m``: a non-road pixel measured within this of the ground lies flat on it and
+    goes to ``flat_points`` (0: all are obstacles).
     """
 
     def __init__(self, ground: GroundModel, keep_m: float = 2.0, hold_s: float = 1.0,
-                 stride: int = 2, borders: bool = True, max_height_m: float = 1.3) -> None:
-        if not (keep_m > 0 and hold_s >= 0 and int(stride) >= 1 and max_height_m > 0):
+                 stride: int = 2, borders: bool = True, max_height_m: float = 1.3,
+                 flat_m: float = FLAT_M) -> None:
+        if not (keep_m > 0 and hold_s >= 0 and int(stride) >= 1
+                and 0 <= flat_m < max_height_m):
             raise InputError(f"obstacle memory: need keep_m > 0, hold_s >= 0, stride >= 1 and "
-                             f"max_height_m > 0, got {keep_m}, {hold_s}, {stride}, "
-                             f"{max_height_m}")
+                             f"0 <= flat_m < max_height_m, got {keep_m}, {hold_s}, {stride}, "
+                             f"{flat_m}, {max_height_m}")
         self.ground, self.keep_m, self.stride = ground, float(keep_m), int(stride)
         self.hold_s, self.borders = float(hold_s), bool(borders)
-        self.max_height_m = float(max_height_m)
+        self.max_height_m, self.flat_m = float(max_height_m), float(flat_m)
         self._cache: dict[tuple[int, int], tuple] = {}
         self.reset()
 
     def reset(self) -> None:
         """Forget everything (a new stream or episode)."""
-        self.points = np.zeros((0, 2), np.float64)
+        self.points = np.zeros((0, 2), np.float64)       # obstacles: no motion may touch
         self.seen_s = np.zeros(0, np.float64)  # when each point was last seen as an obstacle
+        self.flat_points = np.zeros((0, 2), np.float64)  # flat non-road: crossed at a cost
+        self.flat_seen_s = np.zeros(0, np.float64)
 
     def _grid(self, shape: tuple[int, int]):
         """Every ``stride``-th pixel ``(rows, cols)`` of the image and the ground point
@@ -130,13 +160,16 @@ class ObstacleMemory:
         x0, y0, yaw = (float(v) for v in pose)
         h, w = road.shape
         obstacle = np.equal(road, 0) if self.borders else predicted_obstacles(road)
-        keep = np.zeros(len(self.points), bool)
-        if len(self.points):  # into the robot frame: drop the re-observed and the far
-            fx, fy = (a[0] for a in robot_frame(self.points, (x0, y0, yaw)))
+        stored = np.concatenate([self.points, self.flat_points])
+        was_flat = np.arange(len(stored)) >= len(self.points)
+        seen_s = np.concatenate([self.seen_s, self.flat_seen_s])
+        keep = np.zeros(len(stored), bool)
+        if len(stored):  # into the robot frame: drop the re-observed and the far
+            fx, fy = (a[0] for a in robot_frame(stored, (x0, y0, yaw)))
             r, q = self.ground.ground_to_pixel(fx, fy)
-            seen = (np.isfinite(r) & (r > self.ground.horizon_row) & (r >= 0) & (r <= h - 1)
-                    & (q >= 0) & (q <= w - 1))
-            held = t - self.seen_s < self.hold_s
+            seen = (np.isfinite(r) & (r > self.ground.horizon_row) & (r > -0.5)
+                    & (r < h - 0.5) & (q > -0.5) & (q < w - 0.5))  # on a pixel of the frame
+            held = t - seen_s < self.hold_s
             ri = np.clip(np.nan_to_num(r), 0, h - 1).round().astype(int)
             qi = np.clip(np.nan_to_num(q), 0, w - 1).round().astype(int)
             again = seen & obstacle[ri, qi]  # the frame shows it again: re-added below
@@ -144,23 +177,31 @@ class ObstacleMemory:
         rows, cols, gx, gy = self._grid((h, w))
         hit = obstacle[rows, cols]
         rows, cols, gx, gy = rows[hit], cols[hit], gx[hit], gy[hit]
+        flat = np.zeros(len(gx), bool)
         if depth is not None:
             d = np.asarray(depth, np.float64)[rows, cols]
             measured = np.isfinite(d) & (d > 0)
             px, py, pz = self.ground.pixel_to_robot(rows, cols, np.where(measured, d, 0.0))
             gx, gy = np.where(measured, px, gx), np.where(measured, py, gy)
             low = ~measured | (pz < self.max_height_m)
+            flat = (measured & (np.abs(pz) < self.flat_m))[low]
             gx, gy = gx[low], gy[low]
         near = np.isfinite(gx) & (np.hypot(gx, gy) <= self.keep_m)
-        gx, gy = gx[near], gy[near]
+        gx, gy, flat = gx[near], gy[near], flat[near]
         new = odometry_frame(np.column_stack([gx, gy]), (x0, y0, yaw))
-        self.points = np.concatenate([self.points[keep], new])
-        self.seen_s = np.concatenate([self.seen_s[keep], np.full(len(new), float(t))])
+        now = np.full(len(new), float(t))
+        hard, soft = keep & ~was_flat, keep & was_flat
+        self.points, self.seen_s = thin(np.concatenate([stored[hard], new[~flat]]),
+                                        np.concatenate([seen_s[hard], now[~flat]]))
+        self.flat_points, self.flat_seen_s = thin(np.concatenate([stored[soft], new[flat]]),
+                                                  np.concatenate([seen_s[soft], now[flat]]))
 
-    def near(self, state, radius_m: float) -> np.ndarray:
-        """The stored points ``(P, 2)`` within ``radius_m`` of the robot at ``state``."""
-        d = np.hypot(self.points[:, 0] - float(state[0]), self.points[:, 1] - float(state[1]))
-        return self.points[d <= radius_m]
+    def near(self, state, radius_m: float, flat: bool = False) -> np.ndarray:
+        """The stored obstacle points ``(P, 2)`` (with ``flat``, the flat ones) within
+        ``radius_m`` of the robot at ``state``."""
+        points = self.flat_points if flat else self.points
+        d = np.hypot(points[:, 0] - float(state[0]), points[:, 1] - float(state[1]))
+        return points[d <= radius_m]
 
     def hits(self, states: np.ndarray, length_m: float, width_m: float,
              margin_m: float = 0.0) -> bool:

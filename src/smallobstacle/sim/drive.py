@@ -189,10 +189,14 @@ class Driver:
         the footprint (grown by :data:`GUARD_MARGIN_M`) off every obstacle point in
         ``memory`` (those it already covers aside: no motion avoids them); else:
 
-        1. a **detour**, for a forward command with ``plan``'s metric path or while a
-           detour is under way (then also instead of a recovery turn): of the
+        1. a **detour**, for a forward command with ``plan``'s metric path, for a
+           recovery turn (towards the point :data:`DETOUR_EXTENT_M` ahead in the goal's
+           direction: a robot between an obstacle and a wall, every view blocked,
+           otherwise turns back and forth on the spot), or while a detour is under way
+           (then also instead of a recovery turn): of the
            candidate motions (:data:`DETOUR_SPEEDS` x yaw rates :data:`GUARD_ARC_STEP`
-           apart up to the limit, and backing up at :data:`GUARD_REVERSE_MPS`) whose
+           apart up to the limit, but not standing still, and backing up at
+           :data:`GUARD_REVERSE_MPS`) whose
            footprint stays clear over the same horizon, the one ending where the
            cost-to-go (:func:`smallobstacle.planning.costmap.cost_to_go`, round the
            remembered points to the path's point nearest :data:`DETOUR_EXTENT_M` ahead)
@@ -205,7 +209,9 @@ class Driver:
            within 0.3 m of it or a forward command is clear again;
         2. otherwise a recovery turn on the spot (the recovery's direction, or away
            from the side that holds more of the points just ahead), the other turn,
-           backing up, standing still."""
+           backing up, standing still.
+
+        A ``stop`` plan (a frame that could not be segmented) stands still, detour or not."""
         r = self.robot
         size = (r.length_m, r.width_m, GUARD_MARGIN_M)
         horizon = self.dt + GUARD_HORIZON_S
@@ -219,10 +225,13 @@ class Driver:
             states = arc(state, v_, w_, sweep_times(v_, w_, seconds))
             return not footprint_hits(points, states, *size)
 
-        goal = self._detour_goal(v, state, plan)
-        if clear(v, w, horizon) and (v > 0 or goal is None):
+        if plan is not None and plan.status == "stop":
+            return 0.0, 0.0  # a frame that could not be segmented: stand still, whatever
+        held = self._held_goal(state)
+        if clear(v, w, horizon) and (v > 0 or held is None):
             self.detour_goal = None
             return v, w
+        goal = held if held is not None else self._detour_goal(v, w, plan)
         if goal is not None:
             best = self._detour(state, memory, goal, w, clear, horizon)
             if best is not None:
@@ -246,13 +255,14 @@ class Driver:
         """The detour's command (:meth:`guard`, step 1), or None when no candidate is
         clear or none leads anywhere."""
         r = self.robot
-        along, across = (a[0] for a in robot_frame(memory.near(state, 1.5 * DETOUR_EXTENT_M),
-                                                   state))
-        field = cost_to_go(np.column_stack([along, across]), goal,
-                           r.width_m / 2 + GUARD_MARGIN_M, DETOUR_EXTENT_M)
+        points, flat = (np.column_stack([a[0] for a in robot_frame(
+            memory.near(state, 1.5 * DETOUR_EXTENT_M, flat=f), state)]) for f in (False, True))
+        field = cost_to_go(points, goal, r.width_m / 2 + GUARD_MARGIN_M, DETOUR_EXTENT_M,
+                           flat=flat)
         n = int(round(r.max_yaw_rate / GUARD_ARC_STEP))
         rates = np.linspace(-r.max_yaw_rate, r.max_yaw_rate, 2 * n + 1)
-        candidates = [(s * r.max_speed_mps, float(q)) for s in DETOUR_SPEEDS for q in rates]
+        candidates = [(s * r.max_speed_mps, float(q)) for s in DETOUR_SPEEDS for q in rates
+                      if s or q]  # standing still leads nowhere
         candidates.append((-GUARD_REVERSE_MPS, 0.0))
         ends = np.array([arc((0.0, 0.0, 0.0), v_, w_, [horizon])[0] for v_, w_ in candidates])
         ahead = ends[:, :2] + 0.25 * np.column_stack([np.cos(ends[:, 2]), np.sin(ends[:, 2])])
@@ -271,19 +281,28 @@ class Driver:
                 return self.robot.limit(*candidates[k])
         return None
 
-    def _detour_goal(self, v: float, state, plan: Plan | None) -> np.ndarray | None:
-        """The detour's goal in the robot frame: the one under way (until the robot is
-        within 0.3 m of it), else for a forward command the point of ``plan``'s metric
-        path nearest :data:`DETOUR_EXTENT_M` ahead; None without either."""
-        if self.detour_goal is not None:
-            goal = np.array([a[0, 0] for a in robot_frame(np.array([self.detour_goal]), state)])
-            if math.hypot(*goal) > 0.3:
-                return goal
-            self.detour_goal = None
-        xy = metric_path(plan) if (v > 0 and plan is not None) else np.zeros((0, 2))
-        if not len(xy):
+    def _held_goal(self, state) -> np.ndarray | None:
+        """The goal of the detour under way in the robot frame at ``state``, until the
+        robot is within 0.3 m of it; None when there is none (or no more)."""
+        if self.detour_goal is None:
             return None
-        return xy[np.argmin(np.abs(np.hypot(xy[:, 0], xy[:, 1]) - DETOUR_EXTENT_M))]
+        goal = np.array([a[0, 0] for a in robot_frame(np.array([self.detour_goal]), state)])
+        if math.hypot(*goal) > 0.3:
+            return goal
+        self.detour_goal = None
+        return None
+
+    def _detour_goal(self, v: float, w: float, plan: Plan | None) -> np.ndarray | None:
+        """A new detour's goal in the robot frame: for a forward command, the point of
+        ``plan``'s metric path nearest :data:`DETOUR_EXTENT_M` ahead; for a recovery turn
+        on the spot, the point that far in the goal's direction (the last command's
+        ``heading``); None otherwise."""
+        xy = metric_path(plan) if (v > 0 and plan is not None) else np.zeros((0, 2))
+        if len(xy):
+            return xy[np.argmin(np.abs(np.hypot(xy[:, 0], xy[:, 1]) - DETOUR_EXTENT_M))]
+        if v == 0 and w != 0 and self.heading is not None:
+            return DETOUR_EXTENT_M * np.array([math.cos(self.heading), -math.sin(self.heading)])
+        return None
 
     def _turn_away(self, state, memory: ObstacleMemory) -> float:
         """``rotate_deg`` towards the side with fewer of the points up to 1 m ahead."""
