@@ -212,6 +212,8 @@ class Driver:
            backing up, standing still.
 
         A ``stop`` plan (a frame that could not be segmented) stands still, detour or not."""
+        if plan is not None and plan.status == "stop":
+            return 0.0, 0.0  # a frame that could not be segmented: stand still, whatever
         r = self.robot
         size = (r.length_m, r.width_m, GUARD_MARGIN_M)
         horizon = self.dt + GUARD_HORIZON_S
@@ -225,8 +227,6 @@ class Driver:
             states = arc(state, v_, w_, sweep_times(v_, w_, seconds))
             return not footprint_hits(points, states, *size)
 
-        if plan is not None and plan.status == "stop":
-            return 0.0, 0.0  # a frame that could not be segmented: stand still, whatever
         held = self._held_goal(state)
         if clear(v, w, horizon) and (v > 0 or held is None):
             self.detour_goal = None
