@@ -272,3 +272,104 @@ def test_thinning_keeps_the_newest_point_of_each_2cm_cell_in_order():
     np.testing.assert_array_equal(kept, points[[2, 3, 4]])
     empty = thin(np.zeros((0, 2)), np.zeros(0))
     assert empty[0].shape == (0, 2) and empty[1].shape == (0,)
+
+
+def face_depth(x_m: float) -> np.ndarray:
+    """``(H, W)`` depth of the vertical plane ``x = x_m`` (robot frame) facing the camera."""
+    v = (np.mgrid[0:H, 0:W][0] - K.cy) / K.fy
+    phi = math.radians(15.0)
+    return (x_m / (math.cos(phi) - v * math.sin(phi))).astype(np.float32)
+
+
+def test_a_pixel_without_a_reading_takes_the_nearest_reading_not_the_ground_behind():
+    """A box's face 1.4 m ahead, its pixels marked non-road, every other row of them
+    without a stereo reading (outdoor seed 17: the 7 cm mesh's top had none): with the
+    neighbours' reading they stand on the face too; projected onto the ground, as with a
+    1-pixel window, they land up to 15 cm behind it, where the robot's corner passes."""
+    road = road_with_hole(1.5, 0.2)
+    depth = np.where(road == 0, face_depth(1.4), 0.0).astype(np.float32)
+    depth[::2] = 0.0
+    filled = ObstacleMemory(GROUND, stride=1)
+    filled.update(road, (0.0, 0.0, 0.0), depth=depth)
+    np.testing.assert_allclose(filled.points[:, 0], 1.4, atol=0.005)
+    alone = ObstacleMemory(GROUND, stride=1, window_px=1)
+    alone.update(road, (0.0, 0.0, 0.0), depth=depth)
+    assert alone.points[:, 0].max() > 1.5 and alone.points[:, 0].min() == pytest.approx(1.4)
+    with pytest.raises(InputError):
+        ObstacleMemory(GROUND, window_px=0)
+
+
+def test_flat_non_road_beside_a_raised_pixel_stays_an_obstacle():
+    """A 30 cm patch of non-road the depth shows flat but for a few pixels 5 cm up in its
+    middle (an obstacle's top over the stereo noise of its low rim): within the window of
+    those the patch is an obstacle, farther out flat."""
+    road = road_with_hole(1.5, 0.0, half=0.15)
+    rows, cols = np.mgrid[0:H, 0:W]
+    gx, gy = GROUND.pixel_to_ground(rows, cols)
+    top = (np.abs(gx - 1.5) < 0.01) & (np.abs(gy) < 0.01)
+    depth = np.where(top, plane_depth(0.05), plane_depth(0.0)).astype(np.float32)
+    counts = {}
+    for window in (1, 9):
+        memory = ObstacleMemory(GROUND, stride=1, window_px=window)
+        memory.update(road, (0.0, 0.0, 0.0), depth=depth)
+        counts[window] = len(memory.points), len(memory.flat_points)
+        d = np.hypot(memory.points[:, 0] - 1.5, memory.points[:, 1])
+        assert d.max() < (0.08 if window == 1 else 0.15)
+    assert counts[9][0] > 5 * counts[1][0] and counts[9][1] > 4 * counts[9][0]
+
+
+def test_road_the_depth_shows_below_the_ground_is_a_drop():
+    """All road to the segmenter, but right of y = -0.5 m the depth shows the car road 8 cm
+    below the kerb (outdoor seed 1, which drove off the kerb into a building): those
+    pixels are obstacles; 3 cm down (within the noise) they are not."""
+    road = np.ones((H, W), np.uint8)
+    rows, cols = np.mgrid[0:H, 0:W]
+    _, gy = GROUND.pixel_to_ground(rows, cols)
+    for z, dropped in ((-0.08, True), (-0.03, False)):
+        memory = ObstacleMemory(GROUND, stride=2)
+        memory.update(road, (0.0, 0.0, 0.0), depth=np.where(gy < -0.5, plane_depth(z),
+                                                            plane_depth(0.0)))
+        assert len(memory.flat_points) == 0
+        if dropped:
+            assert len(memory.points) > 100 and memory.points[:, 1].max() < -0.45
+        else:
+            assert len(memory.points) == 0
+    with pytest.raises(InputError):
+        ObstacleMemory(GROUND, drop_m=0.0)
+
+
+def test_a_plan_into_what_the_memory_holds_gives_way_to_a_detour_towards_the_goal():
+    """The kerb of outdoor seed 4: the segmenter calls the car road right of y = -1.5 m
+    road, so every plan heads straight on, 40 deg right of the goal (+x), down the kerb.
+    The memory holds the drop; its plan point closed off, the guard drives towards the
+    goal's direction instead, and keeps to it while the plan still leads there, never
+    touching the drop (the previous guard backed up and drove on in turn, on the spot)."""
+    robot = Robot()
+    driver = Driver(robot, 0.25, 1.45)
+    memory = ObstacleMemory(GROUND, stride=1)
+    cx, cy = np.meshgrid(np.arange(0.0, 8.0, 0.02), np.arange(-2.5, -1.5, 0.02))
+    memory.points = np.column_stack([cx.ravel(), cy.ravel()])
+    straight = reached([[1.45, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    state = np.array([1.0, -0.9, math.radians(-40.0)])
+    for _ in range(40):
+        v, w = driver.command(straight, heading=float(state[2]))
+        safe = driver.guard(v, w, state, memory, straight)
+        states = arc(state, *safe, sweep_times(*safe, 0.25))
+        assert not memory.hits(states, robot.length_m, robot.width_m)
+        state = states[-1]
+    assert state[0] > 3.0 and abs(math.degrees(state[2])) < 30.0
+
+
+def test_a_detour_turning_on_the_spot_keeps_turning_the_same_way():
+    """Rows of points right across the front and the back, the plan's point straight
+    beyond the front one: only turns on the spot are clear and both ways score alike; the way the detour last
+    turned wins (two nearly equal turns otherwise alternate for ever, outdoor seed 17)."""
+    memory = ObstacleMemory(GROUND, stride=1)
+    memory.points = np.array([[x, y] for x in (0.45, -0.45) for y in np.linspace(-1, 1, 41)])
+    straight = reached([[1.45, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    for spin in (1.0, -1.0):
+        driver = Driver(Robot(), 0.25, 1.45)
+        v, w = driver.command(straight)
+        driver.detour_spin = spin
+        gv, gw = driver.guard(v, w, np.zeros(3), memory, straight)
+        assert gv == 0.0 and np.sign(gw) == spin and driver.detour_spin == spin

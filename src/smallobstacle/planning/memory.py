@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 from smallobstacle.frame import InputError
@@ -56,6 +57,8 @@ from smallobstacle.roi import predicted_obstacles
 
 CELL_M = 0.02   # one remembered point per cell of this size (the newest)
 FLAT_M = 0.025  # non-road measured within this of the ground lies flat: crossed at a cost
+DROP_M = 0.05   # any pixel measured this far below the ground is a drop: an obstacle
+WINDOW_PX = 9   # a pixel without depth takes the nearest reading this close; flat needs all flat
 
 
 def robot_frame(points: np.ndarray, states) -> tuple[np.ndarray, np.ndarray]:
@@ -123,15 +126,18 @@ class ObstacleMemory:
 
     def __init__(self, ground: GroundModel, keep_m: float = 2.0, hold_s: float = 1.0,
                  stride: int = 2, borders: bool = True, max_height_m: float = 1.3,
-                 flat_m: float = FLAT_M) -> None:
+                 flat_m: float = FLAT_M, window_px: int = WINDOW_PX,
+                 drop_m: float = DROP_M) -> None:
         if not (keep_m > 0 and hold_s >= 0 and int(stride) >= 1
-                and 0 <= flat_m < max_height_m):
-            raise InputError(f"obstacle memory: need keep_m > 0, hold_s >= 0, stride >= 1 and "
-                             f"0 <= flat_m < max_height_m, got {keep_m}, {hold_s}, {stride}, "
-                             f"{flat_m}, {max_height_m}")
+                and 0 <= flat_m < max_height_m and int(window_px) >= 1 and drop_m > 0):
+            raise InputError(f"obstacle memory: need keep_m > 0, hold_s >= 0, stride >= 1, "
+                             f"0 <= flat_m < max_height_m, window_px >= 1 and drop_m > 0, got "
+                             f"{keep_m}, {hold_s}, {stride}, {flat_m}, {max_height_m}, "
+                             f"{window_px}, {drop_m}")
         self.ground, self.keep_m, self.stride = ground, float(keep_m), int(stride)
         self.hold_s, self.borders = float(hold_s), bool(borders)
         self.max_height_m, self.flat_m = float(max_height_m), float(flat_m)
+        self.window_px, self.drop_m = int(window_px) | 1, float(drop_m)
         self._cache: dict[tuple[int, int], tuple] = {}
         self.reset()
 
@@ -151,6 +157,36 @@ class ObstacleMemory:
             x, y = self.ground.pixel_to_ground(rows, cols)
             self._cache[shape] = (rows, cols, x, y)
         return self._cache[shape]
+
+    def _measure(self, depth: np.ndarray, obstacle: np.ndarray, rows: np.ndarray,
+                 cols: np.ndarray, gx: np.ndarray, gy: np.ndarray):
+        """The grid pixels ``(rows, cols)`` (of :meth:`_grid`, robot-frame ground points
+        ``(gx, gy)``) placed with the frame's ``depth`` ``(H, W)`` and ``obstacle`` mask:
+        ``(x, y, flat, low, drop)``, each ``(G,)``. A pixel with a reading is its 3-D point; one
+        without takes the nearest reading within ``window_px`` (a stereo hole on an obstacle
+        gets its own face, not the ground behind it that its ray meets), unless that lies
+        below the ground, where it keeps the ground point. ``flat``: measured within
+        ``flat_m`` of the ground, and so is every non-road pixel of the grid within the
+        window (the low rim of an obstacle stays one); ``low``: not above ``max_height_m``;
+        ``drop``: its own reading more than ``drop_m`` below the ground, whatever the
+        segmenter called it (a kerb's edge, a stair: no footprint goes there)."""
+        d = np.asarray(depth, np.float32)
+        valid = np.isfinite(d) & (d > 0)
+        kernel = np.ones((self.window_px, self.window_px), np.uint8)
+        nearest = cv2.erode(np.where(valid, d, np.inf).astype(np.float32), kernel)
+        own = valid[rows, cols]
+        at = np.where(own, d[rows, cols], nearest[rows, cols]).astype(np.float64)
+        px, py, pz = self.ground.pixel_to_robot(rows, cols, np.where(np.isfinite(at), at, 0.0))
+        use = own | (np.isfinite(at) & (pz >= 0))  # a fill below the ground: the ground point
+        x, y = np.where(use, px, gx), np.where(use, py, gy)
+        level = own & (np.abs(pz) < self.flat_m)
+        shape = (len(range(0, obstacle.shape[0], self.stride)),
+                 len(range(0, obstacle.shape[1], self.stride)))
+        raised = (obstacle[rows, cols] & ~level).reshape(shape).view(np.uint8)
+        k = max(1, self.window_px // self.stride) | 1
+        raised = cv2.dilate(raised, np.ones((k, k), np.uint8)).ravel() > 0
+        return (x, y, level & ~raised, ~use | (pz < self.max_height_m),
+                own & (pz < -self.drop_m))
 
     def update(self, road: np.ndarray, pose, t: float = 0.0,
                depth: np.ndarray | None = None) -> None:
@@ -176,16 +212,11 @@ class ObstacleMemory:
             keep = (~seen | (held & ~again)) & (np.hypot(fx, fy) <= self.keep_m)
         rows, cols, gx, gy = self._grid((h, w))
         hit = obstacle[rows, cols]
-        rows, cols, gx, gy = rows[hit], cols[hit], gx[hit], gy[hit]
         flat = np.zeros(len(gx), bool)
         if depth is not None:
-            d = np.asarray(depth, np.float64)[rows, cols]
-            measured = np.isfinite(d) & (d > 0)
-            px, py, pz = self.ground.pixel_to_robot(rows, cols, np.where(measured, d, 0.0))
-            gx, gy = np.where(measured, px, gx), np.where(measured, py, gy)
-            low = ~measured | (pz < self.max_height_m)
-            flat = (measured & (np.abs(pz) < self.flat_m))[low]
-            gx, gy = gx[low], gy[low]
+            gx, gy, flat, low, drop = self._measure(depth, obstacle, rows, cols, gx, gy)
+            hit = (hit & low) | drop
+        gx, gy, flat = gx[hit], gy[hit], flat[hit]
         near = np.isfinite(gx) & (np.hypot(gx, gy) <= self.keep_m)
         gx, gy, flat = gx[near], gy[near], flat[near]
         new = odometry_frame(np.column_stack([gx, gy]), (x0, y0, yaw))

@@ -59,6 +59,7 @@ GUARD_REVERSE_MPS = 0.15            # ... and backs up this fast when no turn is
 GUARD_ARC_STEP = 0.15               # the detour's candidate yaw rates this far apart (rad/s)
 DETOUR_SPEEDS = (0.5, 0.25, 0.0)    # ... and forward speeds (fractions of the limit)
 DETOUR_EXTENT_M = 2.0               # the detour's grid reaches this far ahead and to the sides
+DETOUR_SPIN_COST = 0.2              # ... and a turn on the spot against its last costs this (m)
 PARTIAL_RULES = ("follow", "turn")
 
 
@@ -158,6 +159,7 @@ class Driver:
         """Forget a recovery or a detour in progress (a new episode)."""
         self.turn_deg = 0.0
         self.detour_goal: tuple[float, float] | None = None  # odometry frame, metres
+        self.detour_spin = 0.0  # the sign of the detour's last turn on the spot
         self.heading: float | None = None  # the last command's heading from the goal, rad
 
     def command(self, plan: Plan, heading: float | None = None) -> tuple[float, float]:
@@ -189,10 +191,14 @@ class Driver:
         the footprint (grown by :data:`GUARD_MARGIN_M`) off every obstacle point in
         ``memory`` (those it already covers aside: no motion avoids them); else:
 
-        1. a **detour**, for a forward command with ``plan``'s metric path, for a
-           recovery turn (towards the point :data:`DETOUR_EXTENT_M` ahead in the goal's
-           direction: a robot between an obstacle and a wall, every view blocked,
-           otherwise turns back and forth on the spot), or while a detour is under way
+        1. a **detour**, for a forward command towards its path's point
+           :data:`DETOUR_EXTENT_M` ahead (:meth:`_plan_point`; unless the memory holds
+           an obstacle point within the robot's half width of it: the segmenter called
+           road a drop or a patch the depth shows raised, so it is closed off), else
+           towards the point that far in the goal's direction (:meth:`_goal_point`),
+           for a recovery turn (towards that point: a robot between an obstacle and a
+           wall, every view blocked, otherwise turns back and forth on the spot), or
+           while a detour is under way
            (then also instead of a recovery turn): of the
            candidate motions (:data:`DETOUR_SPEEDS` x yaw rates :data:`GUARD_ARC_STEP`
            apart up to the limit, but not standing still, and backing up at
@@ -205,8 +211,11 @@ class Driver:
            through it; this is the dynamic-window approach of a robot's local
            planner); no motion that ends facing farther than ``heading_limit_deg``
            from the goal's direction (the last command's ``heading``) unless it turns
-           back towards it. The goal is kept, in the odometry frame, until the robot is
-           within 0.3 m of it or a forward command is clear again;
+           back towards it, and a turn on the spot against the detour's last one
+           charged :data:`DETOUR_SPIN_COST` (two nearly equal turns otherwise alternate
+           for ever). The goal is kept, in the odometry frame, until the robot is
+           within 0.3 m of it or a forward command is clear again and its path's point
+           is not closed off;
         2. otherwise a recovery turn on the spot (the recovery's direction, or away
            from the side that holds more of the points just ahead), the other turn,
            backing up, standing still.
@@ -228,16 +237,20 @@ class Driver:
             return not footprint_hits(points, states, *size)
 
         held = self._held_goal(state)
-        if clear(v, w, horizon) and (v > 0 or held is None):
-            self.detour_goal = None
+        ahead = self._plan_point(v, plan)
+        if ahead is not None and len(memory.near(odometry_frame(ahead, state)[0],
+                                                 r.width_m / 2 + GUARD_MARGIN_M)):
+            ahead = None  # the segmenter called road what the memory holds: closed off
+        if clear(v, w, horizon) and (held is None or ahead is not None):
+            self.detour_goal, self.detour_spin = None, 0.0
             return v, w
-        goal = held if held is not None else self._detour_goal(v, w, plan)
-        if goal is not None:
+        goals = [held] if held is not None else [ahead, self._goal_point(v, w)]
+        for goal in (g for g in goals if g is not None):
             best = self._detour(state, memory, goal, w, clear, horizon)
             if best is not None:
                 self.detour_goal = tuple(float(a) for a in odometry_frame(goal, state)[0])
                 return best
-        self.detour_goal = None
+        self.detour_goal, self.detour_spin = None, 0.0
         turn = self.turn_deg
         if turn == 0.0:
             turn = self._turn_away(state, memory)
@@ -273,12 +286,16 @@ class Driver:
                            - math.pi)
             limit = math.radians(self.heading_limit_deg)
             score[(after > limit) & (after >= now)] = np.inf  # not away from the goal
-        score += 0.01 * np.abs(np.array([q for _, q in candidates]) - w)  # ties: nearest w
+        speeds, yaw_rates = np.array(candidates).T
+        score += 0.01 * np.abs(yaw_rates - w)  # ties: nearest w
+        score[(speeds == 0) & (yaw_rates * self.detour_spin < 0)] += DETOUR_SPIN_COST
         for k in np.argsort(score, kind="stable"):
             if not np.isfinite(score[k]):
                 return None
             if clear(*candidates[k], horizon):
-                return self.robot.limit(*candidates[k])
+                v_, w_ = candidates[k]
+                self.detour_spin = float(np.sign(w_)) if v_ == 0 else 0.0
+                return self.robot.limit(v_, w_)
         return None
 
     def _held_goal(self, state) -> np.ndarray | None:
@@ -292,15 +309,19 @@ class Driver:
         self.detour_goal = None
         return None
 
-    def _detour_goal(self, v: float, w: float, plan: Plan | None) -> np.ndarray | None:
-        """A new detour's goal in the robot frame: for a forward command, the point of
-        ``plan``'s metric path nearest :data:`DETOUR_EXTENT_M` ahead; for a recovery turn
-        on the spot, the point that far in the goal's direction (the last command's
-        ``heading``); None otherwise."""
+    def _plan_point(self, v: float, plan: Plan | None) -> np.ndarray | None:
+        """For a forward command, the point of ``plan``'s metric path nearest
+        :data:`DETOUR_EXTENT_M` ahead (robot frame); None otherwise."""
         xy = metric_path(plan) if (v > 0 and plan is not None) else np.zeros((0, 2))
-        if len(xy):
-            return xy[np.argmin(np.abs(np.hypot(xy[:, 0], xy[:, 1]) - DETOUR_EXTENT_M))]
-        if v == 0 and w != 0 and self.heading is not None:
+        if not len(xy):
+            return None
+        return xy[np.argmin(np.abs(np.hypot(xy[:, 0], xy[:, 1]) - DETOUR_EXTENT_M))]
+
+    def _goal_point(self, v: float, w: float) -> np.ndarray | None:
+        """For a forward command or a recovery turn on the spot, the point
+        :data:`DETOUR_EXTENT_M` ahead in the goal's direction (the last command's
+        ``heading``; robot frame); None otherwise."""
+        if (v > 0 or w != 0) and self.heading is not None:
             return DETOUR_EXTENT_M * np.array([math.cos(self.heading), -math.sin(self.heading)])
         return None
 
