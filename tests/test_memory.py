@@ -362,8 +362,9 @@ def test_a_plan_into_what_the_memory_holds_gives_way_to_a_detour_towards_the_goa
 
 def test_a_detour_turning_on_the_spot_keeps_turning_the_same_way():
     """Rows of points right across the front and the back, the plan's point straight
-    beyond the front one: only turns on the spot are clear and both ways score alike; the way the detour last
-    turned wins (two nearly equal turns otherwise alternate for ever, outdoor seed 17)."""
+    beyond the front one: only turns on the spot are clear and both ways score alike;
+    the way the detour last turned wins (two nearly equal turns otherwise alternate for
+    ever, outdoor seed 17)."""
     memory = ObstacleMemory(GROUND, stride=1)
     memory.points = np.array([[x, y] for x in (0.45, -0.45) for y in np.linspace(-1, 1, 41)])
     straight = reached([[1.45, 0.0], [2.0, 0.0], [3.0, 0.0]])

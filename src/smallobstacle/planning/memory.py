@@ -18,19 +18,25 @@ robot is about to make against it, as a robot's local costmap does:
   stands, stored in the odometry frame (the robot's pose ``(x, y, yaw)``): with the
   frame's ``depth``, the 3-D point under the pixel (:meth:`~smallobstacle.planning.ground.
   GroundModel.pixel_to_robot`; only points lower than ``max_height_m``, the robot's
-  height, so not the ceiling), which is exact for any shape; without a reading, the
-  pixel's ray projected onto the ground with the camera model
-  (:class:`~smallobstacle.planning.ground.GroundModel`), which puts a pixel above the
-  ground (the top of an obstacle, a wall) *behind* the thing it belongs to: the near
-  face of a box stands where its base meets the floor, but a ball's bulge or a table's
-  edge stands in front of its projection, which is why the depth is used first. A
+  height, so not the ceiling), which is exact for any shape. The pixel's ray projected
+  onto the ground with the camera model
+  (:class:`~smallobstacle.planning.ground.GroundModel`) puts a pixel above the ground
+  (the top of an obstacle, a wall) *behind* the thing it belongs to (a ball's bulge or
+  a table's edge stands in front of its projection), so a pixel without a reading
+  takes the nearest reading within ``window_px`` (stereo leaves holes on small
+  obstacles; their own face is the nearest surface around), and its ray's ground point
+  only where there is none or it lies below the ground. A
   non-road pixel the depth puts within ``flat_m`` of the ground (2.5 cm: half the
   smallest obstacle, about 4 sigma of the structured-light sensor's height noise 2 m
-  ahead) lies flat on it: a marking or a stain the segmenter took for an obstacle, a
-  patch of floor it did not call road, grass beside the walkway. Nothing stands there
+  ahead), with all non-road within the window as flat, lies flat on it: a marking or a
+  stain the segmenter took for an obstacle, a patch of floor it did not call road,
+  grass beside the walkway (the low rim of an obstacle, next to its raised top, does
+  not). Nothing stands there
   to touch, so it is kept apart (``flat_points``): the detour avoids it where it can but
-  may cross it (a costmap's minimum obstacle height, with the semantics as a cost); a
-  drop (the car road below the curb) and everything higher stay obstacles. A
+  may cross it (a costmap's minimum obstacle height, with the semantics as a cost);
+  everything higher stays an obstacle, and so does any pixel, road or not, the depth
+  puts more than ``drop_m`` below the ground (a drop: the kerb down to the car road,
+  which the segmenter may call road). A
   stored point the current frame sees again (it projects inside the image, below the
   horizon) is replaced by what the frame shows there, except
   that one last seen as an obstacle less than ``hold_s`` ago is kept (a detection that
@@ -121,7 +127,10 @@ class ObstacleMemory:
     column is used; ``borders``: all non-road, not only the obstacles inside the ROI;
     ``max_height_m``: points measured higher than this (with depth) are not obstacles;
     ``flat_m``: a non-road pixel measured within this of the ground lies flat on it and
-    goes to ``flat_points`` (0: all are obstacles).
+    goes to ``flat_points`` (0: all are obstacles); ``window_px`` (odd; an even one is
+    rounded up): a pixel without a reading takes the nearest one this close, and a flat
+    pixel needs all non-road this close flat too; ``drop_m``: any pixel measured more
+    than this below the ground is a drop, an obstacle, whatever the segmenter says.
     """
 
     def __init__(self, ground: GroundModel, keep_m: float = 2.0, hold_s: float = 1.0,
@@ -158,10 +167,11 @@ class ObstacleMemory:
             self._cache[shape] = (rows, cols, x, y)
         return self._cache[shape]
 
-    def _measure(self, depth: np.ndarray, obstacle: np.ndarray, rows: np.ndarray,
+    def _measure(self, depth: np.ndarray, hit: np.ndarray, rows: np.ndarray,
                  cols: np.ndarray, gx: np.ndarray, gy: np.ndarray):
         """The grid pixels ``(rows, cols)`` (of :meth:`_grid`, robot-frame ground points
-        ``(gx, gy)``) placed with the frame's ``depth`` ``(H, W)`` and ``obstacle`` mask:
+        ``(gx, gy)``, ``hit``: which are non-road) placed with the frame's ``depth``
+        ``(H, W)``:
         ``(x, y, flat, low, drop)``, each ``(G,)``. A pixel with a reading is its 3-D point; one
         without takes the nearest reading within ``window_px`` (a stereo hole on an obstacle
         gets its own face, not the ground behind it that its ray meets), unless that lies
@@ -173,16 +183,16 @@ class ObstacleMemory:
         d = np.asarray(depth, np.float32)
         valid = np.isfinite(d) & (d > 0)
         kernel = np.ones((self.window_px, self.window_px), np.uint8)
-        nearest = cv2.erode(np.where(valid, d, np.inf).astype(np.float32), kernel)
+        nearest = cv2.erode(np.where(valid, d, np.float32(np.inf)), kernel,
+                            borderType=cv2.BORDER_CONSTANT, borderValue=float("inf"))
         own = valid[rows, cols]
         at = np.where(own, d[rows, cols], nearest[rows, cols]).astype(np.float64)
         px, py, pz = self.ground.pixel_to_robot(rows, cols, np.where(np.isfinite(at), at, 0.0))
         use = own | (np.isfinite(at) & (pz >= 0))  # a fill below the ground: the ground point
         x, y = np.where(use, px, gx), np.where(use, py, gy)
         level = own & (np.abs(pz) < self.flat_m)
-        shape = (len(range(0, obstacle.shape[0], self.stride)),
-                 len(range(0, obstacle.shape[1], self.stride)))
-        raised = (obstacle[rows, cols] & ~level).reshape(shape).view(np.uint8)
+        shape = (len(range(0, d.shape[0], self.stride)), len(range(0, d.shape[1], self.stride)))
+        raised = (hit & ~level).reshape(shape).view(np.uint8)
         k = max(1, self.window_px // self.stride) | 1
         raised = cv2.dilate(raised, np.ones((k, k), np.uint8)).ravel() > 0
         return (x, y, level & ~raised, ~use | (pz < self.max_height_m),
@@ -214,7 +224,7 @@ class ObstacleMemory:
         hit = obstacle[rows, cols]
         flat = np.zeros(len(gx), bool)
         if depth is not None:
-            gx, gy, flat, low, drop = self._measure(depth, obstacle, rows, cols, gx, gy)
+            gx, gy, flat, low, drop = self._measure(depth, hit, rows, cols, gx, gy)
             hit = (hit & low) | drop
         gx, gy, flat = gx[hit], gy[hit], flat[hit]
         near = np.isfinite(gx) & (np.hypot(gx, gy) <= self.keep_m)

@@ -159,7 +159,7 @@ class Driver:
         """Forget a recovery or a detour in progress (a new episode)."""
         self.turn_deg = 0.0
         self.detour_goal: tuple[float, float] | None = None  # odometry frame, metres
-        self.detour_spin = 0.0  # the sign of the detour's last turn on the spot
+        self.detour_spin = 0.0  # the sign of the detour's last motion if a turn on the spot
         self.heading: float | None = None  # the last command's heading from the goal, rad
 
     def command(self, plan: Plan, heading: float | None = None) -> tuple[float, float]:
@@ -193,8 +193,9 @@ class Driver:
 
         1. a **detour**, for a forward command towards its path's point
            :data:`DETOUR_EXTENT_M` ahead (:meth:`_plan_point`; unless the memory holds
-           an obstacle point within the robot's half width of it: the segmenter called
-           road a drop or a patch the depth shows raised, so it is closed off), else
+           an obstacle point within the robot's half width and the margin of it: the
+           segmenter called road a drop or a patch the depth shows raised, so it is
+           closed off), else
            towards the point that far in the goal's direction (:meth:`_goal_point`),
            for a recovery turn (towards that point: a robot between an obstacle and a
            wall, every view blocked, otherwise turns back and forth on the spot), or
@@ -238,13 +239,14 @@ class Driver:
 
         held = self._held_goal(state)
         ahead = self._plan_point(v, plan)
-        if ahead is not None and len(memory.near(odometry_frame(ahead, state)[0],
-                                                 r.width_m / 2 + GUARD_MARGIN_M)):
-            ahead = None  # the segmenter called road what the memory holds: closed off
-        if clear(v, w, horizon) and (held is None or ahead is not None):
+        closed = ahead is not None and len(memory.near(odometry_frame(ahead, state)[0],
+                                                       r.width_m / 2 + GUARD_MARGIN_M)) > 0
+        if clear(v, w, horizon) and (held is None or (v > 0 and not closed)):
             self.detour_goal, self.detour_spin = None, 0.0
             return v, w
-        goals = [held] if held is not None else [ahead, self._goal_point(v, w)]
+        # the segmenter called road what the memory holds there: towards the goal instead
+        goals = ([held] if held is not None
+                 else [None if closed else ahead, self._goal_point(v, w)])
         for goal in (g for g in goals if g is not None):
             best = self._detour(state, memory, goal, w, clear, horizon)
             if best is not None:
