@@ -28,6 +28,13 @@ def road_with_hole(x: float, y: float, half: float = 0.05) -> np.ndarray:
     return road
 
 
+def face_depth(x_m: float) -> np.ndarray:
+    """``(H, W)`` depth of the vertical plane ``x = x_m`` (robot frame) facing the camera."""
+    v = (np.mgrid[0:H, 0:W][0] - K.cy) / K.fy
+    phi = math.radians(15.0)
+    return (x_m / (math.cos(phi) - v * math.sin(phi))).astype(np.float32)
+
+
 def test_an_obstacle_seen_ahead_is_remembered_where_it_lies_after_the_robot_moves():
     memory = ObstacleMemory(GROUND, keep_m=2.0, stride=1)
     memory.update(road_with_hole(1.5, 0.2), (10.0, 5.0, math.pi / 2))  # facing +y
@@ -50,9 +57,7 @@ def test_with_depth_an_obstacle_is_remembered_where_it_stands_not_where_its_ray_
     rows, cols = np.mgrid[0:H, 0:W]
     v = (rows - K.cy) / K.fy
     phi = math.radians(15.0)
-    depth = np.zeros((H, W), np.float32)  # no reading anywhere else
-    hole = road == 0
-    depth[hole] = (1.3 / (math.cos(phi) - v * math.sin(phi)))[hole]  # x = 1.3 m
+    depth = np.where(road == 0, face_depth(1.3), 0.0).astype(np.float32)  # none elsewhere
     memory = ObstacleMemory(GROUND, stride=1)
     memory.update(road, (0.0, 0.0, 0.0), depth=depth)
     np.testing.assert_allclose(memory.points[:, 0], 1.3, atol=1e-6)
@@ -272,13 +277,6 @@ def test_thinning_keeps_the_newest_point_of_each_2cm_cell_in_order():
     np.testing.assert_array_equal(kept, points[[2, 3, 4]])
     empty = thin(np.zeros((0, 2)), np.zeros(0))
     assert empty[0].shape == (0, 2) and empty[1].shape == (0,)
-
-
-def face_depth(x_m: float) -> np.ndarray:
-    """``(H, W)`` depth of the vertical plane ``x = x_m`` (robot frame) facing the camera."""
-    v = (np.mgrid[0:H, 0:W][0] - K.cy) / K.fy
-    phi = math.radians(15.0)
-    return (x_m / (math.cos(phi) - v * math.sin(phi))).astype(np.float32)
 
 
 def test_a_pixel_without_a_reading_takes_the_nearest_reading_not_the_ground_behind():
