@@ -158,19 +158,23 @@ class ObstacleMemory:
         self.flat_seen_s = np.zeros(0, np.float64)
 
     def _grid(self, shape: tuple[int, int]):
-        """Every ``stride``-th pixel ``(rows, cols)`` of the image and the ground point
-        ``(x, y)`` of its ray (NaN on and above the horizon), computed once per size."""
+        """Every ``stride``-th pixel ``(rows, cols)`` of the image, the ground point
+        ``(x, y)`` of its ray (NaN on and above the horizon) and the grid's own shape,
+        computed once per size."""
         if shape not in self._cache:
             h, w = shape
-            rows, cols = (a.ravel() for a in np.mgrid[0:h:self.stride, 0:w:self.stride])
+            grid = np.mgrid[0:h:self.stride, 0:w:self.stride]
+            rows, cols = grid[0].ravel(), grid[1].ravel()
             x, y = self.ground.pixel_to_ground(rows, cols)
-            self._cache[shape] = (rows, cols, x, y)
+            self._cache[shape] = (rows, cols, x, y, grid.shape[1:])
         return self._cache[shape]
 
     def _measure(self, depth: np.ndarray, hit: np.ndarray, rows: np.ndarray,
-                 cols: np.ndarray, gx: np.ndarray, gy: np.ndarray):
-        """The grid pixels ``(rows, cols)`` (of :meth:`_grid`, robot-frame ground points
-        ``(gx, gy)``, ``hit``: which are non-road) placed with the frame's ``depth``
+                 cols: np.ndarray, gx: np.ndarray, gy: np.ndarray,
+                 grid_shape: tuple[int, int]):
+        """The grid pixels ``(rows, cols)`` (of :meth:`_grid`, shaped ``grid_shape``,
+        robot-frame ground points ``(gx, gy)``, ``hit``: which are non-road) placed with
+        the frame's ``depth``
         ``(H, W)``:
         ``(x, y, flat, low, drop)``, each ``(G,)``. A pixel with a reading is its 3-D point; one
         without takes the nearest reading within ``window_px`` (a stereo hole on an obstacle
@@ -191,8 +195,7 @@ class ObstacleMemory:
         use = own | (np.isfinite(at) & (pz >= 0))  # a fill below the ground: the ground point
         x, y = np.where(use, px, gx), np.where(use, py, gy)
         level = own & (np.abs(pz) < self.flat_m)
-        shape = (len(range(0, d.shape[0], self.stride)), len(range(0, d.shape[1], self.stride)))
-        raised = (hit & ~level).reshape(shape).view(np.uint8)
+        raised = (hit & ~level).reshape(grid_shape).view(np.uint8)
         k = max(1, self.window_px // self.stride) | 1
         raised = cv2.dilate(raised, np.ones((k, k), np.uint8)).ravel() > 0
         return (x, y, level & ~raised, ~use | (pz < self.max_height_m),
@@ -220,11 +223,12 @@ class ObstacleMemory:
             qi = np.clip(np.nan_to_num(q), 0, w - 1).round().astype(int)
             again = seen & obstacle[ri, qi]  # the frame shows it again: re-added below
             keep = (~seen | (held & ~again)) & (np.hypot(fx, fy) <= self.keep_m)
-        rows, cols, gx, gy = self._grid((h, w))
+        rows, cols, gx, gy, grid_shape = self._grid((h, w))
         hit = obstacle[rows, cols]
         flat = np.zeros(len(gx), bool)
         if depth is not None:
-            gx, gy, flat, low, drop = self._measure(depth, hit, rows, cols, gx, gy)
+            gx, gy, flat, low, drop = self._measure(depth, hit, rows, cols, gx, gy,
+                                                      grid_shape)
             hit = (hit & low) | drop
         gx, gy, flat = gx[hit], gy[hit], flat[hit]
         near = np.isfinite(gx) & (np.hypot(gx, gy) <= self.keep_m)
