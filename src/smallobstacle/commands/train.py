@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     from smallobstacle.models.config import model_config
     from smallobstacle.segmenters.network import build_two_stage, load_model, load_weights
     from smallobstacle.sources import open_source
-    from smallobstacle.training.data import build_cache
+    from smallobstacle.training.data import VAL, build_cache
     from smallobstacle.training.trainer import distributed, train, train_config
 
     if args.epochs is not None and args.epochs < 1:
@@ -110,13 +110,20 @@ def run(args: argparse.Namespace) -> int:
     mc = model_config(cfg)
     train_config(cfg)  # a bad train section fails now, not after the cache
     sources = [open_source(s) for s in args.data]  # every --data is checked up front
+    for spec in args.val or ():
+        open_source(spec)  # and every --val, before any cache is built
+    tc = train_config(cfg)
     rank, world = distributed()
+    known = [s.count for s in sources if getattr(s, "count", None) is not None]
+    if len(known) == len(sources) and sum(known) < tc.batch_size * world:
+        raise InputError(f"{sum(known)} frames in --data for {world} process(es): fewer than "
+                         f"one batch of {tc.batch_size}; lower train.batch_size")
     out = Path(args.out)
     if args.resume and not out.is_dir():
         raise InputError(f"{out}: --resume, but there is no such folder")
     if rank == 0:
         output_dir(out, cfg, args.config)
-        frames_hint = sum(len(getattr(s, "dataset", [])) for s in sources) or 2000
+        frames_hint = sum(known) if len(known) == len(sources) else 2000
         _check_disk(out, frames_hint, mc.size)
     if world > 1:
         torch.distributed.init_process_group("nccl" if args.device.startswith("cuda")
@@ -132,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         cache = build_cache(args.data, cache_root, mc.size, mc.scene, progress=False)
     val = None
     if args.val:
-        val_root = cache_root.with_name(cache_root.name + "-val")
+        val_root = cache_root / VAL  # inside the folder the user named
         if rank == 0:
             val = build_cache(args.val, val_root, mc.size, mc.scene,
                               progress=not args.no_progress)

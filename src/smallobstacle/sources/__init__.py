@@ -33,7 +33,7 @@ import numpy as np
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.sources.base import FrameSource
 from smallobstacle.sources.rosbag import is_bag
-from smallobstacle.sources.stream import StreamOptions
+from smallobstacle.sources.stream import SkipLog, StreamOptions
 
 DEFAULT_SIM_FRAMES = 30
 SIM_FPS = 15.0
@@ -53,17 +53,34 @@ def sim_frames(scenario: str, seed: int = 0, split: str = "test",
             yield frame
 
 
-def dataset_frames(root: str | Path) -> Iterator[Frame]:
-    """Every frame of a ``smallobstacle-v1`` dataset, in sequence order, GT in extras."""
+def dataset_frames(root: str | Path, skip_log: SkipLog | None = None) -> Iterator[Frame]:
+    """Every frame of a ``smallobstacle-v1`` dataset, in sequence order, GT in extras.
+
+    With a ``skip_log``, a frame whose files cannot be read (a truncated PNG, a label out
+    of range) is recorded there and skipped, as the stream readers do; the next frame of
+    its sequence carries ``extras["after_skip"] = True`` (its previous frame is not the one
+    its flow points to). Without one, the first bad frame raises its :class:`InputError`.
+    """
     from smallobstacle.sources.smallobs import SmallObsDataset
 
-    for sample in SmallObsDataset(root):
-        frame = sample.frame  # named SEQUENCE/NNNNNN by the reader
-        frame.extras.update(label=sample.label, scene=sample.scene,
-                            instance=sample.obstacle_instances(), flow=sample.flow,
-                            flow_valid=sample.flow_valid, path_mean=sample.path_mean,
-                            sequence=sample.sequence)
-        yield frame
+    for seq in SmallObsDataset(root).sequences:
+        gap = False
+        for index in range(len(seq)):
+            try:
+                sample = seq[index]
+            except InputError as e:
+                if skip_log is None:
+                    raise
+                skip_log.add(f"{seq.name}/{index:06d}", "unreadable frame", str(e))
+                gap = True
+                continue
+            frame = sample.frame  # named SEQUENCE/NNNNNN by the reader
+            frame.extras.update(label=sample.label, scene=sample.scene,
+                                instance=sample.obstacle_instances(), flow=sample.flow,
+                                flow_valid=sample.flow_valid, path_mean=sample.path_mean,
+                                sequence=sample.sequence, after_skip=gap)
+            gap = False
+            yield frame
 
 
 def _stream_source(spec: str, limit: int | None, options: StreamOptions) -> FrameSource:
@@ -72,7 +89,8 @@ def _stream_source(spec: str, limit: int | None, options: StreamOptions) -> Fram
         from smallobstacle.sources.tum import TumFolder
 
         return TumFolder.from_spec(spec, limit, camera=options.camera,
-                                   max_time_diff_s=options.max_time_diff_s)
+                                   max_time_diff_s=options.max_time_diff_s,
+                                   depth_scale=options.tum_depth_scale)
     if spec.startswith("realsense"):
         from smallobstacle.sources.realsense import RealSense
 
@@ -93,8 +111,12 @@ class _Source:
     frames: Callable[[], Iterator[Frame]]
     limit: int | None = None
     scene_classes: tuple[str, ...] | None = None  # what the ``scene`` ids name
+    count: int | None = None  # frames it yields, when known before reading (datasets)
+    skip_log: SkipLog | None = None  # frames it could not read, of the last pass
 
     def __iter__(self) -> Iterator[Frame]:
+        if self.skip_log is not None:
+            self.skip_log.clear()
         return islice(self.frames(), self.limit)
 
 
@@ -145,5 +167,7 @@ def open_source(spec: str, limit: int | None = None,
         ("scene", "scene"), ("flow", "flow"), ("flow_valid", "flow"), ("path_mean", "path"))
         if all(seq.has(sub) for seq in dataset.sequences)}
     classes = dataset.meta.get("scene_classes")
-    return _Source(spec, frozenset(carried), lambda: dataset_frames(path), limit,
-                   tuple(classes) if classes else None)
+    count = len(dataset) if limit is None else min(limit, len(dataset))
+    skip_log = SkipLog(spec)
+    return _Source(spec, frozenset(carried), lambda: dataset_frames(path, skip_log), limit,
+                   tuple(classes) if classes else None, count, skip_log)

@@ -28,15 +28,28 @@ unknown (``flow_valid`` False), so the pair trains propagation but not the flow 
 
 Scene ids are mapped from each source's ``scene_classes`` to the model's by name
 (:func:`smallobstacle.labels.scene_lut`), so one cache serves a model over both
-scenarios. The cache is written under a temporary name and renamed when complete, and
-``cache.json`` records what it was built from: a cache built from other sources, at
-another size or for other classes is rebuilt, never silently reused.
+scenarios.
+
+``cache.json`` records what a cache was built from: the source strings, the size, the
+classes and a fingerprint of the data itself (every file under each source's path with
+its size and modification time, :func:`data_fingerprint`). A cache whose record differs
+is rebuilt, with a line on stderr saying why; it is never silently reused. The arrays
+are written into ``ROOT/.building`` and moved into place when complete, ``cache.json``
+last, so an interrupted build leaves no cache that looks complete.
+
+The cache never deletes what it did not write: a folder that holds anything but a
+cache's own files (``cache.json``, the ``.npy`` arrays above, ``.building`` and the
+validation cache ``val/``) is refused with one line, so ``--cache`` pointed at a dataset
+or a folder of notes leaves it as it was.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import shutil
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,8 +60,11 @@ from tqdm import tqdm
 from smallobstacle.frame import InputError
 from smallobstacle.labels import IGNORE, SCENE_CLASSES, scene_lut
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 ARRAYS = ("rgb", "depth", "scene", "label", "flow", "flow_valid")
+FILES = (*(f"{k}.npy" for k in (*ARRAYS, "prev", "anchor")), "cache.json")
+BUILDING = ".building"  # where a cache is written before it is moved into place
+VAL = "val"  # the validation cache, inside the training cache's folder
 
 
 def _resize(image: np.ndarray, size: tuple[int, int], interpolation: int) -> np.ndarray:
@@ -118,25 +134,89 @@ class TrainCache:
         return out
 
 
+def _spec_path(spec: str) -> Path | None:
+    """The file or folder an ``open_source`` string reads (None: ``sim:`` and live)."""
+    if Path(spec).exists():
+        return Path(spec)
+    for prefix in ("tum:", "sunrgbd:", "cityscapes:"):
+        if spec.startswith(prefix):
+            rest = spec[len(prefix):]
+            for candidate in (rest, rest.rsplit(":", 1)[0]):
+                if Path(candidate).exists():
+                    return Path(candidate)
+    return None
+
+
+def data_fingerprint(spec: str) -> str:
+    """SHA-256 over every file under the path ``spec`` reads (relative path, size and
+    modification time, in sorted order): replacing or editing a dataset in place changes
+    it. A spec without a path (``sim:indoor:3``, made by the code from its seed) is its
+    own fingerprint."""
+    path = _spec_path(str(spec))
+    if path is None:
+        return hashlib.sha256(str(spec).encode()).hexdigest()
+    entries = []
+    files = [path] if path.is_file() else sorted(
+        Path(d) / f for d, _, names in os.walk(path) for f in names)
+    for f in files:
+        st = f.stat()
+        entries.append(f"{f.relative_to(path) if f != path else f.name}\t{st.st_size}"
+                       f"\t{st.st_mtime_ns}")
+    return hashlib.sha256("\n".join(entries).encode()).hexdigest()
+
+
+def _read_info(root: Path) -> dict | None:
+    """``root/cache.json`` when it is a cache record of ours, else None."""
+    try:
+        info = json.loads((root / "cache.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return info if isinstance(info, dict) and "version" in info and "frames" in info else None
+
+
+def claim_cache_folder(root: Path) -> dict | None:
+    """Check that ``root`` may hold a cache (new, empty, or only a cache's own files)
+    and return its cache record, if any. Anything else is an :class:`InputError`: the
+    cache never deletes or overwrites what it did not write."""
+    if not root.exists():
+        return None
+    if not root.is_dir():
+        raise InputError(f"{root}: --cache names a file, not a folder")
+    info = _read_info(root)
+    foreign = sorted(p.name for p in root.iterdir() if p.name not in (*FILES, BUILDING, VAL))
+    if foreign and info is None:
+        raise InputError(f"{root}: not a training cache and not empty (holds {foreign[0]!r}"
+                         f"{f' and {len(foreign) - 1} more' if len(foreign) > 1 else ''}); "
+                         "name a new or empty folder with --cache")
+    return info
+
+
 def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
                 model_scene: str, progress: bool = True) -> TrainCache:
     """Read every frame of the sources ``specs`` (``open_source`` strings) into a cache at
     ``root`` for a network input ``size = (h, w)`` and the stage-1 classes of
     ``model_scene`` (a key of :data:`smallobstacle.labels.SCENE_CLASSES`); reuse the cache
-    already there when it was built from the same inputs."""
+    already there when it was built from the same inputs and the same data (see the
+    module docstring), else rebuild it and say why on stderr."""
     from smallobstacle.sources import open_source
 
     root = Path(root)
     want = {"version": CACHE_VERSION, "sources": [str(s) for s in specs],
-            "size": list(size), "scene_classes": list(SCENE_CLASSES[model_scene])}
-    info_path = root / "cache.json"
-    if info_path.is_file():
-        info = json.loads(info_path.read_text())
-        if {k: info.get(k) for k in want} == want:
+            "size": list(size), "scene_classes": list(SCENE_CLASSES[model_scene]),
+            "data": [data_fingerprint(str(s)) for s in specs]}
+    info = claim_cache_folder(root)
+    if info is not None:
+        changed = [k for k in want if info.get(k) != want[k]]
+        if not changed:
             return TrainCache.open(root)
-        shutil.rmtree(root)
+        why = {"version": "another cache version", "sources": "other sources",
+               "size": "another input size", "scene_classes": "other scene classes",
+               "data": "the data changed on disk"}
+        print(f"cache {root}: rebuilt ({', '.join(why[k] for k in changed)})",
+              file=sys.stderr)
     sources = [open_source(s) for s in specs]  # every spec is checked before any reading
     frames: list[dict] = []
+    skipped: dict[str, int] = {}
     h, w = size
     model_classes = SCENE_CLASSES[model_scene]
     for spec, source in zip(specs, sources, strict=True):
@@ -161,7 +241,8 @@ def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
             else:
                 flow, valid = np.zeros((h, w, 2), np.float32), np.zeros((h, w), bool)
             sequence = ex.get("sequence", frame.name)
-            same = sequence == previous_sequence and ex.get("flow") is not None
+            same = (sequence == previous_sequence and ex.get("flow") is not None
+                    and not ex.get("after_skip"))
             if ex.get("prev_rgb") is not None:  # the previous video frame, unlabelled
                 prev_depth = ex.get("prev_depth")
                 frames.append({
@@ -182,10 +263,16 @@ def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
                 "prev": previous_index if same and previous_index >= 0 else -1,
                 "anchor": True})
             previous_sequence, previous_index = sequence, len(frames) - 1
+        skip_log = getattr(source, "skip_log", None)
+        if skip_log is not None and skip_log.skips:
+            first = skip_log.skips[0]
+            skipped[str(spec)] = len(skip_log.skips)
+            print(f"cache {root}: skipped {len(skip_log.skips)} unreadable frame(s) of {spec} "
+                  f"(first: {first.name}: {first.detail})", file=sys.stderr)
     if not frames:
         raise InputError(f"no frames in {', '.join(map(str, specs))}")
-    tmp = root.with_name(root.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
+    tmp = root / BUILDING
+    shutil.rmtree(tmp, ignore_errors=True)  # a build of ours that was interrupted
     tmp.mkdir(parents=True)
     dtypes = {"rgb": np.uint8, "depth": np.float16, "scene": np.uint8, "label": np.uint8,
               "flow": np.float16, "flow_valid": bool}
@@ -193,8 +280,10 @@ def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
         np.save(tmp / f"{key}.npy", np.stack([f[key] for f in frames]).astype(dtypes[key]))
     np.save(tmp / "prev.npy", np.array([f["prev"] for f in frames], np.int32))
     np.save(tmp / "anchor.npy", np.array([f["anchor"] for f in frames], bool))
-    (tmp / "cache.json").write_text(json.dumps({**want, "frames": len(frames)}, indent=1))
-    if root.exists():
-        shutil.rmtree(root)
-    tmp.replace(root)
+    (tmp / "cache.json").write_text(json.dumps({**want, "frames": len(frames),
+                                                "skipped": skipped}, indent=1))
+    (root / "cache.json").unlink(missing_ok=True)  # no complete-looking cache meanwhile
+    for name in FILES:  # cache.json last
+        (tmp / name).replace(root / name)
+    tmp.rmdir()
     return TrainCache.open(root)
