@@ -128,3 +128,89 @@ def test_demo_never_overwrites_the_config_it_reads(tmp_path, capsys):
                  str(mine), "--out", str(out)]) == 2
     assert "the --config being read" in capsys.readouterr().err
     assert mine.read_text() == before
+
+
+def _model_with_config_text(tmp_path, text: str):
+    """A model file whose embedded config is ``text`` (tensors of a tiny network)."""
+    from safetensors.torch import save_file
+
+    from smallobstacle.models.config import model_config
+    from smallobstacle.segmenters.network import MODEL_FORMAT, build_two_stage
+
+    net = build_two_stage(model_config(TINY_MODEL))
+    path = tmp_path / "bad-config.safetensors"
+    save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(path),
+              metadata={"format": MODEL_FORMAT, "config": text})
+    return path
+
+
+def _tiny_dataset(tmp_path):
+    from smallobstacle.sources.smallobs import SmallObsWriter
+
+    h, w = 24, 32
+    root = tmp_path / "data"
+    writer = SmallObsWriter(root, {
+        "width": w, "height": h, "intrinsics": CameraIntrinsics.default(w, h).to_dict(),
+        "camera_height_m": 1.2, "camera_pitch_deg": 15.0, "scenario": "indoor",
+        "scene_classes": ["floor", "wall", "window", "ceiling", "furniture", "objects"],
+        "road_scene_classes": ["floor"], "sequences": ["seq000"]})
+    writer.write_meta()
+    rng = np.random.default_rng(0)
+    for i in range(2):
+        writer.write_frame("seq000", i, rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
+                           np.full((h, w), 2.0, np.float32), np.zeros((h, w), np.uint8))
+    return root
+
+
+@pytest.mark.parametrize("text, problem", [
+    ("model: {width: [64\n", "its embedded config is not valid YAML (line 2)"),
+    ("- just\n- a list\n", "its embedded config is not a mapping of sections (got list)"),
+    ("plain text\n", "its embedded config is not a mapping of sections (got str)"),
+])
+def test_a_model_whose_embedded_config_is_broken_is_one_line(capsys, tmp_path, text, problem):
+    model = _model_with_config_text(tmp_path, text)
+    data = _tiny_dataset(tmp_path)
+    for command, argv in (
+            ("eval", ["eval", "--data", str(data), "--model", str(model)]),
+            ("run", ["run", "--source", str(data), "--model", str(model),
+                     "--out", str(tmp_path / "run")]),
+            ("train", ["train", "--data", str(data), "--init", str(model), "--out",
+                       str(tmp_path / "train"), "--epochs", "1", "--no-progress",
+                       "--set", "train.batch_size=1"])):
+        line = one_error_line(capsys, argv, command)
+        assert line.endswith(f"{model}: {problem}"), line
+
+
+def test_simulate_video_onto_an_unwritable_path_is_one_line_before_any_episode(capsys,
+                                                                              tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    line = one_error_line(capsys, ["simulate", "--scenario", "indoor", "--episodes", "1",
+                                   "--perception", "oracle", "--video",
+                                   str(blocker / "ep.mp4")], "simulate")
+    assert line.startswith(f"smallobstacle simulate: error: --video {blocker / 'ep.mp4'}: "
+                           "cannot write there"), line
+
+
+def test_a_ros2_bag_with_a_broken_metadata_yaml_is_one_line(capsys, tmp_path):
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  version: [5\n  x: {\n")
+    line = one_error_line(capsys, ["run", "--source", str(bag), "--segmenter", "ground-truth",
+                                   "--out", str(tmp_path / "out")], "run")
+    assert line.startswith(f"smallobstacle run: error: bag {bag}: cannot read: "), line
+    assert not (tmp_path / "out").exists()
+
+
+def test_train_checks_val_and_the_one_batch_minimum_before_any_cache(capsys, tmp_path):
+    data = _tiny_dataset(tmp_path)
+    cache = tmp_path / "cache"
+    line = one_error_line(capsys, ["train", "--data", str(data), "--val",
+                                   str(tmp_path / "nowhere"), "--out", str(tmp_path / "t"),
+                                   "--cache", str(cache), "--no-progress"], "train")
+    assert "nowhere" in line and "no such file or folder" in line
+    line = one_error_line(capsys, ["train", "--data", str(data), "--out", str(tmp_path / "t"),
+                                   "--cache", str(cache), "--no-progress"], "train")
+    assert line.endswith("2 frames in --data for 1 process(es): fewer than one batch of 8; "
+                         "lower train.batch_size"), line
+    assert not cache.exists()

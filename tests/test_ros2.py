@@ -146,3 +146,14 @@ def test_node_without_rclpy_exits_with_a_one_line_error(monkeypatch, capsys):
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "rclpy is not importable" in err
     assert "source /opt/ros/<distro>/setup.bash" in err
+
+
+def test_node_runs_the_shipped_model_by_default_and_refuses_a_misspelt_option(capsys):
+    from smallobstacle.ros2.node import _planner, main, parser
+    from smallobstacle.segmenters.network import DEFAULT_MODEL, file_sha256
+
+    planner = _planner(parser().parse_args([]))
+    assert planner.pipeline.segmenter.model_sha256 == file_sha256(DEFAULT_MODEL)
+    with pytest.raises(SystemExit) as stop:
+        main(["--modle", "x.safetensors"])
+    assert stop.value.code == 2 and "unrecognized arguments: --modle" in capsys.readouterr().err

@@ -81,11 +81,17 @@ def release(tmp_path):
 
 def test_shift_decoding_is_the_circular_shift_in_millimetres():
     mm = np.array([[0, 1, 1234, 8191, 8192, 9000, 65535]], np.uint16)
-    depth = sunrgbd_depth(shifted(mm))
+    depth = sunrgbd_depth(shifted(mm), max_depth_m=None)
     assert depth.dtype == np.float32
     assert np.array_equal(depth, depth_from_mm(mm))
     assert depth[0, 2] == pytest.approx(1.234, abs=2e-7) and depth[0, 0] == 0
     assert depth[0, 5] == pytest.approx(9.0, abs=1e-6) and depth[0, 6] == pytest.approx(65.535)
+
+
+def test_depth_is_clipped_at_8_m_as_the_toolbox_does():
+    mm = np.array([[0, 1234, 7999, 8000, 8192, 9000, 65535]], np.uint16)
+    depth = sunrgbd_depth(shifted(mm))
+    assert depth.tolist()[0] == pytest.approx([0.0, 1.234, 7.999, 8.0, 8.0, 8.0, 8.0])
 
 
 def test_release_folder_reads_back_depth_intrinsics_and_mapped_labels(release):
@@ -100,8 +106,8 @@ def test_release_folder_reads_back_depth_intrinsics_and_mapped_labels(release):
     jpg = cv2.imread(str(next((folder / "image").glob("*.jpg"))))
     assert np.array_equal(f.rgb, jpg[..., ::-1])
     assert f.depth.dtype == np.float32
-    assert np.array_equal(f.depth, depth_from_mm(depth_mm(0)))
-    assert f.depth[0, 0] == 0 and f.depth[0, 4] == pytest.approx(9.0, abs=1e-6)
+    assert np.array_equal(f.depth, np.minimum(depth_from_mm(depth_mm(0)), np.float32(8.0)))
+    assert f.depth[0, 0] == 0 and f.depth[0, 4] == 8.0  # 9 m, clipped as the toolbox does
     assert (f.intrinsics.fx, f.intrinsics.fy, f.intrinsics.cx, f.intrinsics.cy) == pytest.approx(
         (518.857901, 519.469611, 284.582449, 208.736166))
     assert f.camera_height_m is None and f.camera_pitch_deg is None
@@ -199,7 +205,7 @@ def test_unlabelled_release_carries_no_ground_truth_and_bfx_depth(tmp_path):
     assert source.ground_truth == frozenset()
     (f,) = source
     assert "label" not in f.extras
-    assert np.array_equal(f.depth, depth_from_mm(depth_mm(3)))
+    assert np.array_equal(f.depth, np.minimum(depth_from_mm(depth_mm(3)), np.float32(8.0)))
     assert list(SunRGBD(tmp_path)) == [] and SunRGBD(tmp_path).entries  # no depth/ folder
 
 

@@ -16,4 +16,8 @@ def __getattr__(name: str):
         from smallobstacle.pipeline import Pipeline
 
         return Pipeline
+    if name == "models":  # ``import smallobstacle; smallobstacle.models.rednet(...)``
+        import importlib
+
+        return importlib.import_module("smallobstacle.models")
     raise AttributeError(f"module 'smallobstacle' has no attribute {name!r}")

@@ -22,7 +22,14 @@ PipelineResult` against the ground truth the frame carries in ``frame.extras`` (
   counts the false predicted components of at least that area. ``odr_by_size`` and
   ``odr_by_distance`` report every true obstacle (:func:`obstacle_geometry` says how size
   and distance are measured).
-* ``hausdorff_m``: median and mean of :func:`path_distance_m` (Table 3).
+* ``hausdorff_m`` (Table 3): over the frames with a ground-truth route
+  (:func:`true_path_m`), ``frames`` of them entered with a planned metric path and
+  ``no_path`` is the share that had none (blocked at the start, no destination).
+  ``median`` and ``mean`` of :func:`path_distance_m` are over the ``frames`` that
+  planned; ``median_failed_inf`` counts a missing path as a failure (an infinite
+  distance), so a segmenter that fails to plan is penalised (null when half or more of
+  the frames failed). Compare segmenters on ``median_failed_inf``, or on ``median`` only
+  together with ``no_path``: the ``frames`` that entered differ between segmenters.
 * ``temporal_consistency``: mean over consecutive frame pairs of
   :func:`smallobstacle.metrics.temporal_consistency` of the binary road images, the
   previous warped by the ground-truth flow (mean IoU of road and non-road where the flow is
@@ -59,27 +66,40 @@ def planning_range_m(scenario: str | None) -> float:
     return PLANNING_RANGE_M.get(scenario or "indoor", PLANNING_RANGE_M["indoor"])
 
 
+def _ahead(points: np.ndarray, range_m: float) -> np.ndarray | None:
+    """The finite points of a path ``(N, 2)`` m at most ``range_m`` ahead; None when
+    fewer than two remain."""
+    points = np.asarray(points, np.float64).reshape(-1, 2)
+    keep = points[np.isfinite(points).all(axis=1) & (points[:, 0] <= range_m)]
+    return keep if len(keep) >= 2 else None
+
+
+def true_path_m(frame: Frame, range_m: float = 5.0) -> np.ndarray | None:
+    """The source's ground-truth walking route (``frame.extras["path_mean"]``, pixels
+    projected to the ground), ``(N, 2)`` robot-frame metres, cut to at most ``range_m``
+    ahead; None when the frame has none there or the camera mounting is unknown."""
+    truth, ground = frame.extras.get("path_mean"), ground_model(frame)
+    if truth is None or ground is None:
+        return None
+    x, y = ground.pixel_to_ground(truth[:, 0], truth[:, 1])
+    return _ahead(np.stack([x, y], axis=1), range_m)
+
+
 def path_distance_m(frame: Frame, plan, range_m: float = 5.0) -> float | None:
     """Hausdorff distance (metres, Table 3's measure) between the planned path and the
-    source's ground-truth walking route (``frame.extras["path_mean"]``, pixels projected
-    to the ground), both cut to the points at most ``range_m`` ahead; None when either is
-    missing or shorter than two points there, or the camera mounting is unknown.
+    source's ground-truth walking route (:func:`true_path_m`), both cut to the points at
+    most ``range_m`` ahead; None when either is missing or shorter than two points there,
+    or the camera mounting is unknown.
 
     The paper does not say how far its paths reach. A path to a destination near the
     horizon ends tens of metres ahead, where one pixel spans metres of ground, so the
     far end would dominate the distance; within the depth sensor's reliable range it
     measures how the robot will actually walk."""
-    truth, ground = frame.extras.get("path_mean"), ground_model(frame)
-    if truth is None or ground is None or plan.path_m is None:
+    truth = true_path_m(frame, range_m)
+    planned = None if plan.path_m is None else _ahead(plan.path_m, range_m)
+    if truth is None or planned is None:
         return None
-    x, y = ground.pixel_to_ground(truth[:, 0], truth[:, 1])
-    truth_m = np.stack([x, y], axis=1)
-    planned = plan.path_m
-    truth_m, planned = ([p for p in path if np.isfinite(p).all() and p[0] <= range_m]
-                        for path in (truth_m, planned))
-    if len(truth_m) < 2 or len(planned) < 2:
-        return None
-    return hausdorff_m(np.array(planned), np.array(truth_m))
+    return hausdorff_m(planned, truth)
 
 
 def obstacle_geometry(instances: np.ndarray, n: int, depth: np.ndarray,
@@ -188,6 +208,7 @@ class Evaluator:
         self.frames = 0
         self.total_ms = 0.0
         self.distances: list[float] = []
+        self.no_path = 0  # frames with a true route but no planned metric path
         self.consistency: list[float] = []
         self._prev_road: np.ndarray | None = None
 
@@ -240,9 +261,12 @@ class Evaluator:
         self._obstacles.append(np.stack([area, headline, size, distance, raw["detected"],
                                          refined["detected"]], axis=1))
 
-        d = path_distance_m(frame, result.plan, self.path_range_m)
-        if d is not None:
-            self.distances.append(d)
+        if true_path_m(frame, self.path_range_m) is not None:
+            d = path_distance_m(frame, result.plan, self.path_range_m)
+            if d is None:
+                self.no_path += 1
+            else:
+                self.distances.append(d)
         flow, valid = frame.extras.get("flow"), frame.extras.get("flow_valid")
         if self._prev_road is not None and flow is not None:
             tc = flow_consistency(self._prev_road, seg.road, np.nan_to_num(flow),
@@ -298,9 +322,14 @@ class Evaluator:
         t = self._table()
         head = t[t[:, 1] == 1]
         frames = self.frames
-        haus = (None if "hausdorff" in self.unavailable or not self.distances
-                else {"median": _number(float(np.median(self.distances))),
-                      "mean": _number(float(np.mean(self.distances)))})
+        routes = len(self.distances) + self.no_path
+        with_failures = np.array(self.distances + [math.inf] * self.no_path)
+        haus = (None if "hausdorff" in self.unavailable or routes == 0 else {
+            "median": _number(float(np.median(self.distances))) if self.distances else None,
+            "mean": _number(float(np.mean(self.distances))) if self.distances else None,
+            "median_failed_inf": (_number(float(np.median(with_failures)))
+                                  if 2 * self.no_path < routes else None),
+            "frames": len(self.distances), "no_path": _number(self.no_path / routes)})
         tc = (None if "temporal_consistency" in self.unavailable or not self.consistency
               else _number(float(np.mean(self.consistency))))
         return {

@@ -47,6 +47,24 @@ def output_dir(path: str | Path, config: dict | None = None,
     return out
 
 
+def output_file(path: str | Path, flag: str) -> Path:
+    """Check before any work that the file ``path`` (an output the user named with
+    ``flag``) can be written: its folder is created if missing and probed with a
+    temporary file; a folder at ``path`` or an unwritable place is an :class:`InputError`."""
+    import tempfile
+
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{flag} {p}: that is a folder; name a file")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=p.parent, prefix=".write-test-"):
+            pass
+    except OSError as e:
+        raise InputError(f"{flag} {p}: cannot write there: {e.strerror}") from None
+    return p
+
+
 def add_config_argument(parser: argparse.ArgumentParser) -> None:
     """The one ``--config NAME|PATH`` argument (a bundled config name or a YAML file)."""
     parser.add_argument("--config", default=DEFAULT_CONFIG, metavar="NAME|PATH",

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 from tqdm import tqdm
@@ -122,11 +123,15 @@ def format_table(result: dict, evaluator: Evaluator) -> str:
         for name, b in raw.items():
             rows.append((f"ODR {title} {name} (%): raw / refined [n]",
                          f"{_pct(b['odr'])} / {_pct(refined[name]['odr'])} [{b['TI']}]"))
-    rows += [("Hausdorff median / mean (m)",
-              f"{_pct(haus.get('median'), 1, 3)} / {_pct(haus.get('mean'), 1, 3)}"),
+    rows += [("Hausdorff median / mean (m) [frames]",
+              f"{_pct(haus.get('median'), 1, 3)} / {_pct(haus.get('mean'), 1, 3)} "
+              f"[{haus.get('frames', 0)}]"),
+             ("frames with no path (%); median, no path = failure (m)",
+              f"{_pct(haus.get('no_path'))}; {_pct(haus.get('median_failed_inf'), 1, 3)}"),
              ("temporal consistency", _pct(result["temporal_consistency"], 1, 3)),
              ("FPS (segmenter + back half)", _pct(result["fps"], 1, 1)),
-             ("frames", str(result["frames"]))]
+             ("frames (unreadable, skipped)",
+              f"{result['frames']} ({result.get('skipped', {}).get('count', 0)})")]
     width = max(len(r[0]) for r in rows)
     head = (f"eval: {result['data']}  segmenter {result['segmenter']}  "
             f"model {(result['model'] or '-')[:12]}")
@@ -164,6 +169,10 @@ def run(args: argparse.Namespace) -> int:
         scenario = dataset.meta.get("scenario")
         source = open_source(args.data, args.max_frames)
         total = min(len(dataset), args.max_frames or len(dataset))
+    if scenario is None and args.range_m is None:
+        print(f"eval: {args.data} names no scenario (meta.json 'scenario'): the headline ODR "
+              f"counts obstacles within {planning_range_m(None):g} m, the indoor range; "
+              "give --range-m to choose", file=sys.stderr)
     segmenter = build_segmenter(args)
     cfg = getattr(segmenter, "config", None) or network_config(args)  # a model's own config
     pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), planning_config(cfg)))
@@ -175,10 +184,15 @@ def run(args: argparse.Namespace) -> int:
                                                    total=total, leave=False)):
         if starts:
             pipeline.reset()
-            evaluator.reset()
+        if starts or frame.extras.get("after_skip"):
+            evaluator.reset()  # no consecutive pair across a sequence start or a skipped frame
         evaluator.update(frame, pipeline.step(frame))
+    skip_log = getattr(source, "skip_log", None)
+    skipped = [] if skip_log is None else skip_log.skips
     result = {**evaluator.report(), "segmenter": args.segmenter,
-              "model": getattr(segmenter, "model_sha256", None), "data": str(args.data)}
+              "model": getattr(segmenter, "model_sha256", None), "data": str(args.data),
+              "skipped": {"count": len(skipped),
+                          "frames": [f"{k.name}: {k.detail}" for k in skipped[:20]]}}
     print(format_table(result, evaluator))
     if args.json:
         emit(result, True)

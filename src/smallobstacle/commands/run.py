@@ -34,6 +34,7 @@ import contextlib
 import itertools
 import json
 import logging
+import math
 from collections import Counter
 
 import numpy as np
@@ -90,6 +91,9 @@ def add_stream_arguments(parser: argparse.ArgumentParser) -> None:
                        help="bag CameraInfo topic (default: beside the depth topic)")
     group.add_argument("--max-time-diff", type=float, default=0.02, metavar="S",
                        help="match colour and depth at most S seconds apart")
+    group.add_argument("--tum-depth-scale", type=float, default=5000.0, metavar="UNITS",
+                       help="tum:DIR depth PNG units per metre (default 5000, the TUM "
+                            "benchmark's; 1000 for a recording in millimetres)")
     group.add_argument("--out-bag", default=None, metavar="DIR",
                        help="also write the plans as a ROS 2 bag (a new folder): nav_msgs/Path, "
                             "geometry_msgs/Twist, the overlay as sensor_msgs/Image")
@@ -102,10 +106,13 @@ def _camera_and_stream(args: argparse.Namespace):
 
     if not args.max_time_diff > 0:
         raise InputError(f"--max-time-diff must be positive, got {args.max_time_diff}")
+    scale = getattr(args, "tum_depth_scale", 5000.0)
+    if not (math.isfinite(scale) and scale > 0):
+        raise InputError(f"--tum-depth-scale must be a positive number, got {scale}")
     camera = CameraFlags(args.fx, args.fy, args.cx, args.cy, args.camera_height_m,
                          args.camera_pitch_deg)
     return camera, StreamOptions(camera, args.rgb_topic, args.depth_topic, args.info_topic,
-                                 args.max_time_diff)
+                                 args.max_time_diff, scale)
 
 
 def _with_skips(source):
@@ -122,8 +129,9 @@ def _with_skips(source):
         yield from skip_log.skips[seen:]
 
 
-def _no_frames(spec: str, skipped: Counter) -> None:
+def _no_frames(spec: str, skipped: Counter, first: str | None = None) -> None:
     why = f" ({sum(skipped.values())} skipped: {dict(skipped)})" if skipped else ""
+    why += f"; first: {first}" if first else ""
     raise InputError(f"source {spec!r} yielded no frames{why}")
 
 
@@ -164,15 +172,22 @@ def run(args: argparse.Namespace) -> int:
     # Read the first frame before writing anything: a source that fails to open or holds
     # no frames leaves no config.yaml or empty plans.jsonl behind.
     items = _with_skips(source)
-    first = next(items, None)
-    if first is None:
-        _no_frames(args.source, Counter(getattr(source, "skipped", None) or {}))
+    leading: list = []  # the skips before the first frame, and that frame
+    for item in items:
+        leading.append(item)
+        if not isinstance(item, Skip):
+            break
+    if not leading or isinstance(leading[-1], Skip):
+        counts = Counter(getattr(source, "skipped", None) or {})
+        counts.update(item.reason for item in leading)
+        _no_frames(args.source, counts, leading[0].detail if leading else None)
     out = output_dir(args.out, cfg, args.config)
 
     statuses: Counter[str] = Counter()
     skipped: Counter[str] = Counter()
     totals: list[float] = []
     distances: list[float] = []
+    details: list[str] = []  # of the skipped frames, in order
     bag = PlanBagWriter(args.out_bag) if args.out_bag else contextlib.nullcontext()
 
     def stop(k: int, name: str, reason: str, detail: str, stamp_ns: int | None) -> None:
@@ -180,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
         record = {"frame": k, "name": name, **stop_plan().to_json(), "reason": reason,
                   "detail": detail}
         jsonl.write(json.dumps(record) + "\n")
+        details.append(detail)
         statuses["stop"] += 1
         skipped[reason] += 1
         if args.out_bag and stamp_ns is not None:
@@ -188,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
     with open(out / "plans.jsonl", "w") as jsonl, VideoWriter(out / "run.mp4", args.fps) as video, \
             bag:
         previous = object()
-        for k, item in enumerate(tqdm(itertools.chain([first], items), desc="run",
+        for k, item in enumerate(tqdm(itertools.chain(leading, items), desc="run",
                                       unit="frame", total=args.max_frames, leave=False)):
             if isinstance(item, Skip):
                 stop(k, item.name, item.reason, item.detail,
@@ -228,7 +244,7 @@ def run(args: argparse.Namespace) -> int:
     if getattr(source, "skip_log", None) is None:  # counted by the source, not in the stream
         skipped.update(getattr(source, "skipped", None) or {})
     if not totals:
-        _no_frames(args.source, skipped)
+        _no_frames(args.source, skipped, details[0] if details else None)
     emit({"source": args.source, "segmenter": args.segmenter, "frames": len(totals),
           "statuses": dict(statuses), "median_total_ms": round(float(np.median(totals)), 3),
           "hausdorff_m": None if not distances else {

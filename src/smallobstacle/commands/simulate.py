@@ -44,6 +44,7 @@ from smallobstacle.commands._common import (
     network_config,
     network_segmenter,
     output_dir,
+    output_file,
 )
 from smallobstacle.frame import InputError
 
@@ -353,7 +354,8 @@ def run(args: argparse.Namespace) -> int:
             for mode in order:
                 video = None
                 if args.video and i == 0:
-                    video = str(_video_path(args.video, scenario, mode, single))
+                    video = str(output_file(_video_path(args.video, scenario, mode, single),
+                                            "--video"))
                     videos.append(video)
                 if (scenario, mode, args.seed + i) not in done:
                     tasks.append((scenario, mode, i, video))

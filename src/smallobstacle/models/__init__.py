@@ -1,11 +1,18 @@
 """The two-stage RGB-D network of Sec. 3.1.
 
 ``smallobstacle.models.rednet(encoder="resnet50", num_classes=37)`` builds the RedNet-style
-encoder-decoder (:mod:`smallobstacle.models.rednet`); :mod:`~smallobstacle.models.flow`
+encoder-decoder (:mod:`smallobstacle.models.rednet`);
+``smallobstacle.models.efficientnet_lite("lite0", pretrained=True)`` the ImageNet
+EfficientNet-Lite classifier whose stages serve as an encoder
+(:mod:`smallobstacle.models.efficientnet_lite`); :mod:`~smallobstacle.models.flow`
 holds the flow network and Eq. 1's warp; :mod:`~smallobstacle.models.two_stage` joins
 stage 1, the ROI and stage 2.
+
+The builders are exported under their modules' names, so the attribute is the function
+(``from smallobstacle.models.rednet import ...`` still reaches the module).
 """
 
+from smallobstacle.models.efficientnet_lite import EfficientNetLite, efficientnet_lite
 from smallobstacle.models.rednet import RedNet, rednet
 
-__all__ = ["RedNet", "rednet"]
+__all__ = ["EfficientNetLite", "RedNet", "efficientnet_lite", "rednet"]

@@ -114,6 +114,8 @@ def _stage(values: Mapping | None, where: str) -> StageConfig:
 
 def model_config(cfg: dict | None = None) -> ModelConfig:
     """The typed ``model`` section of a loaded config (defaults: the paper's model)."""
+    if cfg is not None and not isinstance(cfg, Mapping):
+        raise InputError(f"config: expected a mapping of sections, got {type(cfg).__name__}")
     m = config_section(ModelConfig, (cfg or {}).get("model"), "model")
     stages = {key: _stage(getattr(m, key), f"model.{key}") for key in ("stage1", "stage2")
               if not isinstance(getattr(m, key), StageConfig)}  # given in the section

@@ -24,7 +24,11 @@ Example::
 
     smallobstacle-ros2 --rgb-topic /camera/color/image_raw \\
         --depth-topic /camera/aligned_depth_to_color/image_raw \\
-        --info-topic /camera/color/camera_info --weights model.safetensors
+        --info-topic /camera/color/camera_info --model model.safetensors \\
+        --ros-args -r __ns:=/robot
+
+The network is the shipped model unless ``--model FILE`` (or ``--config C --weights W``)
+names another, as for every command; ROS's own arguments follow ``--ros-args``.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ import sys
 
 import numpy as np
 
+from smallobstacle.commands._common import add_network_arguments, network_segmenter
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.ros2.messages import (
     CAMERA_FRAME,
@@ -158,8 +163,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--rgb-topic", default="/camera/color/image_raw")
     p.add_argument("--depth-topic", default="/camera/aligned_depth_to_color/image_raw")
     p.add_argument("--info-topic", default="/camera/color/camera_info")
-    p.add_argument("--config", default=None, help="bundled config name or YAML path")
-    p.add_argument("--weights", default=None, help="safetensors weights of the network")
+    add_network_arguments(p)  # --model (default: the shipped model), --config, --weights
     p.add_argument("--segmenter", choices=("network",), default="network")
     p.add_argument("--max-time-diff", type=float, default=0.02, metavar="S")
     p.add_argument("--robot-frame", default=ROBOT_FRAME)
@@ -170,8 +174,11 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The ``smallobstacle-ros2`` console script."""
-    args, ros_args = parser().parse_known_args(argv)
+    """The ``smallobstacle-ros2`` console script: our options, then ROS's after
+    ``--ros-args`` (an option of ours misspelt is an error, not passed on to ROS)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cut = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
+    args, ros_args = parser().parse_args(argv[:cut]), argv[cut:]
     try:
         import message_filters
         import rclpy
@@ -217,22 +224,16 @@ def _msg_class(key: str):
 
 
 def _planner(args: argparse.Namespace) -> StreamPlanner:
-    from smallobstacle.config import (
-        DEFAULT_CONFIG,
-        load_config,
-        planning_config,
-        postprocess_config,
-    )
+    from smallobstacle.config import planning_config, postprocess_config
     from smallobstacle.pipeline import Pipeline
     from smallobstacle.planning.backhalf import BackHalf
-    from smallobstacle.segmenters.network import NetworkSegmenter
     from smallobstacle.sources.geometry import CameraFlags
 
-    cfg = load_config(args.config or DEFAULT_CONFIG)
+    segmenter = network_segmenter(args)  # the shipped model unless told otherwise
+    cfg = segmenter.config
     camera = CameraFlags(args.fx, args.fy, args.cx, args.cy, args.camera_height_m,
                          args.camera_pitch_deg)
-    pipeline = Pipeline(NetworkSegmenter(cfg, weights=args.weights),
-                        BackHalf(postprocess_config(cfg), planning_config(cfg)))
+    pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), planning_config(cfg)))
     return StreamPlanner(pipeline, rclpy_factory(), camera, robot_frame=args.robot_frame,
                          overlay=not args.no_overlay)
 

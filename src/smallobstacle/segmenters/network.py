@@ -160,7 +160,15 @@ def load_model(path: str | Path | None = None) -> tuple[dict, TwoStageNet, str]:
     if meta.get("format") != MODEL_FORMAT or "config" not in meta:
         raise InputError(f"{path}: a weights file without a config (not a {MODEL_FORMAT} "
                          "model); pass it with --weights and its --config instead")
-    config = yaml.safe_load(meta["config"])
+    try:
+        config = yaml.safe_load(meta["config"])
+    except yaml.YAMLError as e:
+        where = getattr(e, "problem_mark", None)
+        raise InputError(f"{path}: its embedded config is not valid YAML"
+                         + (f" (line {where.line + 1})" if where else "")) from None
+    if not isinstance(config, dict):
+        raise InputError(f"{path}: its embedded config is not a mapping of sections "
+                         f"(got {type(config).__name__})")
     net = build_two_stage(model_config(config))
     load_weights(net, path)
     return config, net.float().eval(), sha

@@ -227,7 +227,9 @@ class RosBag:
                                default_typestore=get_typestore(Stores.ROS2_HUMBLE))
             reader.open()
         except Exception as e:  # rosbags raises its own error types for broken bags
-            raise InputError(f"bag {self.path}: cannot read: {e}") from None
+            first = next((line.strip() for line in str(e).splitlines() if line.strip()),
+                         type(e).__name__)  # a broken metadata.yaml: a YAML error's lines
+            raise InputError(f"bag {self.path}: cannot read: {first}") from None
         try:
             yield reader
         finally:

@@ -26,13 +26,15 @@ MAX_TIME_DIFF_S = 0.02  # the TUM benchmark's association limit
 class StreamOptions:
     """What the user may say about a recorded or live stream (``run`` flags): the camera
     (its intrinsics are used where the source has none), the bag topics and the
-    colour-depth matching limit in seconds."""
+    colour-depth matching limit in seconds, and the depth units per metre of a TUM
+    folder's PNGs (5000 in the benchmark; 1000 for recordings in millimetres)."""
 
     camera: CameraFlags | None = None
     rgb_topic: str | None = None
     depth_topic: str | None = None
     info_topic: str | None = None
     max_time_diff_s: float = MAX_TIME_DIFF_S
+    tum_depth_scale: float = 5000.0
 
 
 @dataclass(frozen=True)

@@ -69,11 +69,17 @@ class _Skip(Exception):
         self.reason, self.detail = reason, detail
 
 
-def sunrgbd_depth(raw: np.ndarray) -> np.ndarray:
+MAX_DEPTH_M = 8.0  # the toolbox's read3dPoints.m sets every reading beyond 8 m to 8 m
+
+
+def sunrgbd_depth(raw: np.ndarray, max_depth_m: float | None = MAX_DEPTH_M) -> np.ndarray:
     """A SUN RGB-D depth PNG ``(H, W)`` uint16 → float32 metres (0 = no reading): undo the
-    toolbox's 3-bit circular shift, ``d = (raw >> 3) | (raw << 13)`` in uint16, millimetres."""
+    toolbox's 3-bit circular shift, ``d = (raw >> 3) | (raw << 13)`` in uint16, millimetres,
+    and clip at ``max_depth_m`` as the toolbox does (readings beyond it become it; None
+    keeps them)."""
     raw = np.asarray(raw, np.uint16)
-    return depth_from_mm((raw >> np.uint16(3)) | (raw << np.uint16(13)))
+    depth = depth_from_mm((raw >> np.uint16(3)) | (raw << np.uint16(13)))
+    return depth if max_depth_m is None else np.minimum(depth, np.float32(max_depth_m))
 
 
 def read_intrinsics(path: Path) -> CameraIntrinsics:
