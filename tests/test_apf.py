@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from smallobstacle.config import PlanningConfig
 from smallobstacle.frame import CameraIntrinsics
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import (
     Plan,
     attractive_force,
@@ -21,7 +22,6 @@ from smallobstacle.planning.apf import (
     repulsive_force,
 )
 from smallobstacle.planning.destination import local_destination
-from smallobstacle.planning.ground import GroundModel
 from smallobstacle.planning.morphology import refine_road
 from smallobstacle.planning.reference import plan_path_reference
 from smallobstacle.samples import road_mask

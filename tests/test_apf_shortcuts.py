@@ -7,6 +7,7 @@ import numpy as np
 
 from smallobstacle.config import PlanningConfig
 from smallobstacle.frame import CameraIntrinsics
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import (
     _collision_tests,
     _footprint,
@@ -15,7 +16,6 @@ from smallobstacle.planning.apf import (
     inflate_obstacles,
     obstacle_boundaries,
 )
-from smallobstacle.planning.ground import GroundModel
 
 CFG = PlanningConfig()
 GROUND = GroundModel(CameraIntrinsics(52.5, 52.5, 31.5, 23.5), 1.2, 15.0)  # 64 x 48 px

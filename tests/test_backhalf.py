@@ -5,9 +5,9 @@ import pytest
 
 from smallobstacle.config import PlanningConfig
 from smallobstacle.frame import CameraIntrinsics, InputError
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.backhalf import STEPS, BackHalf, validate_road
 from smallobstacle.planning.destination import local_destination
-from smallobstacle.planning.ground import GroundModel
 from smallobstacle.planning.morphology import refine_road
 from smallobstacle.samples import road_mask
 

@@ -82,8 +82,9 @@ def test_the_validation_cache_lives_inside_the_named_folder(data, tmp_path):
     assert json.loads((tmp_path / "c" / "val" / "cache.json").read_text())["frames"] == 6
     assert sorted(os.listdir(beside)) == ["keep.txt"]
     assert sorted(p.name for p in (tmp_path / "c").iterdir()) == sorted(
-        ["anchor.npy", "cache.json", "depth.npy", "flow.npy", "flow_valid.npy", "label.npy",
-         "prev.npy", "rgb.npy", "scene.npy", "val"])
+        ["anchor.npy", "cache.json", "depth.npy", "flow.npy", "flow_valid.npy", "hha.npy",
+         "label.npy", "plane.npy", "plane_source.npy", "prev.npy", "rgb.npy", "scene.npy",
+         "val"])
 
 
 def test_an_empty_folder_and_an_interrupted_build_of_ours_are_taken(data, tmp_path):

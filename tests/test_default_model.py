@@ -6,7 +6,7 @@ import pytest
 from realframes import TUM_DEFAULT, real_frame
 
 from smallobstacle.frame import Frame, InputError
-from smallobstacle.ground_plane import fit_ground_plane, heights_above
+from smallobstacle.geometry.plane import fit_ground_plane, heights_above
 from smallobstacle.segmenters.network import (
     DEFAULT_MODEL,
     NetworkSegmenter,

@@ -12,9 +12,9 @@ import torch.nn.functional as F
 from skimage import data
 
 from smallobstacle.frame import InputError
-from smallobstacle.models import efficientnet_lite as lite
+from smallobstacle.models import efficientnet as lite
 from smallobstacle.models.config import model_config
-from smallobstacle.models.efficientnet_lite import (
+from smallobstacle.models.efficientnet import (
     EfficientNetLite,
     efficientnet_lite,
     packaged_state_dict,

@@ -12,9 +12,9 @@ from smallobstacle import labels
 from smallobstacle.cli import main
 from smallobstacle.evaluation import Evaluator, obstacle_geometry, predicted_obstacles
 from smallobstacle.frame import CameraIntrinsics, InputError
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.pipeline import Pipeline
 from smallobstacle.planning.backhalf import BackHalf
-from smallobstacle.planning.ground import GroundModel
 from smallobstacle.segmenters import GroundTruthSegmenter, SegResult
 from smallobstacle.sources import open_source
 from smallobstacle.sources.base import with_sequence_starts
@@ -29,7 +29,7 @@ BLOB = (slice(42, 45), slice(25, 28))        # where a false obstacle goes (road
 CLASSES = ["floor", "wall"]
 KEYS = {"miou1", "miou2", "odr", "nofp", "odr_refined", "nofp_refined", "odr_by_size",
         "odr_by_distance", "hausdorff_m", "temporal_consistency", "fps", "frames",
-        "segmenter", "model", "data"}
+        "segmenter", "model", "data", "skipped"}
 
 
 def _truth() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -104,6 +104,45 @@ def evaluate(data: str, segmenter, **kwargs) -> dict:
     return ev.report()
 
 
+def _dense(path: np.ndarray, step: float = 0.001) -> np.ndarray:
+    """The polyline ``path`` (N, 2) as points at most ``step`` apart."""
+    pieces = [path[:1]]
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / step)))
+        pieces.append(a + np.linspace(0, 1, n + 1)[1:, None] * (b - a))
+    return np.concatenate(pieces)
+
+
+def _expected_hausdorff_m(data: str, range_m: float = 5.0) -> float:
+    """The Hausdorff distance eval should report on ``data`` with the true segmentation,
+    computed without evaluation.py: the route's pixels (row, col) intersected with the
+    ground by hand (camera 1.2 m up, pitched 15 deg down), the plan's metric path, both
+    cut to ``range_m`` ahead, and scipy's directed Hausdorff both ways, per frame."""
+    from scipy.spatial.distance import directed_hausdorff
+
+    pitch = np.radians(15.0)
+    # camera axes (x right, y down, z forward) in the robot frame (x forward, y left, z up)
+    axes = np.array([[0.0, -np.sin(pitch), np.cos(pitch)],
+                     [-1.0, 0.0, 0.0],
+                     [0.0, -np.cos(pitch), -np.sin(pitch)]])
+    pipe = Pipeline(GroundTruthSegmenter(), BackHalf())
+    distances = []
+    for starts, frame in with_sequence_starts(open_source(data)):
+        if starts:
+            pipe.reset()
+        plan = pipe.step(frame).plan
+        rows, cols = frame.extras["path_mean"].T
+        rays = axes @ np.stack([(cols - K.cx) / K.fx, (rows - K.cy) / K.fy,
+                                np.ones_like(rows)])
+        truth = (rays * (1.2 / -rays[2]))[:2].T  # where each ray meets the ground, 1.2 m down
+        truth = truth[truth[:, 0] <= range_m]
+        planned = plan.path_m[plan.path_m[:, 0] <= range_m]
+        a, b = _dense(planned), _dense(truth)
+        distances.append(max(directed_hausdorff(a, b)[0], directed_hausdorff(b, a)[0]))
+    assert len(distances) == 4
+    return float(np.median(distances))
+
+
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     return write_dataset(tmp_path_factory.mktemp("tiny"))
@@ -115,7 +154,12 @@ def test_ground_truth_segmenter_scores_perfectly(data):
     assert r["miou1"] == 1.0 and r["miou2"] == 1.0
     assert r["odr"] == 1.0 and r["nofp"] == 0.0
     assert r["temporal_consistency"] == 1.0          # static view, zero flow
-    assert r["hausdorff_m"]["median"] >= 0 and r["hausdorff_m"]["mean"] >= 0
+    # The planned path against the route projected by hand, by scipy: 0.343 m, the
+    # plan's far end (3.27 m ahead, 0.12 m left) from the route's (2.96 m, 0.03 m right).
+    expected = _expected_hausdorff_m(data)
+    assert expected == pytest.approx(0.343, abs=0.002)
+    assert r["hausdorff_m"]["median"] == pytest.approx(expected, abs=0.006)  # 1 cm resampling
+    assert r["hausdorff_m"]["mean"] == pytest.approx(expected, abs=0.006)
     # A: 4 px x 2 m / 52.5 = 0.152 m, B: 6 px -> 0.229 m. On the ground (pitch 15 deg) A is
     # 1.85 m ahead and 0.76 m left: 2.003 m away; B 1.79 m ahead, 0.42 m right: 1.84 m.
     assert r["odr_by_size"]["10-20cm"] == {"TI": 4, "SPI": 4, "odr": 1.0}

@@ -7,7 +7,7 @@ import pytest
 
 from smallobstacle.evaluation import Evaluator, true_path_m
 from smallobstacle.frame import CameraIntrinsics, Frame
-from smallobstacle.planning.ground import GroundModel
+from smallobstacle.geometry.ground import GroundModel
 
 H, W = 480, 640
 

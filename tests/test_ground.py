@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from smallobstacle.frame import CameraIntrinsics, InputError
-from smallobstacle.planning.ground import GroundModel
+from smallobstacle.geometry.ground import GroundModel
 
 K = CameraIntrinsics(525.0, 525.0, 319.5, 239.5)
 META = {"format": "smallobstacle-v1", "width": 640, "height": 480,

@@ -1,10 +1,10 @@
-"""RANSAC ground plane: simulated mountings recovered, the real TUM frames, desk tops
-refused, the tracker, heights above the plane, speed."""
+"""RANSAC ground plane: simulated mountings recovered, the real TUM frames against
+least-squares planes through hand-picked floor and desk pixels, desk tops refused, the
+tracker, heights above the plane. (Its speed is measured by ``smallobstacle bench``.)"""
 
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import cv2
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from smallobstacle.frame import CameraIntrinsics, InputError
-from smallobstacle.ground_plane import (
+from smallobstacle.geometry.plane import (
     GroundPlane,
     GroundPlaneTracker,
     fit_ground_plane,
@@ -29,6 +29,59 @@ def tum_depth(name: str) -> np.ndarray:
     if not path.is_file():
         pytest.skip(f"{path} not available")
     return cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float32) / 5000.0
+
+
+# Hand-picked boxes (rows r0:r1, cols c0:c1) of floor in the real frames, chosen by looking
+# at the colour and depth images: nothing but floor, with depth readings.
+FLOOR_BOXES = {
+    "tum-office/depth.png": [
+        (290, 460, 240, 295),  # between the purple chair and the desk's left leg
+        (455, 472, 240, 600),  # along the bottom edge, in front of both chairs
+        (290, 325, 350, 395),  # between the desk's left leg and the yellow chair
+        (385, 450, 545, 600),  # right of the yellow chair's base, below the desk's leg
+        (440, 472, 12, 50),    # bottom left, beside the purple chair's wheel
+    ],
+    "tum-fr2-desk/depth_1.png": [
+        (110, 200, 480, 590),  # beyond the desk, right of the monitor (3.5-5.2 m)
+        (445, 466, 130, 500),  # seen below the desk's front edge (1.8-1.9 m)
+    ],
+    "tum-fr2-desk/depth_2.png": [
+        (120, 220, 470, 595),  # beyond the desk, right of the monitor
+        (250, 320, 585, 600),  # right of the desk's right edge
+        (445, 466, 120, 400),  # below the desk's front edge
+    ],
+}
+DESK_BOX = (330, 380, 100, 300)  # bare desk top in front of the keyboard (fr2/desk)
+
+
+def box_points(depth: np.ndarray, k: CameraIntrinsics, boxes) -> np.ndarray:
+    """The valid readings of ``depth`` in ``boxes`` back-projected: ``(N, 3)`` camera
+    frame metres (x right, y down, z forward)."""
+    points = []
+    for r0, r1, c0, c1 in boxes:
+        rows, cols = np.mgrid[r0:r1, c0:c1]
+        z = depth[r0:r1, c0:c1].astype(np.float64)
+        ok = z > 0
+        points.append(np.stack([(cols[ok] - k.cx) / k.fx * z[ok],
+                                (rows[ok] - k.cy) / k.fy * z[ok], z[ok]], axis=1))
+    return np.concatenate(points)
+
+
+def least_squares_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """The total-least-squares plane ``n . X + d = 0`` through ``points`` (SVD of the
+    centred points), ``n`` pointing up (towards -y), ``d`` the camera's height above it."""
+    centre = points.mean(axis=0)
+    normal = np.linalg.svd(points - centre, full_matrices=False)[2][2]
+    normal = -normal if normal[1] > 0 else normal
+    return normal, float(-normal @ centre)
+
+
+def reference_floor(name: str, k: CameraIntrinsics) -> tuple[np.ndarray, float]:
+    return least_squares_plane(box_points(tum_depth(name), k, FLOOR_BOXES[name]))
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(math.acos(min(1.0, abs(float(a @ b)))))
 
 
 def mounting_from_pose(pose: np.ndarray) -> tuple[float, float, float]:
@@ -108,33 +161,70 @@ def test_simulated_mounting_is_recovered_within_3_cm_and_1_5_degrees(sim_views):
     assert abs(fit.camera_pitch_deg - frame.camera_pitch_deg) < 1.5 + 1.0  # + the shake
 
 
-def test_tum_office_is_about_1_8_m_high_and_pitched_about_29_degrees():
-    depth = tum_depth("tum-office/depth.png")
+def on_plane_share(depth: np.ndarray, k: CameraIntrinsics, normal: np.ndarray,
+                   height: float, stride: int = 4) -> float:
+    """The share of the valid readings (every ``stride``-th row and column) within 3 cm
+    of the plane, the tolerance growing with the square of the depth beyond 3 m."""
+    rows, cols = np.mgrid[0:depth.shape[0]:stride, 0:depth.shape[1]:stride]
+    z = depth[rows, cols].astype(np.float64)
+    ok = z > 0
+    points = np.stack([(cols[ok] - k.cx) / k.fx * z[ok], (rows[ok] - k.cy) / k.fy * z[ok],
+                       z[ok]], axis=1)
+    tolerance = 0.03 * np.maximum(1.0, (z[ok] / 3.0) ** 2)
+    return float(np.mean(np.abs(points @ normal + height) <= tolerance))
+
+
+def test_tum_office_floor_is_the_least_squares_plane_of_hand_picked_floor_pixels():
+    name = "tum-office/depth.png"
+    depth = tum_depth(name)
+    normal, height = reference_floor(name, TUM_DEFAULT)
+    # The reference: 1.746 m, pitch 27.73 deg, roll -0.5 deg (rms 1.2 cm over 20 000
+    # readings at 2.1-3.2 m); dropping any one box moves it by up to 0.4 deg and 1.4 cm.
+    assert (height, math.degrees(math.asin(-normal[2]))) == pytest.approx((1.746, 27.73),
+                                                                          abs=0.01)
     fit = fit_ground_plane(depth, TUM_DEFAULT)
-    # Measured: 1.777 m, 28.99 deg, roll -0.73 deg, 29 % of the readings on the floor.
-    assert fit.camera_height_m == pytest.approx(1.777, abs=0.02)
-    assert fit.camera_pitch_deg == pytest.approx(29.0, abs=0.5)
+    # The fit, over floor out to 3.4 m, is 1.3 deg and 3.1 cm off it.
+    assert angle_deg(fit.normal, normal) < 2.0
+    assert abs(fit.camera_height_m - height) < 0.05
     assert abs(fit.camera_roll_deg) < 1.5
-    assert fit.inlier_fraction == pytest.approx(0.289, abs=0.02)
+    # Its share of the valid readings: that of the readings the reference plane holds
+    # within the same tolerance (3 cm, growing with the square of the depth beyond 3 m).
+    assert fit.inlier_fraction == pytest.approx(
+        on_plane_share(depth, TUM_DEFAULT, normal, height), abs=0.025)  # 0.289 vs 0.269
     assert fit.confidence == pytest.approx(1.0)
     # The same plane from any seed (tracked fits must not wander).
     heights = [fit_ground_plane(depth, TUM_DEFAULT, rng=s).camera_height_m for s in range(8)]
     assert np.ptp(heights) < 0.02
 
 
-def test_tum_fr2_desk_finds_the_floor_beyond_the_desk_not_the_desk_top():
-    for name, height, pitch in (("depth_1.png", 1.577, 30.46), ("depth_2.png", 1.584, 28.88)):
-        depth = tum_depth(f"tum-fr2-desk/{name}")
-        fit = fit_ground_plane(depth, FR2)
-        assert fit.camera_height_m == pytest.approx(height, abs=0.02), name
-        assert fit.camera_pitch_deg == pytest.approx(pitch, abs=0.5), name
-        # Less of the image is floor than in tum-office: confidence below 1.
-        assert 0.5 < fit.confidence < 0.85, fit.to_json()
-        # The desk top is the largest plane: about 0.75 m above the chosen floor.
-        h = heights_above(depth, FR2, fit)
-        desk = h[330:370, 100:550]
-        assert np.nanmedian(desk) == pytest.approx(0.76, abs=0.05)
-        assert np.mean(np.abs(h[np.isfinite(h)] - 0.76) < 0.03) > 0.3  # larger than the floor
+@pytest.mark.parametrize("name, reference", [
+    ("depth_1.png", (1.579, 30.46)),   # 15 500 readings at 1.8-5.2 m, rms 1.3 cm
+    ("depth_2.png", (1.586, 28.89)),   # 17 000 readings at 1.9-5.6 m, rms 1.6 cm
+])
+def test_tum_fr2_desk_finds_the_floor_beyond_the_desk_not_the_desk_top(name, reference):
+    name = f"tum-fr2-desk/{name}"
+    depth = tum_depth(name)
+    normal, height = reference_floor(name, FR2)
+    assert (height, math.degrees(math.asin(-normal[2]))) == pytest.approx(reference,
+                                                                          abs=0.01)
+    fit = fit_ground_plane(depth, FR2)
+    # Floor both near and far: the reference is well placed, the fit agrees closely
+    # (0.17 and 0.27 deg, 0.2 cm measured).
+    assert angle_deg(fit.normal, normal) < 1.0
+    assert abs(fit.camera_height_m - height) < 0.02
+    assert fit.inlier_fraction == pytest.approx(on_plane_share(depth, FR2, normal, height),
+                                                abs=0.025)  # 0.207 and 0.236, both +-0.001
+    # Less of the image is floor than in tum-office: confidence below 1.
+    assert 0.5 < fit.confidence < 0.85, fit.to_json()
+    # The desk top, the largest plane, lies where the reference floor puts it: 0.768 and
+    # 0.765 m above it (the bare desk in front of the keyboard).
+    desk = box_points(depth, FR2, [DESK_BOX])
+    desk_height = float(np.median(desk @ normal + height))
+    assert 0.7 < desk_height < 0.8
+    h = heights_above(depth, FR2, fit)
+    r0, r1, c0, c1 = DESK_BOX
+    assert np.nanmedian(h[r0:r1, c0:c1]) == pytest.approx(desk_height, abs=0.01)
+    assert np.mean(np.abs(h[np.isfinite(h)] - desk_height) < 0.03) > 0.3  # larger than the floor
 
 
 def test_desk_top_alone_is_taken_without_a_prior_but_refused_by_the_tracker():
@@ -142,7 +232,11 @@ def test_desk_top_alone_is_taken_without_a_prior_but_refused_by_the_tracker():
     floor = fit_ground_plane(depth, FR2)
     desk_only = np.where(heights_above(depth, FR2, floor) > 0.5, depth, 0.0)
     alone = fit_ground_plane(desk_only, FR2)
-    assert alone.camera_height_m == pytest.approx(0.81, abs=0.05)  # nothing lower is left
+    # nothing lower is left: the desk top's plane, 0.791 m below the camera by least
+    # squares on the bare desk (0.812 m by the fit over the whole desk top)
+    _, desk_below_camera = least_squares_plane(box_points(depth, FR2, [DESK_BOX]))
+    assert desk_below_camera == pytest.approx(0.791, abs=0.005)
+    assert alone.camera_height_m == pytest.approx(desk_below_camera, abs=0.03)
     tracker = GroundPlaneTracker(alpha=0.5, max_misses=1)
     first = tracker.update(depth, FR2)
     assert first.camera_height_m == pytest.approx(floor.camera_height_m, abs=1e-6)
@@ -151,7 +245,7 @@ def test_desk_top_alone_is_taken_without_a_prior_but_refused_by_the_tracker():
     assert kept.confidence == pytest.approx(first.confidence * 0.5)
     # After max_misses frames without the floor, the tracker starts over.
     restarted = tracker.update(desk_only, FR2)
-    assert restarted.camera_height_m == pytest.approx(0.81, abs=0.05)
+    assert restarted.camera_height_m == pytest.approx(desk_below_camera, abs=0.03)
     tracker.reset()
     assert tracker.plane is None
 
@@ -178,14 +272,3 @@ def test_no_level_plane_gives_none():
         fit_ground_plane(np.full((120, 160), -1.0, np.float32), k)
     with pytest.raises(InputError):
         GroundPlaneTracker(alpha=0.0)
-
-
-def test_a_640x480_frame_takes_under_15_ms():
-    depth = tum_depth("tum-office/depth.png")
-    fit_ground_plane(depth, TUM_DEFAULT)
-    times = []
-    for seed in range(5):
-        t0 = time.perf_counter()
-        fit_ground_plane(depth, TUM_DEFAULT, rng=seed)
-        times.append(time.perf_counter() - t0)
-    assert np.median(times) < 0.015 * 2  # 2-3 ms measured; slack for a loaded machine

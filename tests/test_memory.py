@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from smallobstacle.frame import CameraIntrinsics, InputError
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import Plan
-from smallobstacle.planning.ground import GroundModel
 from smallobstacle.planning.memory import ObstacleMemory, odometry_frame, thin
 from smallobstacle.sim.drive import Driver, Robot, arc, sweep_times
 

@@ -81,7 +81,7 @@ def test_path_distance_compares_planned_and_true_paths_within_range_in_metres():
     from types import SimpleNamespace
 
     from smallobstacle.commands.run import path_distance_m
-    from smallobstacle.planning.ground import GroundModel
+    from smallobstacle.geometry.ground import GroundModel
 
     f = _frame(np.zeros((480, 640), np.uint8), camera_height_m=1.2, camera_pitch_deg=15.0)
     ground = GroundModel(f.intrinsics, 1.2, 15.0)

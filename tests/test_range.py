@@ -11,8 +11,8 @@ from smallobstacle import labels
 from smallobstacle.cli import main
 from smallobstacle.evaluation import predicted_obstacles
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.metrics import ConfusionMatrix, instance_scores
-from smallobstacle.planning.ground import GroundModel
 from smallobstacle.segmenters import Segmenter
 from smallobstacle.segmenters.range import RangeSegmenter
 

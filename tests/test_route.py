@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from smallobstacle.config import InputError, PlanningConfig, load_config, planning_config
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import footprint_half_sides, inflate_obstacles, plan_path
 from smallobstacle.planning.backhalf import BackHalf
-from smallobstacle.planning.ground import GroundModel
 from smallobstacle.planning.route import resample, route_costs, route_plan
 from smallobstacle.sim.camera import CameraModel
 

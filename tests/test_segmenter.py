@@ -103,9 +103,26 @@ def test_bench_model_reports_every_part(tmp_path, capsys):
     assert main(["bench", "model", "--config", str(path), "--runs", "2", "--warmup", "0",
                  "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert {"config", "backend", "resolution", "median_ms", "fps", "params", "device",
-            "torch_threads"} == set(report)
+    assert {"config", "backend", "resolution", "frame_size", "depth_encoding", "stage2_size",
+            "median_ms", "fps", "params", "device", "torch_threads"} == set(report)
     assert report["resolution"] == "96x72" and report["backend"] == "torch"
+    assert report["frame_size"] == "640x480" and report["stage2_size"] == "96x72"
+    assert report["depth_encoding"] == "depth" and report["median_ms"]["encoding"] > 0
+
+
+def test_bench_model_times_hha_and_the_roi_crop(tmp_path, capsys):
+    cfg = tiny_config()
+    cfg["model"]["depth_encoding"] = "hha"
+    cfg["model"]["stage2"]["roi_crop"] = [64, 128]
+    path = tmp_path / "hha.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    assert main(["bench", "model", "--config", str(path), "--runs", "2", "--warmup", "0",
+                 "--frame-size", "320x240", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (report["frame_size"], report["stage2_size"], report["depth_encoding"]) == (
+        "320x240", "128x64", "hha")
+    assert main(["bench", "model", "--config", str(path), "--frame-size", "640"]) == 2
+    assert "--frame-size '640': expected WxH pixels" in capsys.readouterr().err
     assert set(report["median_ms"]) == set(PARTS) and report["median_ms"]["flow"] > 0
     p = report["params"]
     assert p["total"] == p["stage1"] + p["flow"] + p["stage2"] and p["flow"] > 0

@@ -14,7 +14,7 @@ from smallobstacle import labels
 from smallobstacle.cli import main
 from smallobstacle.config import load_config, planning_config, postprocess_config
 from smallobstacle.frame import Frame, InputError
-from smallobstacle.ground_plane import GroundPlaneTracker
+from smallobstacle.geometry.plane import GroundPlaneTracker
 from smallobstacle.pipeline import Pipeline
 from smallobstacle.planning.apf import Plan
 from smallobstacle.planning.backhalf import BackHalf
@@ -201,12 +201,29 @@ def test_the_same_seed_gives_the_same_episode():
     assert [(o.x, o.y) for o in c.obstacles] != [(o.x, o.y) for o in a.obstacles]
 
 
+def test_the_scene_generator_draws_obstacles_5_to_50_cm_tall():
+    """Every small obstacle the test split's generator draws (boxes, cylinders, spheres,
+    meshes 800-999) stands 5-50 cm tall: its top (part_top) over 200 draws."""
+    from smallobstacle.sim.episode import part_top
+    from smallobstacle.sim.scenes import small_obstacles
+
+    tops, shapes = [], set()
+    for seed in range(200):
+        parts = small_obstacles(np.random.default_rng(seed), "test", (2.0, 12.0), (-1.0, 1.0),
+                                "objects", (0.5, 0.5, 0.5), "floor", 1.0, 1.0, 1)
+        tops += [part_top(p) for p in parts]
+        shapes |= {p.shape for p in parts}
+    assert shapes == {"box", "cylinder", "sphere", "mesh"} and len(tops) > 1500
+    assert 0.05 - 1e-9 <= min(tops) and max(tops) <= 0.5 + 1e-9
+
+
 def test_built_episodes_follow_the_issues_ranges():
     cfg = EpisodeConfig(width=160, height=120)
     spec = make_episode("outdoor", 3, cfg)
     assert 10.0 <= spec.goal_x <= 20.0
     assert 3 <= len(spec.obstacles) <= 10
-    assert all(0.02 <= o.height_m <= 0.5 and 2.0 <= o.x <= spec.goal_x for o in spec.obstacles)
+    # 5-50 cm tall (the README's range; the paper's 5 cm to 50 cm objects): 25, 12 and 10 cm
+    assert all(0.05 <= o.height_m <= 0.5 and 2.0 <= o.x <= spec.goal_x for o in spec.obstacles)
     assert sum(p.shape == "flat" for p in spec.scene.parts) > 0  # flat distractors stay
     with pytest.raises(InputError, match="unknown scenario 'moon'"):
         make_episode("moon", 0, cfg)
@@ -255,12 +272,23 @@ def test_a_tiny_episode_runs_end_to_end_through_the_command(tmp_path, capsys):
     report = json.loads(out[-1])
     summary = report["summary"]["indoor"]["oracle"]
     assert summary["episodes"] == 1
-    assert summary["success_rate"] + summary["timeout_rate"] + summary["collisions"] == 1.0
+    # Seed 0 (one 7.8 cm obstacle 2.1 m ahead, 0.62 m left of the route): the oracle drives
+    # straight past it to the goal line in 25 steps of 0.25 s at the 0.5 m/s limit, the
+    # same on every run.
+    assert (summary["success_rate"], summary["timeout_rate"], summary["collisions"]) == \
+        (1.0, 0.0, 0)
+    assert summary["statuses"] == {"reached": 25} and summary["steps"] == 25
     assert report["videos"] == [str(video)] and video.stat().st_size > 1000
     records = (tmp_path / "run" / "episodes.jsonl").read_text().splitlines()
     episode = json.loads(records[0])
     assert len(episode["trajectory"]) == episode["steps"] + 1
     assert episode["goal_m"] == 3.0 and episode["obstacles"] == 1
+    assert episode["outcome"] == "goal" and episode["collision"] is None
+    assert episode["steps"] == 25 and not episode["stuck"]
+    assert episode["time_s"] == pytest.approx(6.019, abs=0.005)      # crossing x = 3 m
+    assert episode["distance_m"] == pytest.approx(3.0096, abs=0.002)
+    end_x, end_y, _ = episode["trajectory"][-1]
+    assert 3.0 <= end_x <= 3.02 and abs(end_y) < 0.07          # 3.009 m, 5.9 cm right
     assert (tmp_path / "run" / "summary.json").is_file()
 
 

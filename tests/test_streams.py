@@ -24,8 +24,8 @@ from rosmsgs import (
 )
 
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
+from smallobstacle.geometry.camera import CameraFlags, CameraGeometry, resolve_intrinsics
 from smallobstacle.sources import open_source
-from smallobstacle.sources.geometry import CameraFlags, CameraGeometry, resolve_intrinsics
 from smallobstacle.sources.rosbag import RosBag
 from smallobstacle.sources.stream import StreamOptions, associate
 from smallobstacle.sources.tum import TumFolder

@@ -71,7 +71,10 @@ def test_cache_holds_every_frame_at_the_network_size_with_pairs_and_mapped_class
 def test_a_few_steps_on_one_batch_lower_every_loss(data, tmp_path):
     torch.manual_seed(0)
     cfg = tiny_config()
-    cfg["train"].update(optimizer="adamw", lr_stage1=3e-3, lr_stage2=3e-3)
+    # 2e-3 for stage 1 and the flow net (the paper's rate): at 3e-3 the flow net, which
+    # stage 1's loss also reaches through the feature warp, overshoots (its loss more than doubles
+    # at step 12 from 0.16).
+    cfg["train"].update(optimizer="adamw", lr_stage1=2e-3, lr_stage2=3e-3)
     tc = train_config(cfg)
     net = build_two_stage(model_config(cfg)).train()
     cache = build_cache([str(data)], tmp_path / "c", SIZE, "both", progress=False)
@@ -88,9 +91,16 @@ def test_a_few_steps_on_one_batch_lower_every_loss(data, tmp_path):
         optimizer.step()
         history.append({k: float(v.detach()) for k, v in losses.items()})
     assert set(history[0]) == {"stage1", "stage2", "flow", "total"}
-    for key in ("stage1", "stage2", "total"):
+    for key in ("stage1", "stage2", "total"):  # 0.28, 0.008 and 0.18 of the first
         assert history[-1][key] < 0.7 * history[0][key], (key, history[0][key],
                                                           history[-1][key])
+    # The flow loss (the end-point error, px at the 1/4 grid, weighted 0.5 in the total)
+    # starts at the zero-flow error, 0.2455, and falls more slowly and less steadily,
+    # pulled by stage 1's loss too: the mean of the last 3 steps is 0.74 of the first
+    # (0.66-0.76 over torch seeds 0-11).
+    flow = [h["flow"] for h in history]
+    assert flow[0] == pytest.approx(0.2455, abs=1e-3)
+    assert np.mean(flow[-3:]) < 0.8 * flow[0], flow
 
 
 def test_the_flow_net_alone_learns_the_ground_truth_flow(data, tmp_path):
@@ -196,7 +206,7 @@ def test_init_parts_puts_a_new_stage_2_encoder_on_a_trained_stage_1(data, config
     assert main([*base, "--out", str(tmp_path / "bad"), "--init-parts", "stage1,stage2"]) == 2
     assert "its stage2 has another architecture" in capsys.readouterr().err
     assert main([*base, "--out", str(tmp_path / "new"), "--init-parts", "stage1,flow"]) == 0
-    assert "stage1, flow from" in capsys.readouterr().err
+    assert f"stage1 from {first / 'model.safetensors'}; flow from" in capsys.readouterr().err
     config, net, _ = load_model(tmp_path / "new" / "model.safetensors")
     _, trained, _ = load_model(first / "model.safetensors")
     assert config["model"]["stage2"]["encoder"] == "mobilenet_v3_large"

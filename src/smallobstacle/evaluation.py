@@ -48,11 +48,11 @@ import numpy as np
 from scipy import ndimage
 
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.labels import IGNORE, STAGE2_CLASSES, obstacle_instances
 from smallobstacle.metrics import ConfusionMatrix, hausdorff_m, instance_scores
 from smallobstacle.metrics import temporal_consistency as flow_consistency
 from smallobstacle.pipeline import PipelineResult, ground_model
-from smallobstacle.planning.ground import GroundModel
 from smallobstacle.roi import predicted_obstacles  # noqa: F401 (re-exported)
 
 REFERENCE_AREA = 640 * 480          # the image area ``min_area_px`` is given at

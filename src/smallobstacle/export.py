@@ -8,14 +8,16 @@ the torch backend does (:mod:`smallobstacle.segmenters.network`):
 graph              inputs                              outputs
 ================== =================================== =====================================
 ``stage1_encoder`` ``rgb (1,3,h,w)``, ``depth (1,1,h,w)`` ``f0`` … ``f4``: fused features,
-                                                       strides 2 … 32 (padded to 32)
+                   (HHA: ``(1,3,h,w)``)                strides 2 … 32 (padded to 32)
 ``flow``           ``rgb_c``, ``rgb_p`` (1,3,h,w),       ``s0`` … ``s3``: propagated skips
                    ``p0`` … ``p3`` (previous f0 … f3)    (Eq. 1: FlowNet, scale function,
                                                        warp), ``photometric_error (1,)``
 ``stage1_decoder`` ``f4``, ``s0`` … ``s3`` (skips: the    ``logits (1,C1,h,w)``
                    propagated ones, or f0 … f3)
 ``stage2``         ``rgb``, ``depth``, ``roi (1,1,h,w)``   ``logits (1,3,h,w)`` of
-                   float {0, 1}                        ``W2(I_c ⊗ Mask)`` (Eq. 4)
+                   float {0, 1}; with                  ``W2(I_c ⊗ Mask)`` (Eq. 4)
+                   ``model.stage2.roi_crop`` all at
+                   the cut-out's ``(h2, w2)``
 ================== =================================== =====================================
 
 ``export_onnx(net, size, out_dir)`` writes them with a ``manifest.json`` (size, opset,
@@ -27,6 +29,12 @@ only when its fingerprint is the network's: graphs exported from other weights, 
 road classes or another size are an :class:`InputError`, never run silently. The graphs are
 exported with the TorchScript-based exporter (``dynamo=False``), which needs no
 ``onnxscript``.
+
+The contract for ``model.depth_encoding: hha``: the ``depth`` inputs take the HHA image,
+``(1, 3, h, w)`` float32, ImageNet-normalised like ``rgb``
+(:func:`smallobstacle.preprocess.to_tensors` with a ground plane; the plane tracking and
+the encoding run outside the graphs, in :class:`~smallobstacle.segmenters.network.
+NetworkSegmenter`).
 
 :func:`parity` compares the two backends and reports the magnitude of what it compared:
 a freshly built :class:`~smallobstacle.models.flow.FlowNet` has zero flow and unit scale
@@ -115,7 +123,8 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def net_fingerprint(net: TwoStageNet, size: tuple[int, int]) -> str:
+def net_fingerprint(net: TwoStageNet, size: tuple[int, int],
+                    stage2_size: tuple[int, int] | None = None) -> str:
     """SHA-256 (hex) of what the exported graphs are made of: every state-dict entry in
     key order (its name, dtype, shape and bytes), ``net.road_class_ids`` and ``size``.
 
@@ -128,12 +137,16 @@ def net_fingerprint(net: TwoStageNet, size: tuple[int, int]) -> str:
         t = tensor.detach().cpu().contiguous()
         digest.update(f"{key}|{t.dtype}|{tuple(t.shape)}|".encode())
         digest.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
-    digest.update(json.dumps({"road_class_ids": [int(i) for i in net.road_class_ids],
-                              "size": [int(size[0]), int(size[1])]}).encode())
+    described = {"road_class_ids": [int(i) for i in net.road_class_ids],
+                 "size": [int(size[0]), int(size[1])]}
+    if stage2_size is not None and tuple(stage2_size) != tuple(size):
+        described["stage2_size"] = [int(stage2_size[0]), int(stage2_size[1])]
+    digest.update(json.dumps(described).encode())
     return digest.hexdigest()
 
 
-def export_onnx(net: TwoStageNet, size: tuple[int, int], out_dir: str | Path) -> dict:
+def export_onnx(net: TwoStageNet, size: tuple[int, int], out_dir: str | Path,
+                stage2_size: tuple[int, int] | None = None) -> dict:
     """Write the four graphs and ``manifest.json`` for inputs of ``size = (h, w)``.
 
     Returns the manifest: ``{"size", "opset", "road_class_ids", "fingerprint",
@@ -153,7 +166,8 @@ def export_onnx(net: TwoStageNet, size: tuple[int, int], out_dir: str | Path) ->
         raise InputError(f"{out}: cannot write the export folder: {e.strerror or e}") from None
     net = net.cpu().eval()
     h, w = int(size[0]), int(size[1])
-    rgb, depth = torch.zeros(1, 3, h, w), torch.zeros(1, 1, h, w)
+    h2, w2 = (h, w) if stage2_size is None else (int(stage2_size[0]), int(stage2_size[1]))
+    rgb, depth = torch.zeros(1, 3, h, w), torch.zeros(1, net.stage1.depth_channels, h, w)
     with torch.no_grad():
         features = net.encode1(rgb, depth)
     specs = {
@@ -162,13 +176,16 @@ def export_onnx(net: TwoStageNet, size: tuple[int, int], out_dir: str | Path) ->
                  [*SKIPS, "photometric_error"]),
         "stage1_decoder": (_Decoder(net, (h, w)), (features[N_SKIPS], *features[:N_SKIPS]),
                            [FEATURES[N_SKIPS], *SKIPS], ["logits"]),
-        "stage2": (_Stage2(net), (rgb, depth, torch.ones(1, 1, h, w)), ["rgb", "depth", "roi"],
+        "stage2": (_Stage2(net), (torch.zeros(1, 3, h2, w2),
+                                  torch.zeros(1, net.stage1.depth_channels, h2, w2),
+                                  torch.ones(1, 1, h2, w2)), ["rgb", "depth", "roi"],
                    ["logits"]),
     }
     if net.flow is None:
         del specs["flow"]
-    manifest = {"size": [h, w], "opset": OPSET, "road_class_ids": net.road_class_ids,
-                "fingerprint": net_fingerprint(net, (h, w)), "graphs": {}}
+    manifest = {"size": [h, w], "stage2_size": [h2, w2], "opset": OPSET,
+                "road_class_ids": net.road_class_ids,
+                "fingerprint": net_fingerprint(net, (h, w), (h2, w2)), "graphs": {}}
     for name, (module, args, inputs, outputs) in specs.items():
         path = out / f"{name}.onnx"
         _export(module, args, path, inputs, outputs)
@@ -195,6 +212,7 @@ class OrtBackend:
             raise InputError(f"{self.dir}: not an export directory (manifest.json: {e})"
                              .splitlines()[0]) from None
         self.size = tuple(self.manifest["size"])
+        self.stage2_size = tuple(self.manifest.get("stage2_size", self.size))
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = int(threads)
         opts.inter_op_num_threads = 1
@@ -209,7 +227,8 @@ class OrtBackend:
 
     @classmethod
     def from_net(cls, net: TwoStageNet, size: tuple[int, int], threads: int = 2,
-                 onnx_dir: str | Path | None = None) -> OrtBackend:
+                 onnx_dir: str | Path | None = None,
+                 stage2_size: tuple[int, int] | None = None) -> OrtBackend:
         """Export ``net`` and load it: to a temporary directory when ``onnx_dir`` is None;
         into ``onnx_dir`` when it has no ``manifest.json`` yet; otherwise the graphs there,
         if they were exported from this very network (:func:`net_fingerprint`).
@@ -220,16 +239,16 @@ class OrtBackend:
         """
         if onnx_dir is None:
             tmp = tempfile.TemporaryDirectory(prefix="smallobstacle-onnx-")
-            export_onnx(net, size, tmp.name)
+            export_onnx(net, size, tmp.name, stage2_size)
             backend = cls(tmp.name, threads)
             backend._tmp = tmp  # keep the files for the backend's lifetime
             return backend
         if not (Path(onnx_dir) / "manifest.json").is_file():
-            export_onnx(net, size, onnx_dir)
+            export_onnx(net, size, onnx_dir, stage2_size)
         backend = cls(onnx_dir, threads)
         if backend.size != tuple(size):
             raise InputError(f"{onnx_dir}: exported for {backend.size}, config wants {size}")
-        if backend.manifest.get("fingerprint") != net_fingerprint(net, size):
+        if backend.manifest.get("fingerprint") != net_fingerprint(net, size, stage2_size):
             raise InputError(f"{onnx_dir}: exported from another network (weights or road "
                              "classes differ); export again or choose another directory")
         return backend
@@ -305,9 +324,13 @@ def parity(net: TwoStageNet, onnx_dir: str | Path, seed: int = 0) -> dict[str, d
     h, w = ort_backend.size
     g = torch.Generator().manual_seed(seed)
     rgb_p, rgb_c = torch.randn(1, 3, h, w, generator=g), torch.randn(1, 3, h, w, generator=g)
-    depth_p, depth_c = torch.rand(1, 1, h, w, generator=g), torch.rand(1, 1, h, w, generator=g)
-    roi = np.zeros((h, w), np.uint8)
-    roi[h // 3:, w // 8:w - w // 8] = 1
+    c = net.stage1.depth_channels  # 1: depth, 3: HHA
+    depth_p, depth_c = torch.rand(1, c, h, w, generator=g), torch.rand(1, c, h, w, generator=g)
+    h2, w2 = ort_backend.stage2_size  # the ROI cut-out's size (model.stage2.roi_crop)
+    rgb_2 = torch.nn.functional.interpolate(rgb_c, (h2, w2), mode="bilinear")
+    depth_2 = torch.nn.functional.interpolate(depth_c, (h2, w2), mode="nearest")
+    roi = np.zeros((h2, w2), np.uint8)
+    roi[h2 // 3:, w2 // 8:w2 - w2 // 8] = 1
     net = net.cpu().eval()
     with torch.no_grad():
         prev, features = net.encode1(rgb_p, depth_p), net.encode1(rgb_c, depth_c)
@@ -321,7 +344,7 @@ def parity(net: TwoStageNet, onnx_dir: str | Path, seed: int = 0) -> dict[str, d
             magnitude["flow"] = float(flow.norm(dim=1).max())
             magnitude["skips"] = max(float(s.abs().max()) for s in skips)
         logits1 = net.decode1(features, skips, (h, w)).numpy()
-        logits2 = net.segment2(rgb_c, depth_c, torch.from_numpy(roi)[None, None]).numpy()
+        logits2 = net.segment2(rgb_2, depth_2, torch.from_numpy(roi)[None, None]).numpy()
     o = ort_backend
     prev_o = o.encode(rgb_p.numpy(), depth_p.numpy())
     features_o = o.encode(rgb_c.numpy(), depth_c.numpy())
@@ -332,7 +355,7 @@ def parity(net: TwoStageNet, onnx_dir: str | Path, seed: int = 0) -> dict[str, d
         diffs["flow"] = max([float(np.abs(a.numpy() - b).max()) for a, b in
                              zip(skips, skips_o, strict=True)] + [abs(float(err[0]) - err_o)])
     diffs["stage1"] = float(np.abs(logits1 - o.decode(features_o, skips_o)).max())
-    diffs["stage2"] = float(np.abs(logits2 - o.segment2(rgb_c.numpy(), depth_c.numpy(),
+    diffs["stage2"] = float(np.abs(logits2 - o.segment2(rgb_2.numpy(), depth_2.numpy(),
                                                         roi)).max())
     magnitude["stage1"] = float(np.abs(logits1).max())
     magnitude["stage2"] = float(np.abs(logits2).max())

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from smallobstacle.frame import Frame
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import Plan
 from smallobstacle.planning.backhalf import BackHalf
-from smallobstacle.planning.ground import GroundModel
 from smallobstacle.segmenters.base import Segmenter, SegResult
 
 

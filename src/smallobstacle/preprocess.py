@@ -5,6 +5,10 @@
 * Depth: ``(H, W)`` float32 metres, NaN/0 = no reading → NaN set to 0 → resized with
   ``cv2.INTER_NEAREST`` (no invented depths at edges) → ``min(d / max_depth, 1)`` →
   ``(1, 1, h, w)`` float32 in ``[0, 1]``, 0 = no reading.
+* HHA (``hha_plane`` given, ``model.depth_encoding: hha``): the depth resized as above,
+  encoded at the network size against that ground plane with the intrinsics scaled to it
+  (:func:`smallobstacle.geometry.hha.hha`, ``(h, w, 3)`` uint8) → ``/ 255`` → ImageNet
+  mean/std normalisation, as RGB → ``(1, 3, h, w)`` float32 in place of the depth.
 * Labels: ``(H, W)`` integer ids → ``cv2.INTER_NEAREST`` → ``(1, h, w)`` int64.
 
 Inputs are validated (:func:`smallobstacle.frame.validate_rgb` / ``validate_depth``) before
@@ -22,6 +26,8 @@ import torch
 from torch import Tensor
 
 from smallobstacle.frame import Frame, InputError, validate_depth, validate_rgb
+from smallobstacle.geometry.hha import hha
+from smallobstacle.geometry.plane import GroundPlane
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
@@ -44,8 +50,23 @@ def _resize(image: np.ndarray, size: tuple[int, int] | None, interpolation: int)
     return cv2.resize(image, (size[1], size[0]), interpolation=interpolation)
 
 
+def image_tensor(image: np.ndarray) -> Tensor:
+    """``(h, w, 3)`` uint8 (RGB or HHA) → ``(1, 3, h, w)`` float32, ``/ 255`` and ImageNet
+    mean/std normalised."""
+    x = (image.astype(np.float32) * np.float32(1 / 255) - IMAGENET_MEAN) / IMAGENET_STD
+    return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None]
+
+
+def depth_tensor(depth: np.ndarray, max_depth: float = DEFAULT_MAX_DEPTH) -> Tensor:
+    """``(h, w)`` float32 metres (0 = no reading, no NaN) → ``(1, 1, h, w)`` float32,
+    ``min(d / max_depth, 1)``."""
+    depth = np.minimum(depth * np.float32(1 / max_depth), np.float32(1))
+    return torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[None, None]
+
+
 def to_tensors(frame_or_rgb_depth: RGBDInput, size: tuple[int, int] | None = None,
-               max_depth: float = DEFAULT_MAX_DEPTH) -> tuple[Tensor, Tensor]:
+               max_depth: float = DEFAULT_MAX_DEPTH, hha_plane: GroundPlane | None = None
+               ) -> tuple[Tensor, Tensor]:
     """One RGB-D frame → network inputs.
 
     Args:
@@ -53,10 +74,13 @@ def to_tensors(frame_or_rgb_depth: RGBDInput, size: tuple[int, int] | None = Non
             rgb ``(H, W, 3)`` uint8 RGB and depth ``(H, W)`` float32 metres (0/NaN = none).
         size: ``(height, width)`` to resize to; None keeps ``(H, W)``.
         max_depth: metres that map to 1.0; farther readings are clipped to 1.0.
+        hha_plane: the ground plane (camera frame) to encode the depth as HHA against;
+            needs a Frame (its intrinsics). None: plain depth.
 
     Returns:
         ``rgb`` ``(1, 3, h, w)`` float32 ImageNet-normalised and ``depth`` ``(1, 1, h, w)``
-        float32 in ``[0, 1]`` (metres / max_depth, 0 = no reading).
+        float32 in ``[0, 1]`` (metres / max_depth, 0 = no reading), or with ``hha_plane``
+        the HHA image ``(1, 3, h, w)`` float32 ImageNet-normalised.
 
     Raises:
         InputError: bad shapes/dtypes, negative or infinite depth, rgb and depth sizes differ.
@@ -75,13 +99,16 @@ def to_tensors(frame_or_rgb_depth: RGBDInput, size: tuple[int, int] | None = Non
         raise InputError(f"max_depth must be positive, got {max_depth}")
     size = _check_size(size)
 
-    rgb = _resize(rgb, size, cv2.INTER_LINEAR).astype(np.float32) * np.float32(1 / 255)
-    rgb = (rgb - IMAGENET_MEAN) / IMAGENET_STD
+    rgb_t = image_tensor(_resize(rgb, size, cv2.INTER_LINEAR))
     depth = _resize(np.nan_to_num(depth, nan=0.0), size, cv2.INTER_NEAREST)
-    depth = np.minimum(depth * np.float32(1 / max_depth), np.float32(1))
-    rgb_t = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1)))[None]
-    depth_t = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[None, None]
-    return rgb_t, depth_t
+    if hha_plane is not None:
+        if not isinstance(frame_or_rgb_depth, Frame):
+            raise InputError("to_tensors: HHA needs a Frame (its intrinsics)")
+        h, w = depth.shape
+        k = frame_or_rgb_depth.intrinsics.scaled(w / frame_or_rgb_depth.width,
+                                                 h / frame_or_rgb_depth.height)
+        return rgb_t, image_tensor(hha(depth, k, hha_plane))
+    return rgb_t, depth_tensor(depth, max_depth)
 
 
 def to_tensors_batch(frames: Iterable[RGBDInput], size: tuple[int, int] | None = None,

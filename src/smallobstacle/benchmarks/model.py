@@ -1,10 +1,12 @@
 """``smallobstacle bench model``: per-part latency of the two-stage network, FPS, parameters.
 
 Runs :class:`smallobstacle.segmenters.network.NetworkSegmenter` (randomly initialised
-unless ``--weights``: latency does not depend on the weights) on a synthetic sequence at
-the config's network resolution whose frames move by two pixels each, so every timed
-frame after the first propagates the previous frame's features (stage 1, flow + warp,
-ROI, stage 2). Reports the median of ``--runs`` timed steps after ``--warmup`` untimed ones.
+unless ``--weights``: latency does not depend on the weights) on a synthetic sequence of
+``--frame-size`` frames (default 640x480, the sensor's) whose frames move by two pixels
+each, so every timed frame after the first propagates the previous frame's features
+(encoding: resizing, and HHA with its plane fit when the config uses it; stage 1, flow +
+warp, ROI, stage 2, on the ROI cut-out with ``model.stage2.roi_crop``). Reports the
+median of ``--runs`` timed steps after ``--warmup`` untimed ones.
 """
 
 from __future__ import annotations
@@ -36,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warmup", type=int, default=3, help="untimed frames first")
     parser.add_argument("--threads", type=int, default=2, help="torch / onnxruntime threads")
     parser.add_argument("--device", default="cpu", help="torch device (torch backend)")
+    parser.add_argument("--frame-size", default="640x480", metavar="WxH",
+                        help="the camera frames' size (default 640x480); the network "
+                             "resizes them to its own input")
 
 
 def synthetic_sequence(n: int, size: tuple[int, int], step_px: int = 2) -> list[Frame]:
@@ -48,6 +53,19 @@ def synthetic_sequence(n: int, size: tuple[int, int], step_px: int = 2) -> list[
     cam = CameraIntrinsics.default(w, h)
     return [Frame(np.ascontiguousarray(big[:h, i * step_px:i * step_px + w]), depth, cam,
                   timestamp=i / 30) for i in range(n)]
+
+
+def _frame_size(text: str) -> tuple[int, int]:
+    """``"WxH"`` → ``(h, w)``."""
+    w, sep, h = text.lower().partition("x")
+    try:
+        size = (int(h), int(w))
+    except ValueError:
+        size = (0, 0)
+    if not sep or min(size) < 32:
+        raise InputError(f"--frame-size {text!r}: expected WxH pixels, each at least 32, "
+                         "e.g. 640x480")
+    return size
 
 
 def _params(module: torch.nn.Module | None) -> int:
@@ -69,7 +87,7 @@ def run(args: argparse.Namespace) -> dict:
     # the synthetic frames are no real video: a trained flow net may call them scene cuts;
     # time the propagating path on every frame (its cost does not depend on the flow)
     seg.flow_config = dataclasses.replace(seg.flow_config, scene_cut=math.inf)
-    frames = synthetic_sequence(args.warmup + args.runs + 1, seg.size)
+    frames = synthetic_sequence(args.warmup + args.runs + 1, _frame_size(args.frame_size))
     seg.step(frames[0])  # the first frame has nothing to propagate
     times: dict[str, list[float]] = {k: [] for k in PARTS}
     for i, frame in enumerate(tqdm(frames[1:], desc=f"bench model {args.backend}",
@@ -86,8 +104,12 @@ def run(args: argparse.Namespace) -> dict:
               "stage2": _params(net.stage2)}
     params["total"] = sum(params.values())
     h, w = seg.size
+    fh, fw = frames[0].height, frames[0].width
     return {"config": cfg.get("name", str(args.config)), "backend": args.backend,
-            "resolution": f"{w}x{h}", "median_ms": median,
+            "resolution": f"{w}x{h}", "frame_size": f"{fw}x{fh}",
+            "depth_encoding": seg.model_config.depth_encoding,
+            "stage2_size": "x".join(map(str, seg.model_config.stage2_size[::-1])),
+            "median_ms": median,
             "fps": round(1000.0 / median["total"], 2), "params": params,
             "device": _device(args), "torch_threads": torch.get_num_threads()}
 

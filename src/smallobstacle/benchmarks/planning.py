@@ -66,7 +66,7 @@ WARMUP = 5
 def _ground():
     """The ground model of the ``metric`` block (module docstring)."""
     from smallobstacle.frame import CameraIntrinsics
-    from smallobstacle.planning.ground import GroundModel
+    from smallobstacle.geometry.ground import GroundModel
 
     return GroundModel(CameraIntrinsics(525.0, 525.0, 319.5, 239.5), 1.2, 15.0)
 

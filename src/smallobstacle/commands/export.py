@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     if seg.model_sha256 is None:
         log.warning("no --weights: exporting a randomly initialised network")
         randomize_flow_heads(net)
-    manifest = export_onnx(net, mc.size, args.out)
+    manifest = export_onnx(net, mc.size, args.out, mc.stage2_size)
     report = parity(net, args.out)
     if report["compared_magnitude"].get("flow", 1.0) == 0.0:
         log.warning("the flow is 0 on the test frames: the parity check did not exercise "

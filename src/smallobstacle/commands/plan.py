@@ -102,8 +102,8 @@ def _refused_format(f) -> str | None:
 
 
 def read_ground(path: str | Path, shape: tuple[int, int]):
-    """A :class:`~smallobstacle.planning.ground.GroundModel` from ``meta.json`` at ``path``."""
-    from smallobstacle.planning.ground import GroundModel
+    """A :class:`~smallobstacle.geometry.ground.GroundModel` from ``meta.json`` at ``path``."""
+    from smallobstacle.geometry.ground import GroundModel
 
     p = Path(path)
     try:

@@ -9,7 +9,7 @@ pipeline is reset at the start of each sequence of a dataset.
 Sources: simulated walks, datasets, TUM folders, ROS 1 / ROS 2 bags and a live RealSense
 (:func:`smallobstacle.sources.open_source`). Each frame's mounting comes from
 ``--camera-height-m`` / ``--camera-pitch-deg``, else the source, else the ground-plane
-estimate (:class:`smallobstacle.sources.geometry.CameraGeometry`; the record says which in
+estimate (:class:`smallobstacle.geometry.camera.CameraGeometry`; the record says which in
 ``mounting`` and carries the estimate as ``ground_plane``). A stream never stops on one
 bad frame: a frame the source could not read (it says why) or the pipeline could not
 segment gets a ``stop`` record (``status: "stop"``, ``reason``, ``detail``) and the loop
@@ -101,7 +101,7 @@ def add_stream_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _camera_and_stream(args: argparse.Namespace):
     """``(CameraFlags, StreamOptions)`` from the stream arguments."""
-    from smallobstacle.sources.geometry import CameraFlags
+    from smallobstacle.geometry.camera import CameraFlags
     from smallobstacle.sources.stream import StreamOptions
 
     if not args.max_time_diff > 0:
@@ -148,12 +148,12 @@ def _segmenter(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from smallobstacle.geometry.camera import CameraGeometry
     from smallobstacle.pipeline import Pipeline
     from smallobstacle.planning.apf import stop_plan
     from smallobstacle.planning.backhalf import BackHalf
     from smallobstacle.ros2.messages import PlanBagWriter, frame_stamp_ns
     from smallobstacle.sources import open_source
-    from smallobstacle.sources.geometry import CameraGeometry
     from smallobstacle.sources.stream import Skip
     from smallobstacle.viz import VideoWriter, draw_overlay, save_png
 

@@ -141,7 +141,7 @@ def episode_config(args: argparse.Namespace):
 
 def _segmenter(mode: str, seed: int, network, reliable_m: float):
     """A fresh segmenter of ``mode`` for one episode (the network itself is reused)."""
-    from smallobstacle.ground_plane import GroundPlaneTracker
+    from smallobstacle.geometry.plane import GroundPlaneTracker
     from smallobstacle.segmenters.fused import FusedSegmenter
     from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
     from smallobstacle.segmenters.range import RangeSegmenter

@@ -52,9 +52,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--init", default=None, metavar="MODEL",
                         help="start from a model file (e.g. a stage-1 run's model.safetensors)")
     parser.add_argument("--init-parts", default=None, metavar="PARTS",
-                        help="with --init: take only these parts (stage1, flow, stage2; "
-                             "comma-separated) from MODEL, the rest start fresh; e.g. a new "
-                             "stage-2 encoder on a trained stage 1 (default: every part)")
+                        help="take only these parts (stage1, flow, stage2; comma-separated) "
+                             "from --init MODEL, the rest start fresh; PART=FILE takes that "
+                             "part from another model file, e.g. stage1=runs/a/model."
+                             "safetensors,stage2=runs/b/model.safetensors joins two "
+                             "stage-wise runs (default: every part of --init)")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch CPU threads (default: torch's own choice)")
@@ -132,22 +134,23 @@ def run(args: argparse.Namespace) -> int:
     # rank 0 builds the cache; the others wait for it, then open it
     if rank == 0:
         cache = build_cache(args.data, cache_root, mc.size, mc.scene,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, hha_mounting=mc.hha_mounting)
     if world > 1:
         torch.distributed.barrier()
     if rank != 0:
-        cache = build_cache(args.data, cache_root, mc.size, mc.scene, progress=False)
+        cache = build_cache(args.data, cache_root, mc.size, mc.scene, progress=False,
+                            hha_mounting=mc.hha_mounting)
     val = None
     if args.val:
         val_root = cache_root / VAL  # inside the folder the user named
         if rank == 0:
             val = build_cache(args.val, val_root, mc.size, mc.scene,
-                              progress=not args.no_progress)
+                              progress=not args.no_progress, hha_mounting=mc.hha_mounting)
 
     parts = _init_parts(args)
-    if args.init is not None and parts is not None:
+    if parts is not None:
         net = build_two_stage(mc)  # the parts not taken: ImageNet or random, as configured
-        _take_parts(net, args.init, parts)
+        _take_parts(net, parts)
     elif args.init is not None:
         init_cfg, net, _ = load_model(args.init) if _is_model(args.init) else (None, None, None)
         if net is None:
@@ -173,36 +176,49 @@ def run(args: argparse.Namespace) -> int:
 PARTS = ("stage1", "flow", "stage2")
 
 
-def _init_parts(args: argparse.Namespace) -> tuple[str, ...] | None:
-    """The parts ``--init-parts`` names (None: the whole model)."""
+def _init_parts(args: argparse.Namespace) -> dict[str, str] | None:
+    """``{part: model file}`` from ``--init-parts`` (``PART`` takes ``--init``'s, ``PART=FILE``
+    that file's); None: the whole ``--init`` model (or none)."""
     if args.init_parts is None:
         return None
-    if args.init is None:
-        raise InputError("--init-parts says which parts of --init MODEL to take: name --init")
-    names = tuple(dict.fromkeys(p.strip() for p in args.init_parts.split(",") if p.strip()))
-    bad = [p for p in names if p not in PARTS]
-    if bad or not names:
+    parts: dict[str, str] = {}
+    for item in (p.strip() for p in args.init_parts.split(",")):
+        if not item:
+            continue
+        part, sep, path = (s.strip() for s in item.partition("="))
+        if part not in PARTS or (sep and not path):
+            raise InputError(f"--init-parts {args.init_parts!r}: expected one or more of "
+                             f"{', '.join(PARTS)} (or PART=MODEL), comma-separated")
+        if not sep and args.init is None:
+            raise InputError(f"--init-parts {part}: takes {part} from --init MODEL: name "
+                             f"--init, or write {part}=MODEL")
+        parts[part] = path if sep else args.init
+    if not parts:
         raise InputError(f"--init-parts {args.init_parts!r}: expected one or more of "
                          f"{', '.join(PARTS)}, comma-separated")
-    return names
+    return parts
 
 
-def _take_parts(net, path: str, parts: tuple[str, ...]) -> None:
-    """Copy ``parts`` of the model file ``path`` into ``net``; each must fit exactly."""
+def _take_parts(net, parts: dict[str, str]) -> None:
+    """Copy each part of its model file into ``net``; each must fit exactly."""
     from smallobstacle.segmenters.network import load_model
 
-    if not _is_model(path):
-        raise InputError(f"{path}: --init-parts needs a model file (weights with their config)")
-    _, source, _ = load_model(path)
-    for part in parts:
+    models = {}
+    for part, path in parts.items():
+        if path not in models:
+            if not _is_model(path):
+                raise InputError(f"{path}: --init-parts needs a model file (weights with "
+                                 "their config)")
+            models[path] = load_model(path)[1]
         try:
-            getattr(net, part).load_state_dict(getattr(source, part).state_dict())
+            getattr(net, part).load_state_dict(getattr(models[path], part).state_dict())
         except RuntimeError:
             raise InputError(f"{path}: its {part} has another architecture than this "
                              "config's (take the parts that fit)") from None
     fresh = [p for p in PARTS if p not in parts]
-    print(f"--init: {', '.join(parts)} from {path}"
-          + (f"; {', '.join(fresh)} start fresh" if fresh else ""), file=sys.stderr)
+    print("--init: " + "; ".join(f"{part} from {path}" for part, path in parts.items())
+          + (f"; {', '.join(fresh)} start{'s' if len(fresh) == 1 else ''} fresh"
+             if fresh else ""), file=sys.stderr)
 
 
 def _is_model(path: str) -> bool:

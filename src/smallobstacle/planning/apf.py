@@ -108,8 +108,8 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d
 
 from smallobstacle.config import PlanningConfig
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.destination import robot_position
-from smallobstacle.planning.ground import GroundModel
 
 STATUSES = ("reached", "blocked", "oscillating", "stop")
 

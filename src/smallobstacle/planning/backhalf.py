@@ -24,9 +24,9 @@ import numpy as np
 
 from smallobstacle.config import PlanningConfig, PostprocessConfig
 from smallobstacle.frame import InputError
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import Plan, plan_path
 from smallobstacle.planning.destination import local_destination
-from smallobstacle.planning.ground import GroundModel
 from smallobstacle.planning.morphology import refine_road
 from smallobstacle.planning.route import with_fallback
 

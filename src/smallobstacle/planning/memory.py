@@ -16,11 +16,11 @@ robot is about to make against it, as a robot's local costmap does:
   :func:`smallobstacle.roi.predicted_obstacles` (non-road inside the road's Eq. 3 ROI,
   the rule ``eval`` uses). Each becomes a point on the ground where the thing it shows
   stands, stored in the odometry frame (the robot's pose ``(x, y, yaw)``): with the
-  frame's ``depth``, the 3-D point under the pixel (:meth:`~smallobstacle.planning.ground.
+  frame's ``depth``, the 3-D point under the pixel (:meth:`~smallobstacle.geometry.ground.
   GroundModel.pixel_to_robot`; only points lower than ``max_height_m``, the robot's
   height, so not the ceiling), which is exact for any shape. The pixel's ray projected
   onto the ground with the camera model
-  (:class:`~smallobstacle.planning.ground.GroundModel`) puts a pixel above the ground
+  (:class:`~smallobstacle.geometry.ground.GroundModel`) puts a pixel above the ground
   (the top of an obstacle, a wall) *behind* the thing it belongs to (a ball's bulge or
   a table's edge stands in front of its projection), so a pixel without a reading
   takes the nearest reading within ``window_px`` (stereo leaves holes on small
@@ -58,7 +58,7 @@ import cv2
 import numpy as np
 
 from smallobstacle.frame import InputError
-from smallobstacle.planning.ground import GroundModel
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.roi import predicted_obstacles
 
 CELL_M = 0.02   # one remembered point per cell of this size (the newest)

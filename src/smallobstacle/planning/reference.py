@@ -43,9 +43,9 @@ import numpy as np
 from scipy import ndimage
 
 from smallobstacle.config import PlanningConfig, PostprocessConfig
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import Plan, footprint_half_sides
 from smallobstacle.planning.destination import robot_position
-from smallobstacle.planning.ground import GroundModel
 from smallobstacle.planning.morphology import element_sizes
 
 _FOUR_CONNECTED = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], bool)

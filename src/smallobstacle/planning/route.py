@@ -37,9 +37,9 @@ import numpy as np
 from skimage.graph import MCP_Geometric
 
 from smallobstacle.config import PlanningConfig
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import Plan, footprint_half_sides, inflate_obstacles
 from smallobstacle.planning.destination import robot_position
-from smallobstacle.planning.ground import GroundModel
 
 CLEARANCE_WEIGHT = 4.0  # extra cost of a pixel right at an inflated obstacle ...
 CLEARANCE_PX = 4.0      # ... falling off with this length scale

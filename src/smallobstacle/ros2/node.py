@@ -88,7 +88,7 @@ class StreamPlanner:
     def __init__(self, pipeline, make: Factory, camera=None, rule: TwistRule | None = None,
                  robot_frame: str = ROBOT_FRAME, camera_frame: str = CAMERA_FRAME,
                  overlay: bool = True) -> None:
-        from smallobstacle.sources.geometry import CameraFlags, CameraGeometry
+        from smallobstacle.geometry.camera import CameraFlags, CameraGeometry
 
         self.pipeline, self.make = pipeline, make
         self.camera = camera or CameraFlags()
@@ -110,7 +110,7 @@ class StreamPlanner:
     def frame(self, colour_msg, depth_msg, colour_type: str = "sensor_msgs/msg/Image",
               depth_type: str = "sensor_msgs/msg/Image") -> Frame:
         """The :class:`Frame` of one colour / depth pair (decoded as the bag reader does)."""
-        from smallobstacle.sources.geometry import resolve_intrinsics
+        from smallobstacle.geometry.camera import resolve_intrinsics
         from smallobstacle.sources.rosbag import decode_colour, decode_depth
 
         rgb, depth = decode_colour(colour_msg, colour_type), decode_depth(depth_msg, depth_type)
@@ -225,9 +225,9 @@ def _msg_class(key: str):
 
 def _planner(args: argparse.Namespace) -> StreamPlanner:
     from smallobstacle.config import planning_config, postprocess_config
+    from smallobstacle.geometry.camera import CameraFlags
     from smallobstacle.pipeline import Pipeline
     from smallobstacle.planning.backhalf import BackHalf
-    from smallobstacle.sources.geometry import CameraFlags
 
     segmenter = network_segmenter(args)  # the shipped model unless told otherwise
     cfg = segmenter.config

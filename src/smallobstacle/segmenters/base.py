@@ -20,7 +20,7 @@ import numpy as np
 
 from smallobstacle.frame import Frame
 
-PARTS = ("stage1", "flow", "roi", "stage2", "total")
+PARTS = ("encoding", "stage1", "flow", "roi", "stage2", "total")  # encoding: to tensors (HHA)
 
 
 @dataclass
@@ -33,6 +33,7 @@ class SegResult:
     road: np.ndarray       # the binarised road image: 1 road, 0 obstacle or others
     timings_ms: dict = field(default_factory=dict)  # keys PARTS (a segmenter may omit some)
     propagated: bool = False  # stage 1 used the previous frame's propagated features
+    plane_source: str | None = None  # HHA input: the ground plane's origin (geometry.hha)
 
 
 @runtime_checkable

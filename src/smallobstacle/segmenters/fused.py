@@ -41,7 +41,7 @@ import numpy as np
 
 from smallobstacle import labels
 from smallobstacle.frame import Frame, InputError
-from smallobstacle.ground_plane import heights_above
+from smallobstacle.geometry.plane import heights_above
 from smallobstacle.segmenters.base import Segmenter, SegResult
 from smallobstacle.segmenters.range import RangeSegmenter
 

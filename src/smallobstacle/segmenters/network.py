@@ -15,6 +15,15 @@ config's network resolution (``model.width × model.height``) by
 :func:`smallobstacle.preprocess.to_tensors` and the class maps are resized back to the
 frame's size with nearest-neighbour interpolation.
 
+With ``model.depth_encoding: hha`` the depth branches take the HHA image instead of the
+depth (:mod:`smallobstacle.geometry.hha`), computed here, outside the network and its
+ONNX graphs: the segmenter tracks the ground plane over the stream
+(:class:`~smallobstacle.geometry.plane.GroundPlaneTracker`, reset with the flow state),
+falls back to the frame's mounting or ``model.hha_mounting`` where no confident plane is
+found (:func:`~smallobstacle.geometry.hha.hha_ground`; ``SegResult.plane_source`` says
+which), and hands the graphs a ``(1, 3, h, w)`` ImageNet-normalised tensor in place of
+the ``(1, 1, h, w)`` depth. The cost is in ``timings_ms["encoding"]``.
+
 Two interchangeable backends run the same four parts (stage-1 encoder, flow + warp,
 stage-1 decoder, stage 2): :class:`TorchBackend` and
 :class:`smallobstacle.export.OrtBackend` (onnxruntime on the exported graphs). The ROI
@@ -41,12 +50,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from smallobstacle.crop import crop_box, crop_intrinsics, cut, paste
 from smallobstacle.frame import Frame, InputError
+from smallobstacle.geometry.hha import hha, hha_ground
+from smallobstacle.geometry.plane import GroundPlaneTracker
 from smallobstacle.labels import ROAD_SCENE_CLASSES, road_class_ids
 from smallobstacle.models.config import ModelConfig, model_config
 from smallobstacle.models.flow import FlowConfig, FlowNet, flow_config
 from smallobstacle.models.two_stage import TwoStageNet, binary_road, roi_mask, stage2_classes
-from smallobstacle.preprocess import to_tensors
+from smallobstacle.preprocess import depth_tensor, image_tensor, to_tensors
 from smallobstacle.segmenters.base import SegResult
 
 log = logging.getLogger(__name__)
@@ -79,6 +91,13 @@ def load_weights(net: TwoStageNet, path: str | Path) -> None:
     except Exception as e:  # a corrupt or foreign file is the user's error
         raise InputError(f"{path}: cannot read safetensors weights: {e}".splitlines()[0]) from None
     own = net.state_dict()
+    stem = f"stage1.encoder_depth.{net.stage1.encoder_depth.first_conv}"
+    if stem in state and stem in own and state[stem].shape[1] != own[stem].shape[1]:
+        encoding = {1: "depth", 3: "hha"}
+        raise InputError(
+            f"{path}: a model trained on {encoding.get(state[stem].shape[1], '?')} input, but "
+            f"the config's model.depth_encoding is {encoding.get(own[stem].shape[1], '?')} "
+            "(use the config it was trained with)")
     shapes = [k for k, v in state.items() if k in own and own[k].shape != v.shape]
     if shapes:
         raise InputError(f"{path}: weights do not fit this config ({len(shapes)} tensors of "
@@ -253,8 +272,10 @@ class NetworkSegmenter:
         else:
             from smallobstacle.export import OrtBackend
             self.backend = OrtBackend.from_net(self.net, self.size, threads=threads,
-                                               onnx_dir=onnx_dir)
+                                               onnx_dir=onnx_dir,
+                                               stage2_size=self.model_config.stage2_size)
         self.backend_name = backend
+        self.tracker = GroundPlaneTracker() if self.model_config.depth_encoding == "hha" else None
         self.reset()
 
     @classmethod
@@ -271,6 +292,8 @@ class NetworkSegmenter:
         self._prev_rgb = None
         self._prev_features = None
         self._prev_frame_size: tuple[int, int] | None = None
+        if self.tracker is not None:
+            self.tracker.reset()
 
     def step(self, frame: Frame) -> SegResult:
         """Segment one frame; the maps come back at ``frame``'s size."""
@@ -278,7 +301,12 @@ class NetworkSegmenter:
             raise InputError(f"NetworkSegmenter.step: expected a Frame, got {type(frame).__name__}")
         t0 = time.perf_counter()
         b = self.backend
-        rgb, depth = b.inputs(*to_tensors(frame, self.size, self.model_config.max_depth))
+        plane, plane_source = None, None
+        if self.tracker is not None:  # HHA, outside the graphs (geometry.hha.hha_ground)
+            plane, plane_source = hha_ground(
+                frame.depth, frame.intrinsics, self.tracker,
+                (frame.camera_height_m, frame.camera_pitch_deg), self.model_config.hha_mounting)
+        rgb, depth = b.inputs(*to_tensors(frame, self.size, self.model_config.max_depth, plane))
         frame_size = (frame.height, frame.width)
 
         t1 = time.perf_counter()
@@ -296,18 +324,42 @@ class NetworkSegmenter:
         scene = logits1[0].argmax(0).astype(np.uint8)
         roi = roi_mask(scene, self.net.road_class_ids)
         t5 = time.perf_counter()
-        logits2 = b.segment2(rgb, depth, roi)
-        stage2 = stage2_classes(logits2[0], roi)
+        if self.model_config.stage2.roi_crop is None:  # the paper's: the whole frame
+            logits2 = b.segment2(rgb, depth, roi)
+            stage2 = _resize_nearest(stage2_classes(logits2[0], roi), frame_size)
+        else:
+            stage2 = self._segment2_crop(frame, _resize_nearest(roi, frame_size), plane)
         t6 = time.perf_counter()
 
         self._prev_rgb, self._prev_features, self._prev_frame_size = rgb, features, frame_size
-        maps = [_resize_nearest(m, frame_size) for m in (scene, roi, stage2)]
+        maps = [*(_resize_nearest(m, frame_size) for m in (scene, roi)), stage2]
         road = binary_road(maps[2])
         t7 = time.perf_counter()
         ms = 1000.0
-        timings = {"stage1": ms * ((t2 - t1) + (t4 - t3)), "flow": ms * (t3 - t2),
-                   "roi": ms * (t5 - t4), "stage2": ms * (t6 - t5), "total": ms * (t7 - t0)}
-        return SegResult(*maps, road, timings, propagated)
+        timings = {"encoding": ms * (t1 - t0), "stage1": ms * ((t2 - t1) + (t4 - t3)),
+                   "flow": ms * (t3 - t2), "roi": ms * (t5 - t4), "stage2": ms * (t6 - t5),
+                   "total": ms * (t7 - t0)}
+        return SegResult(*maps, road, timings, propagated, plane_source)
+
+
+    def _segment2_crop(self, frame: Frame, roi: np.ndarray, plane) -> np.ndarray:
+        """Stage 2 on the ROI's box cut from the full-resolution frame
+        (:mod:`smallobstacle.crop`); ``roi`` ``(H, W)`` at the frame's size. Returns the
+        ``(H, W)`` stage-2 classes, *others* outside the box and the ROI."""
+        size = self.model_config.stage2.roi_crop
+        box = crop_box(roi, size)
+        if box is None:
+            return paste(np.zeros(size, np.uint8), None, roi.shape)
+        rgb = image_tensor(cut(frame.rgb, box, size, cv2.INTER_LINEAR))
+        depth = cut(np.nan_to_num(frame.depth), box, size)
+        if plane is None:
+            depth_t = depth_tensor(depth, self.model_config.max_depth)
+        else:
+            depth_t = image_tensor(hha(depth, crop_intrinsics(frame.intrinsics, box, size),
+                                       plane))
+        roi_c = cut(roi, box, size)
+        logits2 = self.backend.segment2(*self.backend.inputs(rgb, depth_t), roi_c)
+        return paste(stage2_classes(logits2[0], roi_c), box, roi.shape)
 
 
 def _resize_nearest(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:

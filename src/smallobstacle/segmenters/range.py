@@ -2,9 +2,9 @@
 
 It stands for the range-based (stereo / depth) obstacle detectors the paper compares with
 (Table 3's "stereo method"): a ground plane is found by RANSAC on the depth and tracked
-over the frames of a stream (:class:`smallobstacle.ground_plane.GroundPlaneTracker`), and
+over the frames of a stream (:class:`smallobstacle.geometry.plane.GroundPlaneTracker`), and
 each pixel's reading is classified by its height above that plane
-(:func:`smallobstacle.ground_plane.heights_above`):
+(:func:`smallobstacle.geometry.plane.heights_above`):
 
 * **road**: a reading within ``tolerance`` of the plane (an inlier); the tolerance is
   ``height_threshold_m`` up to ``range_ref_m`` of depth and grows with the square of the
@@ -34,7 +34,7 @@ import numpy as np
 
 from smallobstacle import labels
 from smallobstacle.frame import Frame, InputError
-from smallobstacle.ground_plane import GroundPlane, GroundPlaneTracker, heights_above
+from smallobstacle.geometry.plane import GroundPlane, GroundPlaneTracker, heights_above
 from smallobstacle.roi import road_roi
 from smallobstacle.segmenters.base import SegResult
 

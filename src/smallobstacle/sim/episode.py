@@ -62,8 +62,8 @@ import numpy as np
 
 from smallobstacle import labels
 from smallobstacle.frame import Frame, InputError
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import Plan, stop_plan
-from smallobstacle.planning.ground import GroundModel
 from smallobstacle.planning.memory import ObstacleMemory
 from smallobstacle.sim.camera import CameraModel
 from smallobstacle.sim.drive import Collider, Driver, Robot, arc, sweep_times

@@ -11,7 +11,7 @@
   ``realsense[:WxH[@FPS]]`` (a live camera): recorded and live streams
   (:mod:`~smallobstacle.sources.tum`, :mod:`~smallobstacle.sources.rosbag`,
   :mod:`~smallobstacle.sources.realsense`; camera geometry in
-  :mod:`~smallobstacle.sources.geometry`);
+  :mod:`~smallobstacle.geometry.camera`);
 * ``sunrgbd:PATH[:train|test]`` / ``cityscapes:PATH[:train|val|test]``: the public
   datasets in their release layouts (:mod:`~smallobstacle.sources.sunrgbd`,
   :mod:`~smallobstacle.sources.cityscapes`, docs/datasets.md).

@@ -45,7 +45,7 @@ import cv2
 import numpy as np
 
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.sources.geometry import CameraFlags, intrinsics_notice, resolve_intrinsics
+from smallobstacle.geometry.camera import CameraFlags, intrinsics_notice, resolve_intrinsics
 from smallobstacle.sources.stream import MAX_TIME_DIFF_S, SkipLog
 
 log = logging.getLogger(__name__)

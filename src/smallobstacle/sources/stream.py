@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from smallobstacle.sources.geometry import CameraFlags
+from smallobstacle.geometry.camera import CameraFlags
 
 log = logging.getLogger(__name__)
 

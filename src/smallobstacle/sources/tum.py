@@ -15,7 +15,7 @@ a colour image without a depth image that close is skipped (``unmatched timestam
 are missing or unreadable images. Each frame's pose is the ground-truth pose nearest in
 time (within the same limit), when ``groundtruth.txt`` exists. The release carries no
 intrinsics: they come from the flags, else the TUM defaults (fx = fy = 525, cx = 319.5,
-cy = 239.5) with a notice (:mod:`smallobstacle.sources.geometry`); no mounting either
+cy = 239.5) with a notice (:mod:`smallobstacle.geometry.camera`); no mounting either
 (the ground-plane estimate supplies it). ``extras``: ``sequence`` (the folder's name),
 ``stamp_ns`` (the colour timestamp in exact nanoseconds, to stamp outputs), ``rgb_file``,
 ``depth_file``, ``depth_time_diff_s``.
@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from smallobstacle.frame import Frame, InputError
-from smallobstacle.sources.geometry import CameraFlags, intrinsics_notice, resolve_intrinsics
+from smallobstacle.geometry.camera import CameraFlags, intrinsics_notice, resolve_intrinsics
 from smallobstacle.sources.stream import MAX_TIME_DIFF_S, SkipLog, associate
 
 DEPTH_SCALE = 5000.0  # TUM depth units per metre

@@ -7,6 +7,9 @@ dict; the keys :class:`Augment` knows and their kinds (:data:`KINDS`):
 
 * ``"rgb"``, ``"rgb_prev"``: ``(H, W, 3)`` uint8 RGB, the current and the previous frame;
 * ``"depth"``, ``"depth_prev"``: ``(H, W)`` float32 metres, 0 (or NaN) = no reading;
+* ``"hha"``, ``"hha_prev"``: ``(H, W, 3)`` uint8 HHA of that depth, resampled as depth (its
+  values are per-pixel geometry, unchanged by scaling and mirroring) and zeroed where the
+  depth dropout removes a reading;
 * ``"label"``, ``"scene"``: ``(H, W)`` uint8 class maps, 255 = ignore;
 * ``"flow"``: ``(H, W, 2)`` float32 ``[dx, dy]`` pixels from the current frame to the
   previous one (docs/architecture.md: current pixel ``x`` shows what the previous frame
@@ -363,7 +366,8 @@ def depth_dropout(depth: np.ndarray, rgb: np.ndarray | None, rng: np.random.Gene
 #: resampled like rgb, scaled by the factor, negated in x by a flip, ``flow_valid`` True
 #: only where every source pixel was valid and the target lies inside the new image.
 KINDS: dict[str, str] = {"rgb": "rgb", "rgb_prev": "rgb", "depth": "depth",
-                         "depth_prev": "depth", "label": "label", "scene": "label",
+                         "depth_prev": "depth", "hha": "depth", "hha_prev": "depth",
+                         "label": "label", "scene": "label",
                          "flow": "flow", "flow_valid": "flow_valid"}
 
 
@@ -609,10 +613,12 @@ class Augment:
             out = random_scale_crop(out, rng, self.out_size, self.scale)
         out = random_hflip(out, rng, self.flip_p)
         seed = int(rng.integers(2 ** 63))
-        for d, c in (("depth", "rgb"), ("depth_prev", "rgb_prev")):
+        for d, c, e in (("depth", "rgb", "hha"), ("depth_prev", "rgb_prev", "hha_prev")):
             if d in out:
                 out[d] = depth_dropout(out[d], out.get(c), np.random.default_rng(seed),
                                        p=self.depth_dropout_p)
+                if e in out:  # the HHA image loses the same readings (0 = none)
+                    out[e] = np.where((out[d] > 0)[..., None], out[e], np.uint8(0))
         for c in ("rgb", "rgb_prev"):
             if c in out:
                 out[c] = random_motion_blur(out[c], rng, self.blur_p, self.blur_lengths,

@@ -8,18 +8,21 @@ once, resizes every map to the network's input size with the same rules as
 flow bilinear with its values rescaled), and stores them as ``.npy`` files that
 :class:`TrainCache` memory-maps:
 
-=========== ===================== ==========================================
-file        shape, dtype          contents
-=========== ===================== ==========================================
-rgb         (N, h, w, 3) uint8    colour
-depth       (N, h, w) float16     metres, 0 = no reading
-scene       (N, h, w) uint8       stage-1 ids in the *model's* class list (255 ignore)
-label       (N, h, w) uint8       stage 2: 0 road, 1 obstacle, 2 others, 255 ignore
-flow        (N, h, w, 2) float16  ``[dx, dy]`` px current → previous (0 where invalid)
-flow_valid  (N, h, w) bool
-prev        (N,) int32            index of the previous frame of the sequence, -1 none
-anchor      (N,) bool             a training sample (False: only some frame's previous one)
-=========== ===================== ==========================================
+============ ===================== ==========================================
+file         shape, dtype          contents
+============ ===================== ==========================================
+rgb          (N, h, w, 3) uint8    colour
+depth        (N, h, w) float16     metres, 0 = no reading
+hha          (N, h, w, 3) uint8    HHA (:mod:`smallobstacle.geometry.hha`) against ``plane``
+scene        (N, h, w) uint8       stage-1 ids in the *model's* class list (255 ignore)
+label        (N, h, w) uint8       stage 2: 0 road, 1 obstacle, 2 others, 255 ignore
+flow         (N, h, w, 2) float16  ``[dx, dy]`` px current → previous (0 where invalid)
+flow_valid   (N, h, w) bool
+plane        (N, 4) float32        the HHA ground plane ``[n_x, n_y, n_z, d]``, camera frame
+plane_source (N,) uint8             where it came from: index into ``hha.PLANE_SOURCES``
+prev         (N,) int32            index of the previous frame of the sequence, -1 none
+anchor       (N,) bool             a training sample (False: only some frame's previous one)
+============ ===================== ==========================================
 
 A source whose frames carry their previous video frame in ``extras["prev_rgb"]`` /
 ``["prev_depth"]`` (Cityscapes' ``leftImg8bit_sequence``) gets that frame cached too,
@@ -58,11 +61,14 @@ import numpy as np
 from tqdm import tqdm
 
 from smallobstacle.frame import InputError
+from smallobstacle.geometry.hha import DEFAULT_MOUNTING, PLANE_SOURCES, hha, hha_ground
+from smallobstacle.geometry.plane import GroundPlaneTracker
 from smallobstacle.labels import IGNORE, SCENE_CLASSES, scene_lut
 
 CACHE_VERSION = 3
-ARRAYS = ("rgb", "depth", "scene", "label", "flow", "flow_valid")
-FILES = (*(f"{k}.npy" for k in (*ARRAYS, "prev", "anchor")), "cache.json")
+ARRAYS = ("rgb", "depth", "hha", "scene", "label", "flow", "flow_valid")
+PER_FRAME = ("plane", "plane_source", "prev", "anchor")
+FILES = (*(f"{k}.npy" for k in (*ARRAYS, *PER_FRAME)), "cache.json")
 BUILDING = ".building"  # where a cache is written before it is moved into place
 VAL = "val"  # the validation cache, inside the training cache's folder
 
@@ -106,8 +112,7 @@ class TrainCache:
         if not info_path.is_file():
             raise InputError(f"{info_path}: missing (not a training cache)")
         info = json.loads(info_path.read_text())
-        arrays = {k: np.load(root / f"{k}.npy", mmap_mode="r")
-                  for k in (*ARRAYS, "prev", "anchor")}
+        arrays = {k: np.load(root / f"{k}.npy", mmap_mode="r") for k in (*ARRAYS, *PER_FRAME)}
         return cls(root, info, arrays)
 
     def __len__(self) -> int:
@@ -120,15 +125,18 @@ class TrainCache:
 
     def sample(self, i: int) -> dict[str, np.ndarray]:
         """Frame ``i`` (and its previous frame, when it has one) as an augmentation sample:
-        ``rgb``, ``depth`` (float32 m), ``scene``, ``label`` and, with a previous frame,
-        ``rgb_prev``, ``depth_prev``, ``flow`` (float32), ``flow_valid``."""
+        ``rgb``, ``depth`` (float32 m), ``hha`` (uint8), ``scene``, ``label`` and, with a
+        previous frame, ``rgb_prev``, ``depth_prev``, ``hha_prev``, ``flow`` (float32),
+        ``flow_valid``."""
         a = self.arrays
         out = {"rgb": np.array(a["rgb"][i]), "depth": a["depth"][i].astype(np.float32),
+               "hha": np.array(a["hha"][i]),
                "scene": np.array(a["scene"][i]), "label": np.array(a["label"][i])}
         p = int(a["prev"][i])
         if p >= 0:
             out.update(rgb_prev=np.array(a["rgb"][p]),
                        depth_prev=a["depth"][p].astype(np.float32),
+                       hha_prev=np.array(a["hha"][p]),
                        flow=a["flow"][i].astype(np.float32),
                        flow_valid=np.array(a["flow_valid"][i]))
         return out
@@ -191,19 +199,42 @@ def claim_cache_folder(root: Path) -> dict | None:
     return info
 
 
+class _HHAEncoder:
+    """HHA of each frame at the cache size, against the ground plane the run-time rule
+    gives (:func:`smallobstacle.geometry.hha.hha_ground`: the tracker over the sequence,
+    the frame's mounting, the default), so training sees the tracker's errors."""
+
+    def __init__(self, size: tuple[int, int], default_mounting: tuple[float, float]) -> None:
+        self.size, self.default_mounting = size, default_mounting
+        self.tracker = GroundPlaneTracker()
+
+    def __call__(self, depth: np.ndarray, small_depth: np.ndarray, frame) -> dict:
+        plane, source = hha_ground(depth, frame.intrinsics, self.tracker,
+                                   (frame.camera_height_m, frame.camera_pitch_deg),
+                                   self.default_mounting)
+        h, w = self.size
+        k = frame.intrinsics.scaled(w / depth.shape[1], h / depth.shape[0])
+        return {"hha": hha(small_depth, k, plane),
+                "plane": np.array([*plane.normal, plane.offset], np.float32),
+                "plane_source": PLANE_SOURCES.index(source)}
+
+
 def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
-                model_scene: str, progress: bool = True) -> TrainCache:
+                model_scene: str, progress: bool = True,
+                hha_mounting: tuple[float, float] = DEFAULT_MOUNTING) -> TrainCache:
     """Read every frame of the sources ``specs`` (``open_source`` strings) into a cache at
     ``root`` for a network input ``size = (h, w)`` and the stage-1 classes of
     ``model_scene`` (a key of :data:`smallobstacle.labels.SCENE_CLASSES`); reuse the cache
     already there when it was built from the same inputs and the same data (see the
-    module docstring), else rebuild it and say why on stderr."""
+    module docstring), else rebuild it and say why on stderr. ``hha_mounting``: the
+    config's ``model.hha_mounting``, the HHA plane where none is tracked or known."""
     from smallobstacle.sources import open_source
 
     root = Path(root)
     want = {"version": CACHE_VERSION, "sources": [str(s) for s in specs],
             "size": list(size), "scene_classes": list(SCENE_CLASSES[model_scene]),
-            "data": [data_fingerprint(str(s)) for s in specs]}
+            "data": [data_fingerprint(str(s)) for s in specs],
+            "hha_mounting": [float(v) for v in hha_mounting]}
     info = claim_cache_folder(root)
     if info is not None:
         changed = [k for k in want if info.get(k) != want[k]]
@@ -211,7 +242,7 @@ def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
             return TrainCache.open(root)
         why = {"version": "another cache version", "sources": "other sources",
                "size": "another input size", "scene_classes": "other scene classes",
-               "data": "the data changed on disk"}
+               "data": "the data changed on disk", "hha_mounting": "another hha_mounting"}
         print(f"cache {root}: rebuilt ({', '.join(why[k] for k in changed)})",
               file=sys.stderr)
     sources = [open_source(s) for s in specs]  # every spec is checked before any reading
@@ -222,6 +253,7 @@ def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
     for spec, source in zip(specs, sources, strict=True):
         luts: dict[tuple[str, ...], np.ndarray] = {}
         previous_sequence, previous_index = object(), -1
+        encode = _HHAEncoder(size, hha_mounting)
         for frame in tqdm(source, desc=f"cache {Path(str(spec)).name}", unit="frame",
                           disable=not progress, leave=False):
             ex = frame.extras
@@ -243,20 +275,25 @@ def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
             sequence = ex.get("sequence", frame.name)
             same = (sequence == previous_sequence and ex.get("flow") is not None
                     and not ex.get("after_skip"))
+            if sequence != previous_sequence:
+                encode.tracker.reset()
             if ex.get("prev_rgb") is not None:  # the previous video frame, unlabelled
-                prev_depth = ex.get("prev_depth")
+                prev = np.zeros(frame.depth.shape, np.float32) if ex.get(
+                    "prev_depth") is None else np.nan_to_num(ex["prev_depth"])
+                small = _resize(prev, size, cv2.INTER_NEAREST)
                 frames.append({
-                    "rgb": _resize(ex["prev_rgb"], size, cv2.INTER_LINEAR),
-                    "depth": (np.zeros(size, np.float32) if prev_depth is None else
-                              _resize(np.nan_to_num(prev_depth), size, cv2.INTER_NEAREST)),
+                    "rgb": _resize(ex["prev_rgb"], size, cv2.INTER_LINEAR), "depth": small,
+                    **encode(prev, small, frame),
                     "scene": np.full(size, IGNORE, np.uint8),
                     "label": np.full(size, IGNORE, np.uint8),
                     "flow": np.zeros((h, w, 2), np.float32), "flow_valid": np.zeros(size, bool),
                     "prev": -1, "anchor": False})
                 same, previous_index = True, len(frames) - 1
+            depth = np.nan_to_num(frame.depth)
+            small = _resize(depth, size, cv2.INTER_NEAREST)
             frames.append({
-                "rgb": _resize(frame.rgb, size, cv2.INTER_LINEAR),
-                "depth": _resize(np.nan_to_num(frame.depth), size, cv2.INTER_NEAREST),
+                "rgb": _resize(frame.rgb, size, cv2.INTER_LINEAR), "depth": small,
+                **encode(depth, small, frame),
                 "scene": _resize(scene, size, cv2.INTER_NEAREST),
                 "label": _resize(ex["label"], size, cv2.INTER_NEAREST),
                 "flow": flow, "flow_valid": valid,
@@ -274,10 +311,12 @@ def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
     tmp = root / BUILDING
     shutil.rmtree(tmp, ignore_errors=True)  # a build of ours that was interrupted
     tmp.mkdir(parents=True)
-    dtypes = {"rgb": np.uint8, "depth": np.float16, "scene": np.uint8, "label": np.uint8,
-              "flow": np.float16, "flow_valid": bool}
+    dtypes = {"rgb": np.uint8, "depth": np.float16, "hha": np.uint8, "scene": np.uint8,
+              "label": np.uint8, "flow": np.float16, "flow_valid": bool}
     for key in ARRAYS:
         np.save(tmp / f"{key}.npy", np.stack([f[key] for f in frames]).astype(dtypes[key]))
+    np.save(tmp / "plane.npy", np.stack([f["plane"] for f in frames]))
+    np.save(tmp / "plane_source.npy", np.array([f["plane_source"] for f in frames], np.uint8))
     np.save(tmp / "prev.npy", np.array([f["prev"] for f in frames], np.int32))
     np.save(tmp / "anchor.npy", np.array([f["anchor"] for f in frames], bool))
     (tmp / "cache.json").write_text(json.dumps({**want, "frames": len(frames),

@@ -132,7 +132,8 @@ def augment_config(cfg: dict | None, size: tuple[int, int]) -> Augment:
 def to_batch(samples: list[dict], device: torch.device) -> dict[str, Tensor]:
     """Augmented samples → network tensors (the normalisation of
     :func:`smallobstacle.preprocess.to_tensors`, batched): ``rgb``/``rgb_prev``
-    ``(B,3,h,w)``, ``depth``/``depth_prev`` ``(B,1,h,w)`` in [0, 1], ``scene``/``label``
+    ``(B,3,h,w)``, ``depth``/``depth_prev`` ``(B,1,h,w)`` metres, ``hha``/``hha_prev``
+    ``(B,3,h,w)`` ImageNet-normalised (when the samples carry HHA), ``scene``/``label``
     ``(B,h,w)`` int64, ``flow`` ``(B,2,h,w)``, ``flow_valid`` ``(B,h,w)`` bool. A sample
     without a previous frame is its own previous frame, with zero flow everywhere valid."""
     def stack(key: str, fallback: str | None = None) -> np.ndarray:
@@ -145,6 +146,10 @@ def to_batch(samples: list[dict], device: torch.device) -> dict[str, Tensor]:
         out[key] = torch.from_numpy(rgb.transpose(0, 3, 1, 2).copy())
     for key in ("depth", "depth_prev"):
         out[key] = torch.from_numpy(stack(key, "depth")[:, None].astype(np.float32))
+    if "hha" in samples[0]:
+        for key in ("hha", "hha_prev"):
+            hha = (stack(key, "hha").astype(np.float32) - mean) / std
+            out[key] = torch.from_numpy(hha.transpose(0, 3, 1, 2).copy())
     h, w = samples[0]["rgb"].shape[:2]
     flows = [s.get("flow", np.zeros((h, w, 2), np.float32)) for s in samples]
     valid = [s.get("flow_valid", np.ones((h, w), bool)) for s in samples]
@@ -155,10 +160,15 @@ def to_batch(samples: list[dict], device: torch.device) -> dict[str, Tensor]:
     return {k: v.to(device) for k, v in out.items()}
 
 
-def normalise_depth(batch: dict[str, Tensor], max_depth: float) -> None:
-    """Depth in metres → ``min(d / max_depth, 1)`` in place (as ``to_tensors``)."""
+def normalise_depth(batch: dict[str, Tensor], max_depth: float,
+                    encoding: str = "depth") -> None:
+    """The depth branches' inputs in place, as ``to_tensors`` gives them: depth in metres
+    → ``min(d / max_depth, 1)``; with ``encoding="hha"`` the HHA tensors take their place."""
     for key in ("depth", "depth_prev"):
-        batch[key] = torch.clamp(torch.nan_to_num(batch[key]) / max_depth, max=1.0)
+        if encoding == "hha":
+            batch[key] = batch[key.replace("depth", "hha")]
+        else:
+            batch[key] = torch.clamp(torch.nan_to_num(batch[key]) / max_depth, max=1.0)
 
 
 def flow_target(flow: Tensor, valid: Tensor, grid: tuple[int, int], factor: int
@@ -287,7 +297,7 @@ def make_optimizer(groups: list[dict], tc: TrainConfig) -> torch.optim.Optimizer
 # ------------------------------------------------------------------------ validation
 @torch.no_grad()
 def validate(net: TwoStageNet, cache: TrainCache, frames: int, max_depth: float,
-             device: torch.device) -> dict[str, float]:
+             device: torch.device, encoding: str = "depth") -> dict[str, float]:
     """Scores on the first ``frames`` frames of ``cache`` spread over it, run as at
     inference (no propagation, stage 2 on stage 1's ROI): ``miou1``, ``road_iou``,
     ``obstacle_iou`` (stage 2, after the ROI), fractions 0-1."""
@@ -303,7 +313,7 @@ def validate(net: TwoStageNet, cache: TrainCache, frames: int, max_depth: float,
     for i in index:
         s = cache.sample(int(i))
         batch = to_batch([s], device)
-        normalise_depth(batch, max_depth)
+        normalise_depth(batch, max_depth, encoding)
         out = net(batch["rgb"], batch["depth"])
         scene = out.stage1.argmax(1)[0].cpu().numpy().astype(np.uint8)
         cm1.update(scene, s["scene"])
@@ -414,8 +424,8 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
                "images_per_s": round(state["images"] / max(state["elapsed_s"], 1e-9), 3)}
         row.update({k: round(float(np.mean(v)), 5) for k, v in running.items()})
         if val is not None:
-            row.update({f"val_{k}": round(v, 4) for k, v in
-                        validate(net, val, tc.val_frames, mc.max_depth, dev).items()})
+            scores = validate(net, val, tc.val_frames, mc.max_depth, dev, mc.depth_encoding)
+            row.update({f"val_{k}": round(v, 4) for k, v in scores.items()})
         with open(csv_path, "a", newline="") as f:
             csv.DictWriter(f, fields).writerow({k: row.get(k, "") for k in fields})
         running = {}
@@ -443,7 +453,7 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
                 b0 = state["position"] * tc.batch_size
                 samples = [augment(cache.sample(i), rng) for i in order[b0:b0 + tc.batch_size]]
                 batch = to_batch(samples, dev)
-                normalise_depth(batch, mc.max_depth)
+                normalise_depth(batch, mc.max_depth, mc.depth_encoding)
                 use_predicted = torch.from_numpy(rng.random(len(samples)) < tc.predicted_roi_p)
                 losses = model(batch, use_predicted.to(dev))
                 optimizer.zero_grad(set_to_none=True)

@@ -8,7 +8,7 @@ files), else the ``--fx --fy --cx --cy`` flags, else the TUM / Kinect defaults (
 Mounting (camera height and pitch, needed for metric paths), per value, first found: the
 ``--camera-height-m`` / ``--camera-pitch-deg`` flags, else the frame's own (a simulated
 or ``smallobstacle-v1`` source's metadata), else estimated from the depth by
-:class:`~smallobstacle.ground_plane.GroundPlaneTracker` (RANSAC ground plane, tracked
+:class:`~smallobstacle.geometry.plane.GroundPlaneTracker` (RANSAC ground plane, tracked
 over the stream). The estimate is used when its confidence reaches ``min_confidence``;
 ``frame.extras["ground_plane"]`` carries it (``GroundPlane.to_json()``, or None when no
 plane was found) and ``frame.extras["mounting"]`` says where the mounting came from
@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass
 
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.ground_plane import GroundPlaneTracker
+from smallobstacle.geometry.plane import GroundPlaneTracker
 
 log = logging.getLogger(__name__)
 
