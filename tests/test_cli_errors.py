@@ -3,12 +3,12 @@ and no outputs left behind by a command that failed."""
 
 import json
 
-import numpy as np
 import pytest
+from tinydata import tiny_dataset
 
 from smallobstacle.cli import main
 from smallobstacle.commands._common import check_device
-from smallobstacle.frame import CameraIntrinsics, InputError
+from smallobstacle.frame import InputError
 
 TINY_MODEL = {"model": {"width": 64, "height": 64,
                         "stage1": {"encoder": "mobilenet_v3_small"},
@@ -91,19 +91,7 @@ def test_check_device(monkeypatch):
 
 
 def test_a_failed_run_leaves_no_config_or_empty_plans_behind(capsys, tmp_path):
-    from smallobstacle.sources.smallobs import SmallObsWriter
-
-    h, w = 24, 32
-    root = tmp_path / "data"
-    writer = SmallObsWriter(root, {
-        "width": w, "height": h, "intrinsics": CameraIntrinsics.default(w, h).to_dict(),
-        "camera_height_m": 1.2, "camera_pitch_deg": 15.0, "scenario": "indoor",
-        "scene_classes": ["floor", "wall", "window", "ceiling", "furniture", "objects"],
-        "road_scene_classes": ["floor"], "sequences": ["seq000"]})
-    writer.write_meta()
-    rng = np.random.default_rng(0)
-    writer.write_frame("seq000", 0, rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
-                       np.full((h, w), 2.0, np.float32), np.zeros((h, w), np.uint8))
+    root = tiny_dataset(tmp_path / "data", frames=1)
     rgb = next((root / "seq000").glob("rgb/*"))
     rgb.write_text("not an image")  # the source opens, its first frame cannot be read
     out = tmp_path / "run"
@@ -145,21 +133,7 @@ def _model_with_config_text(tmp_path, text: str):
 
 
 def _tiny_dataset(tmp_path):
-    from smallobstacle.sources.smallobs import SmallObsWriter
-
-    h, w = 24, 32
-    root = tmp_path / "data"
-    writer = SmallObsWriter(root, {
-        "width": w, "height": h, "intrinsics": CameraIntrinsics.default(w, h).to_dict(),
-        "camera_height_m": 1.2, "camera_pitch_deg": 15.0, "scenario": "indoor",
-        "scene_classes": ["floor", "wall", "window", "ceiling", "furniture", "objects"],
-        "road_scene_classes": ["floor"], "sequences": ["seq000"]})
-    writer.write_meta()
-    rng = np.random.default_rng(0)
-    for i in range(2):
-        writer.write_frame("seq000", i, rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
-                           np.full((h, w), 2.0, np.float32), np.zeros((h, w), np.uint8))
-    return root
+    return tiny_dataset(tmp_path / "data")
 
 
 @pytest.mark.parametrize("text, problem", [

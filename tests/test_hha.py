@@ -152,18 +152,16 @@ def test_network_segmenter_encodes_hha_and_says_which_plane_it_used():
 
 
 def test_a_depth_model_under_an_hha_config_is_refused_naming_both(tmp_path, capsys):
-    depth_net = build_two_stage(model_config(tiny_config()))
-    weights = tmp_path / "depth.safetensors"
-    save_weights(depth_net, weights)
-    with pytest.raises(InputError, match=r"a model trained on depth input, but the config's "
-                                         r"model.depth_encoding is hha"):
-        NetworkSegmenter(_hha_config(), weights=weights)
-    hha_net = build_two_stage(model_config(_hha_config()))
-    hha_weights = tmp_path / "hha.safetensors"
-    save_weights(hha_net, hha_weights)
-    with pytest.raises(InputError, match=r"a model trained on hha input, but the config's "
-                                         r"model.depth_encoding is depth"):
-        NetworkSegmenter(tiny_config(), weights=hha_weights)
+    files = {}
+    for trained, config in (("depth", tiny_config()), ("hha", _hha_config())):
+        files[trained] = tmp_path / f"{trained}.safetensors"
+        save_weights(build_two_stage(model_config(config)), files[trained])
+    for trained, config, other in (("depth", _hha_config(), "hha"),
+                                   ("hha", tiny_config(), "depth")):
+        with pytest.raises(InputError, match=f"a model trained on {trained} input, but the "
+                                             f"config's model.depth_encoding is {other}"):
+            NetworkSegmenter(config, weights=files[trained])
+    weights = files["depth"]
     config = tmp_path / "hha.yaml"
     config.write_text(yaml.safe_dump(_hha_config()))
     data = tmp_path / "data"

@@ -6,30 +6,17 @@ import json
 import numpy as np
 import pytest
 from realframes import real_frame, tum_folder
+from tinydata import tiny_dataset
 
 from smallobstacle.cli import main
-from smallobstacle.frame import CameraIntrinsics
 from smallobstacle.sources import open_source
-from smallobstacle.sources.smallobs import SmallObsWriter
 from smallobstacle.sources.stream import StreamOptions
 
 H, W = 24, 32
 
 
 def _dataset(root, frames: int = 4, scenario: str | None = "indoor"):
-    meta = {"width": W, "height": H, "intrinsics": CameraIntrinsics.default(W, H).to_dict(),
-            "camera_height_m": 1.2, "camera_pitch_deg": 15.0,
-            "scene_classes": ["floor", "wall", "window", "ceiling", "furniture", "objects"],
-            "road_scene_classes": ["floor"], "sequences": ["seq000"]}
-    if scenario is not None:
-        meta["scenario"] = scenario
-    writer = SmallObsWriter(root, meta)
-    writer.write_meta()
-    rng = np.random.default_rng(0)
-    for i in range(frames):
-        writer.write_frame("seq000", i, rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
-                           np.full((H, W), 2.0, np.float32), np.zeros((H, W), np.uint8))
-    return root
+    return tiny_dataset(root, frames, scenario)
 
 
 def _truncate(root, index: int):

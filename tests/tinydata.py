@@ -1,0 +1,31 @@
+"""A tiny smallobstacle-v1 dataset written directly (not a test module): 32x24 frames of
+random colour, a flat 2 m depth and all-road labels, for tests of readers and commands."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from smallobstacle.frame import CameraIntrinsics
+from smallobstacle.sources.smallobs import SmallObsWriter
+
+H, W = 24, 32
+
+
+def tiny_dataset(root: Path, frames: int = 2, scenario: str | None = "indoor") -> Path:
+    """``frames`` frames in one sequence ``seq000`` under ``root``; ``scenario=None``
+    leaves the key out of meta.json."""
+    meta = {"width": W, "height": H, "intrinsics": CameraIntrinsics.default(W, H).to_dict(),
+            "camera_height_m": 1.2, "camera_pitch_deg": 15.0,
+            "scene_classes": ["floor", "wall", "window", "ceiling", "furniture", "objects"],
+            "road_scene_classes": ["floor"], "sequences": ["seq000"]}
+    if scenario is not None:
+        meta["scenario"] = scenario
+    writer = SmallObsWriter(root, meta)
+    writer.write_meta()
+    rng = np.random.default_rng(0)
+    for i in range(frames):
+        writer.write_frame("seq000", i, rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
+                           np.full((H, W), 2.0, np.float32), np.zeros((H, W), np.uint8))
+    return root
