@@ -1,11 +1,13 @@
-"""The shipped default model: it loads, its hash matches, and on a real Kinect frame its
-road covers the floor (issue 8: IoU >= 0.5 against the floor plane fitted to the depth)."""
+"""The shipped default model: it loads, its hash matches, and on real Kinect frames its
+road covers the floor (IoU against the floor plane fitted to the depth) and leaves the
+desk tops out (issue 18)."""
 
 import numpy as np
 import pytest
-from realframes import TUM_DEFAULT, real_frame
+from realframes import FR2, TUM_DEFAULT, real_frame
 
 from smallobstacle.frame import Frame, InputError
+from smallobstacle.geometry.hha import decode_angle_deg, hha
 from smallobstacle.geometry.plane import fit_ground_plane, heights_above
 from smallobstacle.segmenters.network import (
     DEFAULT_MODEL,
@@ -23,6 +25,7 @@ def test_the_shipped_model_loads_with_its_config_and_matching_hash():
     assert sha == file_sha256(DEFAULT_MODEL)
     assert config["model"]["stage2"]["encoder"] == "efficientnet_lite0"
     assert config["model"]["scene"] == "both"
+    assert config["model"]["depth_encoding"] == "hha"  # issue 18: geometry in the depth branch
     assert not net.training
 
 
@@ -56,12 +59,36 @@ def office_floor_iou() -> float:
     return floor_iou(0)
 
 
-def test_on_the_real_office_frame_the_road_covers_most_of_the_floor(office_floor_iou):
-    # measured 0.491 with the shipped model (trained on simulated frames only)
-    assert office_floor_iou >= 0.45
-
-
-@pytest.mark.xfail(strict=True, reason="the shipped model reaches 0.491, short of the "
-                                       "issue's 0.5: remove this mark when a model does")
-def test_on_the_real_office_frame_the_road_covers_the_floor(office_floor_iou):
+def test_on_the_real_office_frame_the_road_covers_half_the_floor(office_floor_iou):
+    # measured 0.515 with the shipped HHA model (trained on simulated frames only; the
+    # previous, depth-input model: 0.491)
     assert office_floor_iou >= 0.5
+
+
+@pytest.mark.xfail(strict=True, reason="the shipped model reaches 0.515, short of issue "
+                                       "18's 0.8: remove this mark when a model does")
+def test_on_the_real_office_frame_the_road_covers_the_floor_plane(office_floor_iou):
+    assert office_floor_iou >= 0.8
+
+
+def desk_top_road_share(k: int) -> tuple[float, int]:
+    """The share of the desk top's pixels the shipped model calls road on ``tum-fr2-desk``
+    frame ``k``, and the desk top's size. The desk top is found by geometry alone: pixels
+    0.4-1.1 m above the floor plane fitted to the depth, their surface within 15 degrees of
+    level (HHA's angle channel)."""
+    rgb, raw = real_frame(k)  # frames 1 and 2: tum-fr2-desk
+    depth = (raw / 5000.0).astype(np.float32)
+    plane = fit_ground_plane(depth, FR2, rng=np.random.default_rng(0))
+    assert plane is not None and plane.camera_height_m == pytest.approx(1.58, abs=0.05)
+    heights = heights_above(depth, FR2, plane)
+    level = decode_angle_deg(hha(depth, FR2, plane)[..., 2]) < 15
+    desk = (heights > 0.4) & (heights < 1.1) & level
+    road = NetworkSegmenter.from_model().step(Frame(rgb, depth, FR2)).road == 1
+    return float(road[desk].mean()), int(desk.sum())
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_on_the_real_desk_frames_the_desk_top_is_not_road(k):
+    # measured 0.9 % and 0.1 % (the previous, depth-input model: 14 % and 32 %)
+    share, pixels = desk_top_road_share(k)
+    assert pixels > 50000 and share <= 0.10
