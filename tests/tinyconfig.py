@@ -12,10 +12,11 @@ SIZE = (48, 64)  # network input (h, w)
 
 
 def tiny_config(**train) -> dict:
-    """The compact config at 64x48 with a MobileNetV3-Small stage 2 (no ImageNet load), batch
-    2, no warm-up; ``train`` overrides train-section keys."""
+    """The compact config at 64x48 with a MobileNetV3-Small stage 2 (no ImageNet load), depth
+    input (the tests that need HHA set it), batch 2, no warm-up; ``train`` overrides
+    train-section keys."""
     cfg = load_config("compact")
-    cfg["model"].update(width=SIZE[1], height=SIZE[0])
+    cfg["model"].update(width=SIZE[1], height=SIZE[0], depth_encoding="depth")
     cfg["model"]["stage2"].update(encoder="mobilenet_v3_small", backbone_weights=None)
     cfg["train"].update({"batch_size": 2, "warmup_steps": 0, "checkpoint_minutes": 60.0,
                          "val_frames": 2, **train})

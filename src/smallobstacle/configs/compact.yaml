@@ -23,6 +23,7 @@ model:
   width: 320
   height: 240              # padded to 256 inside the network (a multiple of 32)
   max_depth: 10.0          # metres mapped to 1.0 (smallobstacle.preprocess)
+  depth_encoding: hha      # the depth branches read HHA (smallobstacle.geometry.hha); paper: depth
   fusion: sum              # f_RGB + f_D, element-wise
   backbone_weights: null   # ImageNet init of both stages (a stage's own key wins)
   stage1:
