@@ -61,7 +61,7 @@ def test_randomized_heads_give_a_flow_and_scale_that_move_the_features(exported)
     rgb_c, rgb_p = torch.randn(2, 1, 3, *SIZE, generator=g)
     with torch.no_grad():
         flow, scales = net.flow(pad_to_multiple(rgb_c), pad_to_multiple(rgb_p))
-        prev = net.encode1(rgb_p, torch.rand(1, 1, *SIZE, generator=g))
+        prev = net.encode1(rgb_p, torch.rand(1, net.stage1.depth_channels, *SIZE, generator=g))
         skips, _ = net.propagate(rgb_c, rgb_p, prev)
     # flow on the 1/4 grid: 0.5-3 px there (2-12 px of the input), not the zero of a new net
     assert 0.5 < float(flow.abs().max()) < 3.0

@@ -237,7 +237,10 @@ def test_bundled_model_sections_give_the_papers_and_the_compact_networks():
     stage1, stage2 = compact.build_stage(1), compact.build_stage(2)
     assert stage1.num_classes == 13 and stage1.channels == (16, 16, 24, 48, 576)
     assert stage2.num_classes == 3 and stage2.channels == (16, 24, 40, 112, 320)
-    assert (n_params(stage1), n_params(stage2)) == (2_134_105, 6_174_807)
+    # HHA: the depth stems take 3 channels, 2 x 16 x 3 x 3 = 288 and 2 x 32 x 3 x 3 = 576
+    # weights more than depth's 2_134_105 and 6_174_807
+    assert compact.depth_encoding == "hha"
+    assert (n_params(stage1), n_params(stage2)) == (2_134_393, 6_175_383)
     # a 5 cm obstacle 3 m away still covers several pixels at the compact resolution
     fx = CameraIntrinsics.default(compact.width, compact.height).fx
     assert fx * 0.05 / 3.0 == pytest.approx(4.375)

@@ -107,7 +107,7 @@ def test_bench_model_reports_every_part(tmp_path, capsys):
             "median_ms", "fps", "params", "device", "torch_threads"} == set(report)
     assert report["resolution"] == "96x72" and report["backend"] == "torch"
     assert report["frame_size"] == "640x480" and report["stage2_size"] == "96x72"
-    assert report["depth_encoding"] == "depth" and report["median_ms"]["encoding"] > 0
+    assert report["depth_encoding"] == "hha" and report["median_ms"]["encoding"] > 0  # compact
 
 
 def test_bench_model_times_hha_and_the_roi_crop(tmp_path, capsys):

@@ -46,8 +46,9 @@ def _points(depth: np.ndarray, intrinsics: CameraIntrinsics, window: int
     k = intrinsics
     valid = np.isfinite(depth) & (depth > 0)
     z = np.where(valid, depth, 0).astype(np.float32)
-    planes = [z * ((np.arange(w, dtype=np.float32) - k.cx) / np.float32(k.fx))[None, :],
-              z * ((np.arange(h, dtype=np.float32) - k.cy) / np.float32(k.fy))[:, None], z]
+    fx, fy, cx, cy = (np.float32(v) for v in (k.fx, k.fy, k.cx, k.cy))  # float32 throughout
+    planes = [z * ((np.arange(w, dtype=np.float32) - cx) / fx)[None, :],
+              z * ((np.arange(h, dtype=np.float32) - cy) / fy)[:, None], z]
     if window > 1:
         size, border = (window, window), cv2.BORDER_REPLICATE
         count = cv2.boxFilter(valid.astype(np.float32), -1, size, normalize=False,
