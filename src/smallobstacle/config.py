@@ -35,6 +35,10 @@ DESTINATION_RULES = ("reachable", "paper")
 # What the planner does when the APF does not reach the destination (planning/route.py):
 # search a minimum-cost route on the inflated map, or nothing (the paper).
 FALLBACKS = ("route", "none")
+# How the closing of Sec. 3.3 treats small obstacles (planning/morphology.py): the paper's
+# a1 square everywhere, a square of a fixed size on the ground per image row, or the
+# paper's square but stage 2's obstacle components kept.
+MORPHOLOGY_MODES = ("paper", "ground", "keep_obstacles")
 # The top-level keys a config may have: one section per part of the system (``augment`` is
 # read by training.augment, ``train`` by the training loop) and the config's ``name``.
 SECTIONS = ("postprocess", "planning", "model", "augment", "train")
@@ -91,10 +95,19 @@ class PostprocessConfig:
     k1: float = 1 / 80  # closing: the largest obstacle we may fill in
     k2: float = 1 / 48  # erosion of road: groups obstacles closer than a2
     k3: float = 1 / 64  # dilation of road: k3 < k2, so obstacles grow by the robot's size
+    mode: str = "paper"  # the closing: one of MORPHOLOGY_MODES (planning/morphology.py)
+    ground_closing_m: float = 0.03  # mode "ground": the closing's side on the ground, metres
+    keep_min_area_px: int = 0  # mode "keep_obstacles": smallest kept component, pixels
 
     def __post_init__(self) -> None:
         for key in ("k1", "k2", "k3"):
             check_number(f"postprocess.{key}", getattr(self, key), 0, 1)
+        if self.mode not in MORPHOLOGY_MODES:
+            raise InputError(f"config postprocess.mode: unknown mode {self.mode!r}, "
+                             f"expected one of {', '.join(MORPHOLOGY_MODES)}")
+        check_number("postprocess.ground_closing_m", self.ground_closing_m, 0)
+        check_number("postprocess.keep_min_area_px", self.keep_min_area_px, 0,
+                     low_inclusive=True, integer=True)
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from smallobstacle import labels
 from smallobstacle.frame import Frame
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import Plan
@@ -77,7 +78,8 @@ class Pipeline:
         t0 = time.perf_counter()
         seg = self.segmenter.step(frame)
         t1 = time.perf_counter()
-        plan, refined, back = self.back_half.run(seg.road, ground_model(frame))
+        plan, refined, back = self.back_half.run(seg.road, ground_model(frame),
+                                                 seg.stage2 == labels.OBSTACLE)
         t2 = time.perf_counter()
         timings = {f"seg_{k}": v for k, v in seg.timings_ms.items()}
         timings.update({k: v for k, v in back.items() if k != "total"})

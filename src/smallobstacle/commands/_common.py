@@ -71,6 +71,50 @@ def add_config_argument(parser: argparse.ArgumentParser) -> None:
                         help=f"bundled config name or YAML path (default: {DEFAULT_CONFIG})")
 
 
+BACK_HALF_SECTIONS = ("postprocess", "planning")
+
+
+def add_set_argument(parser: argparse.ArgumentParser,
+                     sections: tuple[str, ...] | None = BACK_HALF_SECTIONS) -> None:
+    """The one ``--set KEY=VALUE ...`` argument: config values (YAML) over the config's,
+    only under ``sections`` (``None``: any key); read them back with :func:`apply_sets`."""
+    if sections is None:
+        text = ("override config values, e.g. train.lr_stage2=0.001 "
+                "train.stage2_class_weights=[1,6,1] (YAML values; the written config.yaml "
+                "and the model carry them)")
+    else:
+        text = (f"override the back half's config values ({', '.join(sections)} keys), e.g. "
+                "postprocess.mode=ground planning.fallback=none (YAML values; the network's "
+                "own keys come with the model)")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help=text)
+
+
+def apply_sets(cfg: dict, items: list[str],
+               sections: tuple[str, ...] | None = BACK_HALF_SECTIONS) -> dict:
+    """A copy of ``cfg`` with each ``KEY=VALUE`` of ``items`` set (``VALUE`` read as YAML);
+    an :class:`InputError` for a malformed item or a key outside ``sections``."""
+    import copy
+
+    import yaml
+
+    from smallobstacle.config import set_key
+
+    cfg = copy.deepcopy(cfg)
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise InputError(f"--set {item!r}: expected KEY=VALUE, e.g. "
+                             f"{'postprocess.mode=ground' if sections else 'train.epochs=10'}")
+        if sections is not None and key.split(".")[0] not in sections:
+            raise InputError(f"--set {key}: only {', '.join(k + '.*' for k in sections)} keys "
+                             "here (the network's keys come with the model)")
+        try:
+            set_key(cfg, key, yaml.safe_load(value))
+        except yaml.YAMLError:
+            raise InputError(f"--set {item!r}: the value is not valid YAML") from None
+    return cfg
+
+
 def add_network_arguments(parser: argparse.ArgumentParser) -> None:
     """``--model``, ``--config``, ``--weights`` and ``--backbone-weights``, for every command
     that runs the two-stage network; read them back with :func:`network_segmenter`."""

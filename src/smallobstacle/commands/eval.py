@@ -28,6 +28,8 @@ from tqdm import tqdm
 
 from smallobstacle.commands._common import (
     add_network_arguments,
+    add_set_argument,
+    apply_sets,
     emit,
     network_config,
     network_segmenter,
@@ -44,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a smallobstacle-v1 dataset folder, or a labelled reader: "
                              "sunrgbd:PATH[:test], cityscapes:PATH[:val]")
     add_network_arguments(parser)
+    add_set_argument(parser)
     parser.add_argument("--segmenter", choices=SEGMENTERS, default="network")
     parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
     parser.add_argument("--max-frames", type=int, default=None, help="stop after N frames")
@@ -174,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
               f"counts obstacles within {planning_range_m(None):g} m, the indoor range; "
               "give --range-m to choose", file=sys.stderr)
     segmenter = build_segmenter(args)
-    cfg = getattr(segmenter, "config", None) or network_config(args)  # a model's own config
+    cfg = apply_sets(getattr(segmenter, "config", None) or network_config(args), args.set)
     pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), planning_config(cfg)))
     evaluator = Evaluator(scene_classes, getattr(segmenter, "scene_classes", ()),
                           range_m=args.range_m or planning_range_m(scenario),

@@ -42,6 +42,8 @@ from tqdm import tqdm
 
 from smallobstacle.commands._common import (
     add_network_arguments,
+    add_set_argument,
+    apply_sets,
     emit,
     network_config,
     network_segmenter,
@@ -60,6 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "sunrgbd:DIR | cityscapes:DIR | tum:DIR | a .bag file or ROS 2 "
                              "bag folder | realsense[:WxH[@FPS]]")
     add_network_arguments(parser)
+    add_set_argument(parser)
     parser.add_argument("--segmenter", choices=("network", "range", "ground-truth"),
                         default="network")
     parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
@@ -167,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
     source = open_source(args.source, args.max_frames, stream)
     geometry = CameraGeometry(camera)
     segmenter = _segmenter(args)
-    cfg = getattr(segmenter, "config", None) or network_config(args)  # a model's own config
+    cfg = apply_sets(getattr(segmenter, "config", None) or network_config(args), args.set)
     pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), planning_config(cfg)))
     # Read the first frame before writing anything: a source that fails to open or holds
     # no frames leaves no config.yaml or empty plans.jsonl behind.

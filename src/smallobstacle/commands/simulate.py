@@ -39,6 +39,8 @@ from tqdm import tqdm
 
 from smallobstacle.commands._common import (
     add_network_arguments,
+    add_set_argument,
+    apply_sets,
     check_device,
     emit,
     network_config,
@@ -59,6 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="ours|range|fused|oracle",
                         help="perception mode(s), comma-separated (default: all four)")
     add_network_arguments(parser)  # the network of ours and fused; --config: the back half too
+    add_set_argument(parser)
     parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
     parser.add_argument("--device", default="cpu", help="torch device for the network")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
@@ -215,7 +218,8 @@ class _Runner:
             self.network = network_segmenter(args, backend=args.backend,
                                              device=check_device(args.device), **kwargs)
         # One back half for every mode: the network's config (a model file carries its own).
-        self.cfg = getattr(self.network, "config", None) or network_config(args)
+        self.cfg = apply_sets(getattr(self.network, "config", None) or network_config(args),
+                              args.set)
         # The planner inflates obstacles by the robot's half width plus the clearance.
         planning = dataclasses.replace(
             planning_config(self.cfg),

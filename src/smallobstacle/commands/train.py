@@ -23,7 +23,13 @@ import shutil
 import sys
 from pathlib import Path
 
-from smallobstacle.commands._common import add_config_argument, emit, output_dir
+from smallobstacle.commands._common import (
+    add_config_argument,
+    add_set_argument,
+    apply_sets,
+    emit,
+    output_dir,
+)
 from smallobstacle.frame import InputError
 
 log = logging.getLogger(__name__)
@@ -45,10 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     budget.add_argument("--minutes", type=float, default=None)
     parser.add_argument("--resume", action="store_true",
                         help="continue from OUT's last checkpoint")
-    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
-                        help="override config values, e.g. train.lr_stage2=0.001 "
-                             "train.stage2_class_weights=[1,6,1] (YAML values; the written "
-                             "config.yaml and the model carry them)")
+    add_set_argument(parser, sections=None)
     parser.add_argument("--init", default=None, metavar="MODEL",
                         help="start from a model file (e.g. a stage-1 run's model.safetensors)")
     parser.add_argument("--init-parts", default=None, metavar="PARTS",
@@ -81,9 +84,8 @@ def _check_disk(out: Path, frames_hint: int, size: tuple[int, int]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import torch
-    import yaml
 
-    from smallobstacle.config import load_config, set_key
+    from smallobstacle.config import load_config
     from smallobstacle.models.config import model_config
     from smallobstacle.segmenters.network import build_two_stage, load_model, load_weights
     from smallobstacle.sources import open_source
@@ -101,14 +103,7 @@ def run(args: argparse.Namespace) -> int:
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise InputError(f"--device {args.device}: no CUDA GPU is available here")
     cfg = load_config(args.config)
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise InputError(f"--set {item!r}: expected KEY=VALUE, e.g. train.epochs=10")
-        try:
-            set_key(cfg, key, yaml.safe_load(value))
-        except yaml.YAMLError:
-            raise InputError(f"--set {item!r}: the value is not valid YAML") from None
+    cfg = apply_sets(cfg, args.set, sections=None)
     mc = model_config(cfg)
     train_config(cfg)  # a bad train section fails now, not after the cache
     sources = [open_source(s) for s in args.data]  # every --data is checked up front

@@ -1,7 +1,8 @@
 """The back half of the paper on one road mask: morphology -> destination -> APF (Secs. 3.3-3.4).
 
-``BackHalf(post_cfg, plan_cfg).run(raw_road, ground=None)`` refines stage 2's
-binary road image (closing a1, erosion a2, dilation a3), sets the local
+``BackHalf(post_cfg, plan_cfg).run(raw_road, ground=None, obstacles=None)`` refines
+stage 2's binary road image (closing a1, erosion a2, dilation a3; ``post_cfg.mode``
+picks how the closing treats small obstacles, planning/morphology.py), sets the local
 destination by the progressive scan (``plan_cfg.destination`` picks the
 ``"reachable"`` or the ``"paper"`` rule) and plans the APF path to it. When there
 is no destination (the bottom row is already too narrow) or the APF finds no
@@ -55,19 +56,21 @@ class BackHalf:
         self.post_cfg = post_cfg or PostprocessConfig()
         self.plan_cfg = plan_cfg or PlanningConfig()  # its values checked on construction
 
-    def run(self, raw_road: np.ndarray,
-            ground: GroundModel | None = None) -> tuple[Plan, np.ndarray, dict[str, float]]:
+    def run(self, raw_road: np.ndarray, ground: GroundModel | None = None,
+            obstacles: np.ndarray | None = None) -> tuple[Plan, np.ndarray, dict[str, float]]:
         """Plan on ``raw_road``: ``(H, W)`` ``uint8``/``bool``, nonzero = road.
 
         Returns ``(plan, refined_road, timings_ms)``: the :class:`~smallobstacle.planning.
         apf.Plan`, the refined ``(H, W)`` ``uint8`` road (1 = road) it was planned on,
         and ``{"morphology", "destination", "apf", "total"}`` in milliseconds.
-        ``ground`` gives metric paths (``plan.path_m``) and the robot's width per row.
+        ``ground`` gives metric paths (``plan.path_m``) and the robot's width per row
+        (and the closing's size per row in mode ``"ground"``); ``obstacles`` ``(H, W)``,
+        nonzero where stage 2 said obstacle, is what mode ``"keep_obstacles"`` keeps.
         """
         validate_road(raw_road)
         cfg = self.plan_cfg
         t0 = time.perf_counter()
-        road = refine_road(raw_road, self.post_cfg)
+        road = refine_road(raw_road, self.post_cfg, ground, obstacles)
         t1 = time.perf_counter()
         destination = local_destination(road, cfg.alpha, cfg.destination)
         t2 = time.perf_counter()
