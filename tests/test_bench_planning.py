@@ -52,8 +52,15 @@ def test_report_keys_and_values_on_a_short_run():
     # Deterministic: the timed runs plan seeds 1, 2, 3, 0, 1 of each kind; with the robot
     # 153 px wide at the start, the APF alone oscillates on corridor 1 and 3 and
     # scattered 1 and is blocked on the others (at the start, or when no turn up to
-    # 90 deg is free); the route fallback reaches corridor 2 and scattered 1 and 2.
+    # 90 deg is free); the route fallback (on cells of 4 px) reaches corridor 2 and
+    # scattered 1 and 2, as it does on every pixel.
     assert metric["statuses"] == {"blocked": 8, "oscillating": 3, "reached": 4}
+    route = report["route"]
+    assert route["route_cell_px"] == 4 and route["masks"] == 64
+    assert set(route) == {"route_cell_px", "masks", "configured", "full_resolution",
+                          "status_agreement"}
+    assert route["status_agreement"] == 1.0  # deterministic: the same statuses on all 64
+    assert route["configured"]["p90_ms"] < route["full_resolution"]["p90_ms"]
 
 
 def test_runs_must_be_positive():

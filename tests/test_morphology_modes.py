@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from tinydata import tiny_dataset
 
 from smallobstacle.cli import main
 from smallobstacle.config import PostprocessConfig, load_config, postprocess_config
@@ -15,7 +16,6 @@ from smallobstacle.pipeline import Pipeline
 from smallobstacle.planning.backhalf import BackHalf
 from smallobstacle.planning.morphology import ground_closing_sizes, odd_size, refine_road
 from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
-from tinydata import tiny_dataset
 
 K = CameraIntrinsics.default(640, 480)
 GROUND = GroundModel(K, 1.2, 20.0)

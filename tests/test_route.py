@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from smallobstacle.config import InputError, PlanningConfig, load_config, planning_config
+from smallobstacle.frame import CameraIntrinsics
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import footprint_half_sides, inflate_obstacles, plan_path
 from smallobstacle.planning.backhalf import BackHalf
@@ -97,3 +98,49 @@ def test_route_costs_grow_towards_obstacles_and_resample_keeps_the_ends():
     points = resample(line, 4.0)
     np.testing.assert_allclose(points, [[0, 0], [0, 4], [0, 8], [2, 10], [5, 10]])
     np.testing.assert_array_equal(resample(line[:1], 4.0), line[:1])
+
+
+def test_free_cells_of_one_pixel_are_the_inflated_map_and_coarser_cells_sample_it():
+    from smallobstacle.planning.route import free_cells
+
+    rng = np.random.default_rng(4)
+    road = (rng.random((60, 80)) > 0.02).astype(np.uint8)
+    k_rows, k_cols = rng.integers(0, 4, 60), rng.integers(0, 6, 60)
+    table = cv2.integral((road == 0).view(np.uint8))
+    fine = ~inflate_obstacles(road, k_rows, k_cols)
+    np.testing.assert_array_equal(free_cells(table, k_rows, k_cols, 1), fine)
+    coarse = free_cells(table, k_rows, k_cols, 4)
+    assert coarse.shape == (15, 20)
+    np.testing.assert_array_equal(coarse, fine[2::4, 2::4])  # each cell's centre pixel
+
+
+def test_the_route_on_cells_agrees_in_status_with_the_route_on_every_pixel():
+    import dataclasses
+
+    from smallobstacle.planning.destination import local_destination
+    from smallobstacle.planning.morphology import refine_road
+    from smallobstacle.samples import KINDS, road_mask
+
+    ground = GroundModel(CameraIntrinsics.default(), 1.2, 15.0)
+    fine_cfg = dataclasses.replace(CFG, route_cell_px=1)
+    compared = []
+    for kind in KINDS:
+        for seed in range(10):
+            road = refine_road(road_mask(kind, 640, 480, seed))
+            destination = local_destination(road, CFG.alpha, CFG.destination)
+            if destination is None:
+                continue
+            for g in (None, ground):
+                apf = plan_path(road, destination, CFG, g)
+                if apf.status == "reached":
+                    continue
+                coarse = route_plan(road, destination, CFG, g, apf) or apf
+                fine = route_plan(road, destination, fine_cfg, g, apf) or apf
+                compared.append((coarse.status, fine.status))
+                if coarse.status == "reached":  # a route on cells keeps to free pixels
+                    path = np.round(coarse.path_px).astype(int)
+                    k = footprint_half_sides(road.shape, CFG, g)
+                    assert (~inflate_obstacles(road, *k))[path[:, 0], path[:, 1]].mean() > 0.95
+    assert len(compared) >= 30
+    assert sum(a == b for a, b in compared) / len(compared) >= 0.95
+    assert CFG.route_cell_px == 4

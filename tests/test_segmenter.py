@@ -103,9 +103,14 @@ def test_bench_model_reports_every_part(tmp_path, capsys):
     assert main(["bench", "model", "--config", str(path), "--runs", "2", "--warmup", "0",
                  "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert {"config", "backend", "resolution", "frame_size", "depth_encoding", "stage2_size",
-            "median_ms", "fps", "params", "device", "torch_threads"} == set(report)
+    assert {"config", "backend", "precision", "resolution", "frame_size", "depth_encoding",
+            "stage2_size", "median_ms", "fps", "back_half_ms", "loop_fps", "params", "device",
+            "cpu", "torch_threads"} == set(report)
     assert report["resolution"] == "96x72" and report["backend"] == "torch"
+    assert report["precision"] == "fp32" and report["back_half_ms"] > 0
+    assert report["loop_fps"] == pytest.approx(
+        1000 / (report["median_ms"]["total"] + report["back_half_ms"]), rel=0.01, abs=0.006)
+    assert set(report["cpu"]) == {"model", "cores", "avx512_vnni", "avx_vnni"}
     assert report["frame_size"] == "640x480" and report["stage2_size"] == "96x72"
     assert report["depth_encoding"] == "hha" and report["median_ms"]["encoding"] > 0  # compact
 

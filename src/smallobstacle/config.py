@@ -130,6 +130,7 @@ class PlanningConfig:
     robot_width_fraction: float = 1 / 32
     rotate_deg: float = 15.0       # recovery rotation when blocked (Sec. 3.4.2)
     fallback: str = "route"        # APF failed: "route" (planning/route.py) or "none" (paper)
+    route_cell_px: int = 4         # the route's search grid: cells of this many pixels a side
 
     def __post_init__(self) -> None:
         check_number("planning.alpha", self.alpha, 0, 1, high_inclusive=True)
@@ -144,6 +145,8 @@ class PlanningConfig:
         check_number("planning.max_iters", self.max_iters, 1, low_inclusive=True, integer=True)
         check_number("planning.robot_width_fraction", self.robot_width_fraction, 0, 1)
         check_number("planning.rotate_deg", self.rotate_deg, 0, 180, high_inclusive=True)
+        check_number("planning.route_cell_px", self.route_cell_px, 1, 32, low_inclusive=True,
+                     high_inclusive=True, integer=True)
 
 
 def load_config(name_or_path: str | Path = DEFAULT_CONFIG) -> dict:

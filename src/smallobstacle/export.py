@@ -63,6 +63,7 @@ from smallobstacle.models.two_stage import N_SKIPS, TwoStageNet
 
 OPSET = 17
 GRAPHS = ("stage1_encoder", "flow", "stage1_decoder", "stage2")
+PRECISIONS = ("fp32", "int8")  # float graphs, or smallobstacle.quantize's INT8 ones
 FEATURES = [f"f{i}" for i in range(N_SKIPS + 1)]
 PREVIOUS = [f"p{i}" for i in range(N_SKIPS)]
 SKIPS = [f"s{i}" for i in range(N_SKIPS)]
@@ -228,29 +229,44 @@ class OrtBackend:
     @classmethod
     def from_net(cls, net: TwoStageNet, size: tuple[int, int], threads: int = 2,
                  onnx_dir: str | Path | None = None,
-                 stage2_size: tuple[int, int] | None = None) -> OrtBackend:
+                 stage2_size: tuple[int, int] | None = None,
+                 precision: str = "fp32") -> OrtBackend:
         """Export ``net`` and load it: to a temporary directory when ``onnx_dir`` is None;
         into ``onnx_dir`` when it has no ``manifest.json`` yet; otherwise the graphs there,
         if they were exported from this very network (:func:`net_fingerprint`).
 
         An existing export of another input size, or from other weights or road classes
         (or one without a fingerprint, from an older version), is an :class:`InputError`:
-        the directory is the user's, so it is not overwritten.
+        the directory is the user's, so it is not overwritten. ``precision="int8"`` loads
+        the INT8 graphs :mod:`smallobstacle.quantize` wrote to ``onnx_dir`` (they cannot
+        be made without calibration frames: a missing or float export is an error), under
+        the same fingerprint rule: INT8 graphs of another model are refused.
         """
+        if precision not in PRECISIONS:
+            raise InputError(f"precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
+        has_manifest = onnx_dir is not None and (Path(onnx_dir) / "manifest.json").is_file()
+        if precision == "int8" and not has_manifest:
+            raise InputError(f"{onnx_dir or 'no --onnx-dir'}: no INT8 graphs; write them with "
+                             "smallobstacle export --precision int8 --calibration DATA --out DIR")
         if onnx_dir is None:
             tmp = tempfile.TemporaryDirectory(prefix="smallobstacle-onnx-")
             export_onnx(net, size, tmp.name, stage2_size)
             backend = cls(tmp.name, threads)
             backend._tmp = tmp  # keep the files for the backend's lifetime
             return backend
-        if not (Path(onnx_dir) / "manifest.json").is_file():
+        if not has_manifest:
             export_onnx(net, size, onnx_dir, stage2_size)
         backend = cls(onnx_dir, threads)
+        found = backend.manifest.get("precision", "fp32")
+        if found != precision:
+            raise InputError(f"{onnx_dir}: holds {found} graphs, {precision} asked "
+                             f"(--precision {found} runs them)")
         if backend.size != tuple(size):
             raise InputError(f"{onnx_dir}: exported for {backend.size}, config wants {size}")
         if backend.manifest.get("fingerprint") != net_fingerprint(net, size, stage2_size):
-            raise InputError(f"{onnx_dir}: exported from another network (weights or road "
-                             "classes differ); export again or choose another directory")
+            what = "INT8 graphs of another model" if precision == "int8" else (
+                "exported from another network (weights or road classes differ)")
+            raise InputError(f"{onnx_dir}: {what}; export again or choose another directory")
         return backend
 
     @property

@@ -7,6 +7,13 @@ each, so every timed frame after the first propagates the previous frame's featu
 (encoding: resizing, and HHA with its plane fit when the config uses it; stage 1, flow +
 warp, ROI, stage 2, on the ROI cut-out with ``model.stage2.roi_crop``). Reports the
 median of ``--runs`` timed steps after ``--warmup`` untimed ones.
+
+``--precision fp32 int8`` times each precision in the same run (onnxruntime; INT8: the
+shipped model's INT8 graphs or ``--onnx-dir``'s): the first one's figures at the top
+level and every one's under ``by_precision``. ``loop_fps`` adds the back half of the
+config (morphology, destination, APF, with the frames' camera model) to the segmenter:
+the whole loop a robot runs. ``cpu`` names the processor and whether it has the 8-bit
+dot-product extensions (AVX-512 VNNI, AVX-VNNI) onnxruntime's INT8 kernels use.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import cv2
 import numpy as np
 import torch
 
+from smallobstacle.benchmarks.machine import cpu_info
 from smallobstacle.commands._common import (
     add_network_arguments,
     check_device,
@@ -32,7 +40,13 @@ from smallobstacle.segmenters.base import PARTS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_network_arguments(parser)
+    add_network_arguments(parser, runtime=False)
+    parser.add_argument("--precision", nargs="+", choices=("fp32", "int8"), default=["fp32"],
+                        help="one or more, timed in this order in the same run (int8: "
+                             "--backend onnxruntime)")
+    parser.add_argument("--onnx-dir", default=None, metavar="DIR",
+                        help="INT8 graphs of a model that is not the shipped one "
+                             "(smallobstacle export --precision int8)")
     parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
     parser.add_argument("--runs", type=int, default=20, help="timed frames")
     parser.add_argument("--warmup", type=int, default=3, help="untimed frames first")
@@ -76,42 +90,66 @@ def run(args: argparse.Namespace) -> dict:
     if args.runs < 1 or args.warmup < 0 or args.threads < 1:
         raise InputError("--runs and --threads must be >= 1, --warmup >= 0")
     check_device(args.device)
-    from tqdm import tqdm
-
     torch.set_num_threads(args.threads)
     # no random-init notice
     logging.getLogger("smallobstacle.segmenters.network").setLevel(logging.ERROR)
-    seg = network_segmenter(args, random_ok=True, backend=args.backend, device=args.device,
-                            threads=args.threads)
-    cfg = seg.config
-    # the synthetic frames are no real video: a trained flow net may call them scene cuts;
-    # time the propagating path on every frame (its cost does not depend on the flow)
-    seg.flow_config = dataclasses.replace(seg.flow_config, scene_cut=math.inf)
-    frames = synthetic_sequence(args.warmup + args.runs + 1, _frame_size(args.frame_size))
-    seg.step(frames[0])  # the first frame has nothing to propagate
-    times: dict[str, list[float]] = {k: [] for k in PARTS}
-    for i, frame in enumerate(tqdm(frames[1:], desc=f"bench model {args.backend}",
-                                   unit="frame", leave=False)):
-        result = seg.step(frame)
-        if not result.propagated:
-            raise RuntimeError("bench model: a moving sequence was not propagated")
-        if i >= args.warmup:
-            for k in PARTS:
-                times[k].append(result.timings_ms[k])
-    median = {k: round(statistics.median(v), 2) for k, v in times.items()}
+    size = _frame_size(args.frame_size)
+    runs = {}
+    for precision in dict.fromkeys(args.precision):
+        onnx_dir = args.onnx_dir if precision == "int8" else None
+        seg = network_segmenter(args, random_ok=True, backend=args.backend, device=args.device,
+                                threads=args.threads, precision=precision, onnx_dir=onnx_dir)
+        runs[precision] = _time(seg, args, size, precision)
+    first = next(iter(runs.values()))
     net = seg.net
     params = {"stage1": _params(net.stage1), "flow": _params(net.flow),
               "stage2": _params(net.stage2)}
     params["total"] = sum(params.values())
     h, w = seg.size
-    fh, fw = frames[0].height, frames[0].width
-    return {"config": cfg.get("name", str(args.config)), "backend": args.backend,
-            "resolution": f"{w}x{h}", "frame_size": f"{fw}x{fh}",
-            "depth_encoding": seg.model_config.depth_encoding,
-            "stage2_size": "x".join(map(str, seg.model_config.stage2_size[::-1])),
-            "median_ms": median,
-            "fps": round(1000.0 / median["total"], 2), "params": params,
-            "device": _device(args), "torch_threads": torch.get_num_threads()}
+    report = {"config": seg.config.get("name", str(args.config)), "backend": args.backend,
+              "precision": next(iter(runs)), "resolution": f"{w}x{h}",
+              "frame_size": f"{size[1]}x{size[0]}",
+              "depth_encoding": seg.model_config.depth_encoding,
+              "stage2_size": "x".join(map(str, seg.model_config.stage2_size[::-1])),
+              **first, "params": params, "device": _device(args), "cpu": cpu_info(),
+              "torch_threads": torch.get_num_threads()}
+    if len(runs) > 1:
+        report["by_precision"] = runs
+    return report
+
+
+def _time(seg, args: argparse.Namespace, size: tuple[int, int], precision: str) -> dict:
+    """``{"median_ms", "fps", "back_half_ms", "loop_fps"}`` of ``seg`` on the synthetic
+    sequence (the back half of ``seg``'s config on each frame's road)."""
+    from tqdm import tqdm
+
+    from smallobstacle.config import planning_config, postprocess_config
+    from smallobstacle.geometry.ground import GroundModel
+    from smallobstacle.planning.backhalf import BackHalf
+
+    # the synthetic frames are no real video: a trained flow net may call them scene cuts;
+    # time the propagating path on every frame (its cost does not depend on the flow)
+    seg.flow_config = dataclasses.replace(seg.flow_config, scene_cut=math.inf)
+    back_half = BackHalf(postprocess_config(seg.config), planning_config(seg.config))
+    frames = synthetic_sequence(args.warmup + args.runs + 1, size)
+    ground = GroundModel(frames[0].intrinsics, 1.2, 15.0)
+    seg.step(frames[0])  # the first frame has nothing to propagate
+    times: dict[str, list[float]] = {k: [] for k in PARTS}
+    back: list[float] = []
+    for i, frame in enumerate(tqdm(frames[1:], desc=f"bench model {args.backend} {precision}",
+                                   unit="frame", leave=False)):
+        result = seg.step(frame)
+        if not result.propagated:
+            raise RuntimeError("bench model: a moving sequence was not propagated")
+        t = back_half.run(result.road, ground, result.stage2 == 1)[2]["total"]
+        if i >= args.warmup:
+            for k in PARTS:
+                times[k].append(result.timings_ms[k])
+            back.append(t)
+    median = {k: round(statistics.median(v), 2) for k, v in times.items()}
+    back_ms = round(statistics.median(back), 2)
+    return {"median_ms": median, "fps": round(1000.0 / median["total"], 2),
+            "back_half_ms": back_ms, "loop_fps": round(1000.0 / (median["total"] + back_ms), 2)}
 
 
 def _device(args: argparse.Namespace) -> str:

@@ -42,6 +42,13 @@ same ground model), as the pipeline plans on frames with a known mounting:
 ``reference_agrees`` and ``statuses`` (plan statuses of the timed runs, all kinds).
 The footprint is then 0.5 m wide at the bottom row (153 px), wider than the road
 at the start of most sample masks, so many of these plans are ``blocked`` at once.
+``route`` times the route fallback alone (``planning/route.py``) where it runs: on
+``ROUTE_SEEDS`` seeds of every ``samples`` kind, image-plane and metric footprint, each
+mask on which the APF does not reach a destination it has and the robot's footprint is
+free at the start (so the route searches). ``median_ms`` / ``p90_ms`` at
+the configured ``route_cell_px`` and at full resolution (``route_cell_px: 1``), and
+``status_agreement``: the share of those masks on which the two plans' statuses
+(reached / blocked / oscillating) are the same.
 Timings are wall-clock on whatever else the machine is running:
 ``load_average_1min`` says how busy it was.
 """
@@ -54,6 +61,7 @@ import time
 
 import numpy as np
 
+from smallobstacle.benchmarks.machine import cpu_info
 from smallobstacle.commands._common import add_config_argument
 from smallobstacle.config import load_config, planning_config, postprocess_config
 
@@ -61,6 +69,7 @@ KINDS = ("corridor", "scattered", "blocked")
 MASKS_PER_KIND = 4
 WIDTH, HEIGHT = 640, 480
 WARMUP = 5
+ROUTE_SEEDS = 40  # seeds per samples kind for the route block
 
 
 def _ground():
@@ -109,6 +118,53 @@ def _same_plan(a, b) -> bool:
     return (a.status == b.status and a.destination == b.destination
             and a.path_px.shape == b.path_px.shape
             and bool(np.allclose(a.path_px, b.path_px, rtol=0, atol=1e-6)))
+
+
+def _start_collides(road: np.ndarray, plan_cfg, ground) -> bool:
+    from smallobstacle.planning.apf import footprint_half_sides
+    from smallobstacle.planning.destination import robot_position
+
+    k_rows, k_cols = footprint_half_sides(road.shape, plan_cfg, ground)
+    r, c = robot_position(road.shape)
+    kr, kc = int(k_rows[r]), int(k_cols[r])
+    return not road[max(r - kr, 0):r + kr + 1, max(c - kc, 0):c + kc + 1].all()
+
+
+def _route_block(post_cfg, plan_cfg, ground, seed: int) -> dict:
+    """The ``route`` block of the report (module docstring)."""
+    from dataclasses import replace
+
+    from smallobstacle.planning.apf import plan_path
+    from smallobstacle.planning.destination import local_destination
+    from smallobstacle.planning.morphology import refine_road
+    from smallobstacle.planning.route import route_plan
+    from smallobstacle.samples import KINDS as ALL_KINDS
+    from smallobstacle.samples import road_mask
+
+    full = replace(plan_cfg, route_cell_px=1)
+    times: dict[str, list[float]] = {"configured": [], "full_resolution": []}
+    same = []
+    for kind in ALL_KINDS:
+        for i in range(ROUTE_SEEDS):
+            road = refine_road(road_mask(kind, WIDTH, HEIGHT, seed + i), post_cfg)
+            destination = local_destination(road, plan_cfg.alpha, plan_cfg.destination)
+            for g in (None, ground):
+                if destination is None:
+                    continue
+                apf = plan_path(road, destination, plan_cfg, g)
+                if apf.status == "reached" or _start_collides(road, plan_cfg, g):
+                    continue  # no search: the route returns at once
+                statuses = []
+                for name, pcfg in (("configured", plan_cfg), ("full_resolution", full)):
+                    t = time.perf_counter()
+                    plan = route_plan(road, destination, pcfg, g, apf) or apf
+                    times[name].append((time.perf_counter() - t) * 1e3)
+                    statuses.append(plan.status)
+                same.append(statuses[0] == statuses[1])
+    return {"route_cell_px": plan_cfg.route_cell_px, "masks": len(same),
+            **{name: {"median_ms": _median(v), "p90_ms": round(float(np.percentile(v, 90)), 4)}
+               for name, v in times.items() if v},
+            "status_agreement": round(float(np.mean(same)), 4) if same else None}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -167,6 +223,7 @@ def run(args: argparse.Namespace) -> dict:
             metric_agrees &= _same_plan(plan, back_half.run(raw, ground)[0])
             metric_ref.append(t)
             progress.update()
+    route = _route_block(post_cfg, plan_cfg, ground, args.seed)
     progress.close()
 
     def medians(runs: list[dict]) -> dict:
@@ -197,7 +254,9 @@ def run(args: argparse.Namespace) -> dict:
                                                  / medians(metric)["total"], 1),
                    "reference_agrees": bool(metric_agrees),
                    "statuses": dict(sorted(metric_statuses.items()))},
+        "route": route,
         "config": cfg.get("name"),
+        "cpu": cpu_info(),
         "cpu_count": os.cpu_count(),
         "load_average_1min": round(os.getloadavg()[0], 2),
     }

@@ -115,9 +115,11 @@ def apply_sets(cfg: dict, items: list[str],
     return cfg
 
 
-def add_network_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--model``, ``--config``, ``--weights`` and ``--backbone-weights``, for every command
-    that runs the two-stage network; read them back with :func:`network_segmenter`."""
+def add_network_arguments(parser: argparse.ArgumentParser, runtime: bool = True) -> None:
+    """``--model``, ``--config``, ``--weights``, ``--backbone-weights`` and ``--roi-crop``,
+    for every command that runs the two-stage network, and with ``runtime`` ``--precision``
+    and ``--onnx-dir`` (the graphs onnxruntime runs); read them back with
+    :func:`network_segmenter`."""
     parser.add_argument("--model", default=None, metavar="FILE",
                         help="a model file (weights with their config inside; default: the "
                              "shipped model, unless --config or --weights name another "
@@ -129,6 +131,20 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
                         help="ImageNet initialisation of the encoder branches: a torchvision "
                              ".pth/.safetensors file, a folder of them under torchvision's "
                              "names, or 'hub' (the torch hub cache); --weights load on top")
+    parser.add_argument("--roi-crop", default=None, metavar="WxH|none",
+                        help="stage 2 on the road ROI's box cut from the full-resolution "
+                             "frame, resized to this pixel budget (model.stage2.roi_crop, "
+                             "e.g. 480x240); 'none': the whole frame at the network's input "
+                             "size, as the paper (default: the model's or config's own)")
+    if runtime:
+        parser.add_argument("--precision", choices=("fp32", "int8"), default="fp32",
+                            help="int8: onnxruntime's INT8 graphs (with --backend onnxruntime; "
+                                 "the shipped model's are shipped, others' come from "
+                                 "smallobstacle export --precision int8 and --onnx-dir)")
+        parser.add_argument("--onnx-dir", default=None, metavar="DIR",
+                            help="onnxruntime graphs of this model (smallobstacle export); "
+                                 "default: exported to a temporary folder (fp32) or the "
+                                 "shipped INT8 graphs")
 
 
 def network_segmenter(args: argparse.Namespace, random_ok: bool = False, **kwargs):
@@ -137,18 +153,42 @@ def network_segmenter(args: argparse.Namespace, random_ok: bool = False, **kwarg
     unless a ``--config`` other than the default is named without weights, which builds a
     randomly initialised network when ``random_ok`` (benchmarks, export) and is an
     :class:`InputError` otherwise. ``kwargs`` go to the segmenter (backend, device, ...)."""
-    from smallobstacle.segmenters.network import NetworkSegmenter
+    from smallobstacle.segmenters.network import NetworkSegmenter, load_model
 
+    if hasattr(args, "onnx_dir"):  # the run-time flags (add_network_arguments(runtime=True))
+        kwargs = {"precision": args.precision, "onnx_dir": args.onnx_dir, **kwargs}
     if args.weights is not None and args.model is not None:
         raise InputError("--model carries its own weights: name --model or --weights")
     if args.weights is not None or (args.model is None and args.config != DEFAULT_CONFIG):
         if args.weights is None and not random_ok:
             raise InputError(f"--config {args.config} needs --weights (a randomly initialised "
                              "network measures nothing); or name a --model")
-        return NetworkSegmenter(network_config(args), weights=args.weights, **kwargs)
+        cfg = with_roi_crop(network_config(args), getattr(args, "roi_crop", None))
+        return NetworkSegmenter(cfg, weights=args.weights, **kwargs)
     if args.backbone_weights is not None:
         raise InputError("--backbone-weights initialises a new network: name --config too")
-    return NetworkSegmenter.from_model(args.model, **kwargs)
+    if getattr(args, "roi_crop", None) is None:
+        return NetworkSegmenter.from_model(args.model, **kwargs)
+    config, net, sha = load_model(args.model)  # the same weights, stage 2 on another budget
+    return NetworkSegmenter(with_roi_crop(config, args.roi_crop), net=net, model_sha256=sha,
+                            **kwargs)
+
+
+def with_roi_crop(cfg: dict, text: str | None) -> dict:
+    """``cfg`` with ``model.stage2.roi_crop`` set from ``--roi-crop WxH|none`` (a copy;
+    ``cfg`` itself when ``text`` is None). Stage 2 is fully convolutional, so a model's
+    weights run at any budget; the budget is checked by the model config."""
+    if text is None:
+        return cfg
+    if text.strip().lower() == "none":
+        crop = None
+    else:
+        w, sep, h = text.lower().partition("x")
+        if not (sep and w.strip().isdigit() and h.strip().isdigit()):
+            raise InputError(f"--roi-crop {text}: expected WIDTHxHEIGHT in pixels (e.g. "
+                             "480x240) or none")
+        crop = [int(h), int(w)]
+    return apply_sets(cfg, [f"model.stage2.roi_crop={crop if crop else 'null'}"], None)
 
 
 def network_config(args: argparse.Namespace) -> dict:

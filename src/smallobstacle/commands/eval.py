@@ -106,6 +106,61 @@ def build_segmenter(args: argparse.Namespace):
     return network_segmenter(args, backend=args.backend)
 
 
+def evaluate(segmenter, cfg: dict, data: str, max_frames: int | None = None,
+             range_m: float | None = None, min_area_px: float = 25.0,
+             path_range_m: float = 5.0, progress: bool = True) -> tuple[dict, Evaluator]:
+    """``segmenter`` and the back half of ``cfg`` scored on ``data`` (a dataset folder or a
+    labelled reader), at most ``max_frames`` frames. Returns ``(report, evaluator)``:
+    :meth:`Evaluator.report` with ``model``, ``data`` and ``skipped``."""
+    from smallobstacle.pipeline import Pipeline
+    from smallobstacle.planning.backhalf import BackHalf
+    from smallobstacle.sources import open_source
+    from smallobstacle.sources.base import with_sequence_starts
+
+    if ":" in data and not Path(data).exists():  # a reader: sunrgbd:PATH, ...
+        source = open_source(data, max_frames)
+        carried = source.ground_truth
+        if "label" not in carried:
+            raise InputError(f"{data}: no labels to evaluate against")
+        unavailable = {metric: f"{data} carries no {need}" for metric, need in (
+            ("miou1", "scene"), ("hausdorff", "path_mean"), ("temporal_consistency", "flow"))
+            if need not in carried}
+        scene_classes = list(getattr(source, "scene_classes", None) or []) or None
+        scenario = "outdoor" if data.startswith("cityscapes:") else "indoor"
+        total = max_frames or len(source) if hasattr(source, "__len__") else None
+    else:
+        dataset = open_dataset(data)
+        unavailable = dataset.unavailable_metrics()
+        scene_classes = data_scene_classes(dataset, unavailable)
+        scenario = dataset.meta.get("scenario")
+        source = open_source(data, max_frames)
+        total = min(len(dataset), max_frames or len(dataset))
+    if scenario is None and range_m is None:
+        print(f"eval: {data} names no scenario (meta.json 'scenario'): the headline ODR "
+              f"counts obstacles within {planning_range_m(None):g} m, the indoor range; "
+              "give --range-m to choose", file=sys.stderr)
+    pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), planning_config(cfg)))
+    evaluator = Evaluator(scene_classes, getattr(segmenter, "scene_classes", ()),
+                          range_m=range_m or planning_range_m(scenario),
+                          min_area_px=min_area_px, path_range_m=path_range_m,
+                          unavailable=list(unavailable))
+    frames = tqdm(source, desc="eval", unit="frame", total=total, leave=False,
+                  disable=not progress)
+    for starts, frame in with_sequence_starts(frames):
+        if starts:
+            pipeline.reset()
+        if starts or frame.extras.get("after_skip"):
+            evaluator.reset()  # no consecutive pair across a sequence start or a skipped frame
+        evaluator.update(frame, pipeline.step(frame))
+    skip_log = getattr(source, "skip_log", None)
+    skipped = [] if skip_log is None else skip_log.skips
+    result = {**evaluator.report(), "model": getattr(segmenter, "model_sha256", None),
+              "data": str(data),
+              "skipped": {"count": len(skipped),
+                          "frames": [f"{k.name}: {k.detail}" for k in skipped[:20]]}}
+    return result, evaluator
+
+
 def _pct(x: float | None, scale: float = 100.0, digits: int = 1) -> str:
     return "-" if x is None else f"{x * scale:.{digits}f}"
 
@@ -142,10 +197,6 @@ def format_table(result: dict, evaluator: Evaluator) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from smallobstacle.pipeline import Pipeline
-    from smallobstacle.planning.backhalf import BackHalf
-    from smallobstacle.sources import open_source
-    from smallobstacle.sources.base import with_sequence_starts
 
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError(f"--max-frames must be at least 1, got {args.max_frames}")
@@ -154,48 +205,11 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"{flag} must be a positive number, got {value}")
     if not (math.isfinite(args.min_area_px) and args.min_area_px >= 0):
         raise InputError(f"--min-area-px must be >= 0, got {args.min_area_px}")
-    if ":" in args.data and not Path(args.data).exists():  # a reader: sunrgbd:PATH, ...
-        source = open_source(args.data, args.max_frames)
-        carried = source.ground_truth
-        if "label" not in carried:
-            raise InputError(f"{args.data}: no labels to evaluate against")
-        unavailable = {metric: f"{args.data} carries no {need}" for metric, need in (
-            ("miou1", "scene"), ("hausdorff", "path_mean"), ("temporal_consistency", "flow"))
-            if need not in carried}
-        scene_classes = list(getattr(source, "scene_classes", None) or []) or None
-        scenario = "outdoor" if args.data.startswith("cityscapes:") else "indoor"
-        total = args.max_frames or len(source) if hasattr(source, "__len__") else None
-    else:
-        dataset = open_dataset(args.data)
-        unavailable = dataset.unavailable_metrics()
-        scene_classes = data_scene_classes(dataset, unavailable)
-        scenario = dataset.meta.get("scenario")
-        source = open_source(args.data, args.max_frames)
-        total = min(len(dataset), args.max_frames or len(dataset))
-    if scenario is None and args.range_m is None:
-        print(f"eval: {args.data} names no scenario (meta.json 'scenario'): the headline ODR "
-              f"counts obstacles within {planning_range_m(None):g} m, the indoor range; "
-              "give --range-m to choose", file=sys.stderr)
     segmenter = build_segmenter(args)
     cfg = apply_sets(getattr(segmenter, "config", None) or network_config(args), args.set)
-    pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), planning_config(cfg)))
-    evaluator = Evaluator(scene_classes, getattr(segmenter, "scene_classes", ()),
-                          range_m=args.range_m or planning_range_m(scenario),
-                          min_area_px=args.min_area_px, path_range_m=args.path_range_m,
-                          unavailable=list(unavailable))
-    for starts, frame in with_sequence_starts(tqdm(source, desc="eval", unit="frame",
-                                                   total=total, leave=False)):
-        if starts:
-            pipeline.reset()
-        if starts or frame.extras.get("after_skip"):
-            evaluator.reset()  # no consecutive pair across a sequence start or a skipped frame
-        evaluator.update(frame, pipeline.step(frame))
-    skip_log = getattr(source, "skip_log", None)
-    skipped = [] if skip_log is None else skip_log.skips
-    result = {**evaluator.report(), "segmenter": args.segmenter,
-              "model": getattr(segmenter, "model_sha256", None), "data": str(args.data),
-              "skipped": {"count": len(skipped),
-                          "frames": [f"{k.name}: {k.detail}" for k in skipped[:20]]}}
+    result, evaluator = evaluate(segmenter, cfg, args.data, args.max_frames, args.range_m,
+                                 args.min_area_px, args.path_range_m)
+    result["segmenter"] = args.segmenter
     print(format_table(result, evaluator))
     if args.json:
         emit(result, True)

@@ -6,6 +6,12 @@ onnxruntime reproduces torch's logits on a test input: ``max_abs_diff`` per part
 ``compared_magnitude``, the size of what was compared (``flow``: the largest flow vector
 in network-input pixels; ``stage1``, ``stage2``: the largest ``|logit|``).
 
+``--precision int8`` writes INT8 graphs instead (:mod:`smallobstacle.quantize`), calibrated
+on ``--calibration-frames`` frames of ``--calibration DATA``; the report gives float
+against INT8 (``max_abs_diff`` per graph on calibration inputs), what stayed in float,
+and with ``--eval-data`` the change of ODR, NOFP and mIoU2 on ``--eval-frames`` frames of
+each dataset (INT8 minus float, the back half of the model's config).
+
 Without ``--weights`` the network is randomly initialised, its flow and scale heads
 included (:func:`smallobstacle.export.randomize_flow_heads`): a zero flow would make
 the warp the identity and leave it out of the parity check.
@@ -15,13 +21,32 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 
 from smallobstacle.commands._common import add_network_arguments, emit, network_segmenter
+from smallobstacle.frame import InputError
+
+SCORES = ("odr", "nofp", "miou2")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_network_arguments(parser)
+    add_network_arguments(parser, runtime=False)
     parser.add_argument("--out", required=True, help="output directory")
+    parser.add_argument("--precision", choices=("fp32", "int8"), default="fp32",
+                        help="int8: onnxruntime static quantisation (QDQ, per-channel "
+                             "weights), calibrated on --calibration")
+    parser.add_argument("--calibration", nargs="+", default=None, metavar="DATA",
+                        help="--precision int8: datasets or readers whose frames calibrate "
+                             "the quantisation (run-time preprocessing)")
+    parser.add_argument("--calibration-frames", type=int, default=64, metavar="N",
+                        help="calibration frames in all, in consecutive pairs spread over "
+                             "the data (default 64)")
+    parser.add_argument("--eval-data", nargs="+", default=None, metavar="DATA",
+                        help="--precision int8: labelled datasets on which to report the "
+                             "change of ODR, NOFP and mIoU2 from float to INT8")
+    parser.add_argument("--eval-frames", type=int, default=100, metavar="N",
+                        help="frames of each --eval-data (default 100)")
+    parser.add_argument("--threads", type=int, default=2, help="onnxruntime threads")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
 
 
@@ -29,11 +54,16 @@ def run(args: argparse.Namespace) -> int:
     from smallobstacle.export import export_onnx, parity, randomize_flow_heads
 
     log = logging.getLogger(__name__)
+    if args.precision == "int8":
+        check_int8_arguments(args)
     seg = network_segmenter(args, random_ok=True)
     cfg, mc, net = seg.config, seg.model_config, seg.net
     if seg.model_sha256 is None:
         log.warning("no --weights: exporting a randomly initialised network")
         randomize_flow_heads(net)
+    if args.precision == "int8":
+        emit(export_int8(seg, args), args.json)
+        return 0
     manifest = export_onnx(net, mc.size, args.out, mc.stage2_size)
     report = parity(net, args.out)
     if report["compared_magnitude"].get("flow", 1.0) == 0.0:
@@ -44,3 +74,71 @@ def run(args: argparse.Namespace) -> int:
           "graphs": {k: g["file"] for k, g in manifest["graphs"].items()}, **report},
          args.json)
     return 0
+
+
+def check_int8_arguments(args: argparse.Namespace) -> None:
+    """Every INT8 argument checked before any network is built (one-line errors)."""
+    from smallobstacle.sources import open_source
+
+    if not args.calibration:
+        raise InputError("--precision int8 needs --calibration DATA (frames to calibrate on)")
+    for flag, n, low in (("--calibration-frames", args.calibration_frames, 2),
+                         ("--eval-frames", args.eval_frames, 1), ("--threads", args.threads, 1)):
+        if n < low:
+            raise InputError(f"{flag} must be at least {low}, got {n}")
+    available = 0
+    for spec in args.calibration:
+        source = open_source(spec)  # a missing dataset is an InputError here
+        count = getattr(source, "count", None)  # None: a stream of unknown length
+        available += args.calibration_frames if count is None else count
+    if available < args.calibration_frames:
+        raise InputError(f"--calibration: {available} frames in all, fewer than the "
+                         f"{args.calibration_frames} asked (--calibration-frames)")
+    for spec in args.eval_data or ():
+        open_source(spec)
+
+
+def export_int8(seg, args: argparse.Namespace) -> dict:
+    """Float export, calibration, INT8 graphs in ``args.out``, and the report."""
+    from smallobstacle.commands.eval import evaluate
+    from smallobstacle.quantize import (
+        calibration_pairs,
+        int8_parity,
+        quantize_export,
+        record_feeds,
+    )
+    from smallobstacle.segmenters.network import NetworkSegmenter
+    from smallobstacle.sources import open_source
+
+    def segmenter(**kw):
+        return NetworkSegmenter(seg.config, net=seg.net, model_sha256=seg.model_sha256,
+                                backend="onnxruntime", threads=args.threads, **kw)
+
+    fp32 = segmenter()
+    frames = []
+    share = math.ceil(args.calibration_frames / len(args.calibration))
+    for spec in args.calibration:
+        source = open_source(spec)
+        total = getattr(source, "count", None) or share
+        frames += calibration_pairs(source, min(share, total), total)
+    frames = frames[:args.calibration_frames + args.calibration_frames % 2]
+    feeds = record_feeds(fp32, frames)
+    manifest = quantize_export(fp32, feeds, args.out)
+    int8 = segmenter(onnx_dir=args.out, precision="int8")
+    report = {"out": str(args.out), "precision": "int8",
+              "config": seg.config.get("name", str(args.config)), "model": seg.model_sha256,
+              "calibration": {"data": list(args.calibration), "frames": len(frames)},
+              "float": manifest["float"],
+              **int8_parity(fp32.backend, int8.backend, feeds)}
+    if args.eval_data:
+        report["eval"] = []
+        for spec in args.eval_data:
+            scores = {}
+            for name, s in (("fp32", fp32), ("int8", int8)):
+                result, _ = evaluate(s, seg.config, spec, args.eval_frames, progress=False)
+                scores[name] = {k: result[k] for k in SCORES}
+            delta = {k: (None if scores["fp32"][k] is None or scores["int8"][k] is None
+                         else round(scores["int8"][k] - scores["fp32"][k], 4)) for k in SCORES}
+            report["eval"].append({"data": spec, "frames": args.eval_frames, **scores,
+                                   "delta": delta})
+    return report

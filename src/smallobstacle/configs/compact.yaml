@@ -14,6 +14,7 @@ planning:
   robot_width_fraction: 0.03125  # 1/32 of w (20 px at 640) < alpha, see PlanningConfig
   rotate_deg: 15.0
   fallback: route  # APF failed: least-cost route on the inflated map (beyond the paper)
+  route_cell_px: 4  # the route's search cells (planning/route.py; 1 = every pixel)
 # Network (Sec. 3.1, 4.1) sized for two CPU cores: one model for indoors and outdoors
 # (13 stage-1 classes), MobileNetV3-Small stage 1 (it only has to find the road), an
 # ImageNet-pretrained EfficientNet-Lite0 stage 2 (the small obstacles), narrow decoders,

@@ -26,6 +26,17 @@ route replaces the APF's path only if it ends nearer the destination, and keeps 
 APF's status and its 15 deg recovery turn (a driver may follow its free steps). When
 the robot's own footprint already collides, the APF's plan stands.
 
+The search runs on a coarse grid (``PlanningConfig.route_cell_px``, 4: 160x120 cells at
+640x480, a sixteenth of the pixels), made straight from the road image's integral image
+(:func:`free_cells`; the full-resolution inflated map is never built): a cell is free
+when its centre pixel is free on the inflated map, the map subsampled every
+``route_cell_px`` pixels (the APF itself checks its steps every ``step_px``, 8 px); the
+route runs through cell centres, its first point is the robot's pixel itself and its
+last the free pixel within a cell of the last centre that lies nearest the destination
+(so "reached" is judged on pixels, as the full search does). ``route_cell_px: 1``
+searches every pixel; ``bench planning`` reports the cost of both
+and how often their plans' statuses agree.
+
 ``PlanningConfig.fallback`` switches it: ``"route"`` (the compact config), ``"none"``
 (the paper literally; ``configs/paper.yaml``).
 """
@@ -38,19 +49,20 @@ from skimage.graph import MCP_Geometric
 
 from smallobstacle.config import PlanningConfig
 from smallobstacle.geometry.ground import GroundModel
-from smallobstacle.planning.apf import Plan, footprint_half_sides, inflate_obstacles
+from smallobstacle.planning.apf import Plan, footprint_half_sides
 from smallobstacle.planning.destination import robot_position
 
 CLEARANCE_WEIGHT = 4.0  # extra cost of a pixel right at an inflated obstacle ...
 CLEARANCE_PX = 4.0      # ... falling off with this length scale
 
 
-def route_costs(free: np.ndarray) -> np.ndarray:
-    """``(H, W)`` float64 costs for the search over ``free`` (``(H, W)`` bool): ``inf`` off
-    ``free``, else ``1 + CLEARANCE_WEIGHT * exp(-d / CLEARANCE_PX)`` with ``d`` the L2
-    distance (pixels) to the nearest pixel that is not free."""
+def route_costs(free: np.ndarray, cell_px: int = 1) -> np.ndarray:
+    """``(H, W)`` float64 costs for the search over ``free`` (``(H, W)`` bool, one entry
+    per ``cell_px`` pixels a side): ``inf`` off ``free``, else ``1 + CLEARANCE_WEIGHT *
+    exp(-d / CLEARANCE_PX)`` with ``d`` the L2 distance in image pixels to the nearest
+    entry that is not free."""
     d = cv2.distanceTransform(free.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    costs = 1.0 + CLEARANCE_WEIGHT * np.exp(-d.astype(np.float64) / CLEARANCE_PX)
+    costs = 1.0 + CLEARANCE_WEIGHT * np.exp(-d.astype(np.float64) * cell_px / CLEARANCE_PX)
     costs[~free] = np.inf
     return costs
 
@@ -68,34 +80,99 @@ def resample(points: np.ndarray, step: float) -> np.ndarray:
     return np.stack([np.interp(at, along, points[:, k]) for k in range(2)], axis=1)
 
 
+def free_pixels(table: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray,
+                rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Whether the robot's footprint fits at pixels ``(rows, cols)`` (int arrays, broadcast
+    together): the box of half-sides ``(k_rows[row], k_cols[row])`` (``(H,)`` per row,
+    :func:`~smallobstacle.planning.apf.footprint_half_sides`) holds no non-road pixel, read
+    from ``table``, the integral image of non-road (``cv2.integral``, ``(H + 1, W + 1)``).
+    On every pixel this is ``~inflate_obstacles``; on a few it costs a few box sums."""
+    h, w = table.shape[0] - 1, table.shape[1] - 1
+    kr, kc = k_rows[rows], k_cols[rows]
+    r0, r1 = np.maximum(rows - kr, 0), np.minimum(rows + kr, h - 1) + 1
+    c0, c1 = np.maximum(cols - kc, 0), np.minimum(cols + kc, w - 1) + 1
+    return (table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]) == 0
+
+
+def free_cells(table: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray,
+               cell_px: int) -> np.ndarray:
+    """``(ceil(H / c), ceil(W / c))`` bool: the cells of ``cell_px`` pixels a side whose
+    centre pixel (``c // 2`` into the cell, clipped to the image) is free
+    (:func:`free_pixels`); ``cell_px = 1`` is exactly ``~inflate_obstacles``."""
+    h, w = table.shape[0] - 1, table.shape[1] - 1
+    rows = np.minimum(np.arange(0, h, cell_px) + cell_px // 2, h - 1)[:, None]
+    cols = np.minimum(np.arange(0, w, cell_px) + cell_px // 2, w - 1)[None, :]
+    return free_pixels(table, k_rows, k_cols, rows, cols)
+
+
+def _search(grid: np.ndarray, start: tuple[int, int], destination: tuple[int, int],
+            cell_px: int) -> tuple[np.ndarray, float]:
+    """The least-cost route on ``grid`` (free cells of ``cell_px``, :func:`free_cells`;
+    the cell holding the pixel ``start`` free) from that cell to the reachable cell whose
+    centre lies nearest ``destination``: ``(points, miss)``, the route's cell centres
+    ``(N, 2)`` in image pixels (the first is ``start`` itself) and the end's distance to
+    ``destination`` in pixels."""
+    mcp = MCP_Geometric(route_costs(grid, cell_px), fully_connected=True)
+    cumulative, _ = mcp.find_costs([(start[0] // cell_px, start[1] // cell_px)])
+    rows, cols = np.nonzero(np.isfinite(cumulative))
+    centre = cell_px // 2
+    gap = np.hypot(rows * cell_px + centre - destination[0],
+                   cols * cell_px + centre - destination[1])
+    best = int(np.argmin(gap))  # row-major first on a tie
+    points = np.asarray(mcp.traceback((int(rows[best]), int(cols[best]))), np.float64)
+    points = points * cell_px + centre
+    points[0] = start
+    return points, float(gap[best])
+
+
+def _nearer_end(table: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray,
+                end: np.ndarray, destination: tuple[int, int], cell_px: int
+                ) -> tuple[np.ndarray, float] | None:
+    """The free pixel within one cell of the coarse route's ``end`` (a cell centre) that
+    lies nearest ``destination``, with its distance, if nearer than ``end``: the end as
+    the full-resolution search would find it, on ``(2 c + 1)^2`` box sums."""
+    h, w = table.shape[0] - 1, table.shape[1] - 1
+    r, c = int(end[0]), int(end[1])
+    rows = np.arange(max(r - cell_px, 0), min(r + cell_px, h - 1) + 1)[:, None]
+    cols = np.arange(max(c - cell_px, 0), min(c + cell_px, w - 1) + 1)[None, :]
+    free = free_pixels(table, k_rows, k_cols, rows, cols)
+    gap = np.where(free, np.hypot(rows - destination[0], cols - destination[1]), np.inf)
+    i, j = np.unravel_index(int(np.argmin(gap)), gap.shape)
+    if not np.isfinite(gap[i, j]):
+        return None
+    return np.array([rows[i, 0], cols[0, j]], np.float64), float(gap[i, j])
+
+
 def route_plan(road: np.ndarray, destination: tuple[int, int], cfg: PlanningConfig,
                ground: GroundModel | None = None, apf: Plan | None = None) -> Plan | None:
     """The least-cost route from the robot's pixel towards ``destination`` ``(row, col)``
     on the refined ``road`` (``(H, W)`` uint8, 1 = road) among the pixels the robot's
     footprint fits (module docstring). It ends at the free pixel reachable from the
-    robot nearest to the destination (the destination itself when it is free):
+    robot nearest to the destination (the destination itself when it is free; on cells,
+    the nearest free pixel within a cell of the nearest cell):
     ``"reached"`` when that lies within ``cfg.step_px`` of it (the APF's own rule);
     otherwise the route is returned with ``apf``'s status and recovery turn, and only
     when it ends nearer the destination than ``apf``'s path. None when no route is
     better than ``apf``'s plan, or the robot's footprint already collides.
     ``path_px`` ``(N, 2)`` ``(row, col)`` one ``cfg.step_px`` apart, ``path_m`` from
-    ``ground`` as the APF's."""
+    ``ground`` as the APF's. The search runs on cells of ``cfg.route_cell_px``."""
     k_rows, k_cols = footprint_half_sides(road.shape, cfg, ground)
-    free = ~inflate_obstacles(road, k_rows, k_cols)
+    table = cv2.integral((road == 0).view(np.uint8))
     start = robot_position(road.shape)
-    if not free[start]:
-        return None
-    mcp = MCP_Geometric(route_costs(free), fully_connected=True)
-    cumulative, _ = mcp.find_costs([start])
-    rows, cols = np.nonzero(np.isfinite(cumulative))
-    gap = np.hypot(rows - destination[0], cols - destination[1])
-    best = int(np.argmin(gap))  # row-major first on a tie
-    end, miss = (int(rows[best]), int(cols[best])), float(gap[best])
+    cell = cfg.route_cell_px
+    grid = free_cells(table, k_rows, k_cols, cell)
+    if not (free_pixels(table, k_rows, k_cols, *(np.array(v) for v in start))
+            and grid[start[0] // cell, start[1] // cell]):
+        return None  # the robot's footprint already collides
+    points, miss = _search(grid, start, destination, cell)
+    if cell > 1:
+        nearer = _nearer_end(table, k_rows, k_cols, points[-1], destination, cell)
+        if nearer is not None and nearer[1] < miss:
+            points, miss = np.vstack([points, nearer[0]]), nearer[1]
     reached = miss <= cfg.step_px
     if not reached and apf is not None and len(apf.path_px):
         if miss >= float(np.hypot(*(apf.path_px[-1] - destination))):
             return None
-    points = np.asarray(mcp.traceback(end), np.float64)
     if len(points) < 2:
         return None
     path_px = resample(points, float(cfg.step_px))

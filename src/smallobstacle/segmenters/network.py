@@ -67,6 +67,8 @@ MODEL_FORMAT = "smallobstacle-model-v1"
 # The shipped default model: the compact config trained by ``smallobstacle train``
 # (README, "The default model", gives the commands).
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "weights" / "compact.safetensors"
+# The shipped model's INT8 graphs (smallobstacle export --precision int8, docs/benchmarks.md)
+SHIPPED_INT8 = DEFAULT_MODEL.with_name("compact-int8")
 
 
 def build_two_stage(mc: ModelConfig, fc: FlowConfig | None = None) -> TwoStageNet:
@@ -144,6 +146,11 @@ def save_model(net: TwoStageNet, config: dict, path: str | Path, half: bool = Tr
     sha = file_sha256(path)
     path.with_name(path.name + ".sha256").write_text(f"{sha}  {path.name}\n")
     return sha
+
+
+def _shipped_sha256() -> str | None:
+    sha_file = DEFAULT_MODEL.with_name(DEFAULT_MODEL.name + ".sha256")
+    return sha_file.read_text().split()[0] if sha_file.is_file() else None
 
 
 def load_model(path: str | Path | None = None) -> tuple[dict, TwoStageNet, str]:
@@ -245,13 +252,20 @@ class NetworkSegmenter:
             ``manifest.json``; an export from another network is an :class:`InputError`,
             see :meth:`smallobstacle.export.OrtBackend.from_net`); None exports to a
             temporary directory.
+        precision: ``"fp32"`` or ``"int8"``: the INT8 graphs of ``smallobstacle export
+            --precision int8`` in ``onnx_dir`` (onnxruntime only; for the shipped model
+            the shipped INT8 graphs when ``onnx_dir`` is None).
     """
 
     def __init__(self, config: dict, weights: str | Path | None = None, backend: str = "torch",
                  device: str = "cpu", threads: int = 2, onnx_dir: str | Path | None = None,
-                 net: TwoStageNet | None = None, model_sha256: str | None = None) -> None:
+                 net: TwoStageNet | None = None, model_sha256: str | None = None,
+                 precision: str = "fp32") -> None:
         if backend not in ("torch", "onnxruntime"):
             raise InputError(f"backend {backend!r}: expected torch or onnxruntime")
+        if precision == "int8" and backend != "onnxruntime":
+            raise InputError("--precision int8 runs on onnxruntime's INT8 kernels: add "
+                             "--backend onnxruntime")
         self.config = config
         self.model_config = model_config(config)
         self.flow_config = flow_config(self.model_config.flow)
@@ -271,21 +285,27 @@ class NetworkSegmenter:
             self.backend = TorchBackend(self.net, self.size, device)
         else:
             from smallobstacle.export import OrtBackend
+            if precision == "int8" and onnx_dir is None and model_sha256 is not None and (
+                    model_sha256 == _shipped_sha256()):
+                onnx_dir = SHIPPED_INT8 if SHIPPED_INT8.is_dir() else None
             self.backend = OrtBackend.from_net(self.net, self.size, threads=threads,
                                                onnx_dir=onnx_dir,
-                                               stage2_size=self.model_config.stage2_size)
+                                               stage2_size=self.model_config.stage2_size,
+                                               precision=precision)
         self.backend_name = backend
+        self.precision = precision
         self.tracker = GroundPlaneTracker() if self.model_config.depth_encoding == "hha" else None
         self.reset()
 
     @classmethod
     def from_model(cls, path: str | Path | None = None, backend: str = "torch",
                    device: str = "cpu", threads: int = 2,
-                   onnx_dir: str | Path | None = None) -> NetworkSegmenter:
+                   onnx_dir: str | Path | None = None,
+                   precision: str = "fp32") -> NetworkSegmenter:
         """The segmenter of a model file (:func:`load_model`; None = the shipped default)."""
         config, net, sha = load_model(path)
         return cls(config, backend=backend, device=device, threads=threads, onnx_dir=onnx_dir,
-                   net=net, model_sha256=sha)
+                   net=net, model_sha256=sha, precision=precision)
 
     def reset(self) -> None:
         """Forget the previous frame: the next step does not propagate."""

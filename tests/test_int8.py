@@ -1,0 +1,167 @@
+"""INT8 graphs (smallobstacle.quantize, ``export --precision int8``) and ``--precision int8``."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from tinyconfig import SIZE, tiny_config, tiny_config_file
+from tinydata import tiny_dataset
+
+from smallobstacle.cli import main
+from smallobstacle.export import net_fingerprint
+from smallobstacle.frame import InputError
+from smallobstacle.quantize import calibration_pairs
+from smallobstacle.segmenters.network import NetworkSegmenter, build_two_stage, save_weights
+from smallobstacle.sources import open_source
+
+
+@pytest.fixture(scope="module")
+def int8_export(tmp_path_factory):
+    """A tiny trained-shape network's weights, its INT8 export and the report."""
+    root = tmp_path_factory.mktemp("int8")
+    config = tiny_config_file(root)
+    torch.manual_seed(0)
+    net = build_two_stage_from(tiny_config())
+    weights = root / "w.safetensors"
+    save_weights(net, weights)
+    data = tiny_dataset(root / "d", frames=6)
+    out = root / "int8"
+    args = ["export", "--config", str(config), "--weights", str(weights), "--out", str(out),
+            "--precision", "int8", "--calibration", str(data), "--calibration-frames", "4",
+            "--eval-data", str(data), "--eval-frames", "3", "--json"]
+    assert main(args) == 0
+    return root, config, weights, data, out
+
+
+def build_two_stage_from(cfg):
+    from smallobstacle.models.config import model_config
+    return build_two_stage(model_config(cfg))
+
+
+def _report(capsys_out: str) -> dict:
+    return json.loads(capsys_out.strip().splitlines()[-1])
+
+
+def test_int8_manifest_keeps_the_float_fingerprint_and_names_what_stayed_float(int8_export):
+    root, config, weights, data, out = int8_export
+    manifest = json.loads((out / "manifest.json").read_text())
+    seg = NetworkSegmenter(tiny_config(), weights=weights)
+    assert manifest["precision"] == "int8"
+    assert manifest["fingerprint"] == manifest["float_fingerprint"] == net_fingerprint(
+        seg.net, SIZE, SIZE)
+    assert manifest["float"]["graphs"] == ["flow"]
+    assert manifest["calibration_frames"] == 4
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["stage1_encoder.onnx", "flow.onnx", "stage1_decoder.onnx", "stage2.onnx",
+         "manifest.json"])
+
+
+def test_int8_graphs_hold_quantised_convolutions(int8_export):
+    import onnx
+    out = int8_export[-1]
+    for name in ("stage1_encoder", "stage1_decoder", "stage2"):
+        ops = {n.op_type for n in onnx.load(str(out / f"{name}.onnx")).graph.node}
+        assert {"QuantizeLinear", "DequantizeLinear", "Conv"} <= ops, name
+    ops = {n.op_type for n in onnx.load(str(out / "flow.onnx")).graph.node}
+    assert "QuantizeLinear" not in ops and "GridSample" in ops
+
+
+def test_export_report_gives_parity_and_eval_deltas(int8_export, tmp_path, capsys):
+    root, config, weights, data, _ = int8_export
+    out = tmp_path / "again"
+    assert main(["export", "--config", str(config), "--weights", str(weights), "--out",
+                 str(out), "--precision", "int8", "--calibration", str(data),
+                 "--calibration-frames", "2", "--eval-data", str(data), "--eval-frames", "2",
+                 "--json"]) == 0
+    report = _report(capsys.readouterr().out)
+    assert report["calibration"] == {"data": [str(data)], "frames": 2}
+    diffs, magnitude = report["max_abs_diff"], report["compared_magnitude"]
+    assert set(diffs) == {"stage1_encoder", "flow", "stage1_decoder", "stage2"}
+    assert diffs["flow"] == 0.0  # copied in float
+    for name in ("stage1_encoder", "stage1_decoder", "stage2"):
+        assert 0.0 < diffs[name] < magnitude[name]  # rounded, not garbage
+    (row,) = report["eval"]
+    assert row["frames"] == 2 and set(row["delta"]) == {"odr", "nofp", "miou2"}
+    assert row["delta"]["miou2"] == pytest.approx(row["int8"]["miou2"] - row["fp32"]["miou2"],
+                                                  abs=1e-4)
+
+
+def test_int8_segmenter_runs_frame_by_frame_close_to_float(int8_export):
+    root, config, weights, data, out = int8_export
+    fp32 = NetworkSegmenter(tiny_config(), weights=weights, backend="onnxruntime")
+    int8 = NetworkSegmenter(tiny_config(), weights=weights, backend="onnxruntime",
+                            onnx_dir=out, precision="int8")
+    agree = []
+    for frame in open_source(str(data)):
+        a, b = fp32.step(frame), int8.step(frame)
+        assert b.scene.shape == a.scene.shape == frame.depth.shape
+        agree.append(float((a.scene == b.scene).mean()))
+    assert np.mean(agree) > 0.5  # random weights: most scene pixels agree after rounding
+
+
+def test_int8_refuses_the_torch_backend_another_model_and_a_float_folder(int8_export, tmp_path,
+                                                                         capsys):
+    root, config, weights, data, out = int8_export
+    base = ["eval", "--config", str(config), "--data", str(data), "--max-frames", "1"]
+    assert main([*base, "--weights", str(weights), "--precision", "int8",
+                 "--onnx-dir", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("--precision int8 runs on onnxruntime's INT8 kernels: add --backend "
+                        "onnxruntime") and "\n" not in err
+    torch.manual_seed(1)
+    other = tmp_path / "other.safetensors"
+    save_weights(build_two_stage_from(tiny_config()), other)
+    assert main([*base, "--weights", str(other), "--backend", "onnxruntime", "--precision",
+                 "int8", "--onnx-dir", str(out)]) == 2
+    assert capsys.readouterr().err.strip().endswith(
+        f"{out}: INT8 graphs of another model; export again or choose another directory")
+    assert main([*base, "--weights", str(weights), "--backend", "onnxruntime",
+                 "--onnx-dir", str(out)]) == 2
+    assert f"{out}: holds int8 graphs, fp32 asked" in capsys.readouterr().err
+    assert main([*base, "--weights", str(weights), "--backend", "onnxruntime", "--precision",
+                 "int8"]) == 2
+    assert "no INT8 graphs; write them with smallobstacle export --precision int8" in (
+        capsys.readouterr().err)
+
+
+def test_int8_export_bad_calibration_is_one_line(int8_export, tmp_path, capsys):
+    root, config, weights, data, _ = int8_export
+    base = ["export", "--config", str(config), "--weights", str(weights), "--out",
+            str(tmp_path / "o"), "--precision", "int8"]
+    for extra, message in [
+            ([], "--precision int8 needs --calibration DATA (frames to calibrate on)"),
+            (["--calibration", str(tmp_path / "missing")], str(tmp_path / "missing")),
+            (["--calibration", str(data), "--calibration-frames", "50"],
+             "--calibration: 6 frames in all, fewer than the 50 asked (--calibration-frames)")]:
+        assert main([*base, *extra]) == 2
+        err = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+        assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "o").exists()  # checked before anything was written
+
+
+def test_calibration_pairs_are_consecutive_and_spread(tmp_path):
+    data = tiny_dataset(tmp_path / "d", frames=10)
+    frames = calibration_pairs(open_source(str(data)), 4, 10)
+    names = [f.name for f in frames]
+    seqs = [f.extras["sequence"] for f in frames]
+    assert len(frames) == 4 and seqs[0] == seqs[1] != seqs[2] == seqs[3]
+    assert names[0].endswith("000000") and names[-1].endswith("000009"), names
+    with pytest.raises(InputError, match="fewer than the 12 asked"):
+        calibration_pairs(open_source(str(data)), 12, 10)
+
+
+def test_bench_model_times_float_and_int8_in_one_run(int8_export, capsys):
+    root, config, weights, data, out = int8_export
+    assert main(["bench", "model", "--config", str(config), "--weights", str(weights),
+                 "--backend", "onnxruntime", "--precision", "fp32", "int8", "--onnx-dir",
+                 str(out), "--runs", "2", "--warmup", "0", "--frame-size", "64x48",
+                 "--json"]) == 0
+    report = _report(capsys.readouterr().out)
+    assert report["precision"] == "fp32" and set(report["by_precision"]) == {"fp32", "int8"}
+    assert report["median_ms"] == report["by_precision"]["fp32"]["median_ms"]
+    for run in report["by_precision"].values():
+        assert run["fps"] > 0 and run["loop_fps"] < run["fps"]
+    assert main(["bench", "model", "--config", str(config), "--weights", str(weights),
+                 "--precision", "int8", "--onnx-dir", str(out), "--runs", "1"]) == 2
+    assert "add --backend onnxruntime" in capsys.readouterr().err
