@@ -53,6 +53,21 @@ def test_demo_writes_panels_video_and_metrics(tmp_path, capsys):
     assert 0 < metrics["obstacles"]["kept_by_morphology"] <= metrics["obstacles"]["true_obstacles"]
     assert metrics["obstacles"]["frames_with_executed_steps_on_obstacle"] == 0
     assert (out / "config.yaml").exists()
+    # the masks bench planning --demo times the back half on: on the true labels, the same
+    true = cv2.imread(str(out / "masks" / "true_000001.png"), cv2.IMREAD_UNCHANGED)
+    seg = cv2.imread(str(out / "masks" / "stage2_000001.png"), cv2.IMREAD_UNCHANGED)
+    assert true.shape == (480, 640) and set(np.unique(true)) <= {0, 1, 2, 255}
+    assert ((seg == 0) == (true == 0)).mean() > 0.99  # 0.2 % speckle
+    cameras = json.loads((out / "masks" / "meta.json").read_text())["frames"]
+    assert len(cameras) == 3 and cameras[0]["camera_height_m"] > 0
+    assert main(["bench", "planning", "--runs", "1", "--reference-runs", "1", "--demo",
+                 str(out), "--demo-runs", "2", "--json"]) == 0
+    demo = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["demo"]
+    assert demo["frames"] == 3 and demo["runs"] == 2
+    assert sum(demo["ground_truth"]["statuses"].values()) == 6
+    assert demo["ground_truth"]["median_ms"]["total"] > 0
+    assert main(["bench", "planning", "--demo", str(tmp_path / "none")]) == 2
+    assert "no masks/meta.json" in capsys.readouterr().err
 
 
 def test_obstacle_record_counts_kept_obstacles_and_path_crossings():

@@ -27,7 +27,8 @@ A = (slice(30, 34), slice(10, 14))           # obstacle A: 4 x 4 px -> 4 * 2 / 5
 B = (slice(36, 40), slice(40, 46))           # obstacle B: 6 px wide -> 0.229 m
 BLOB = (slice(42, 45), slice(25, 28))        # where a false obstacle goes (road in truth)
 CLASSES = ["floor", "wall"]
-KEYS = {"miou1", "miou2", "odr", "nofp", "odr_refined", "nofp_refined", "odr_by_size",
+KEYS = {"miou1", "miou2", "odr", "nofp", "odr_refined", "nofp_refined", "odr_refined_off_road",
+        "odr_headline_by_size", "odr_by_size",
         "odr_by_distance", "hausdorff_m", "temporal_consistency", "fps", "frames",
         "segmenter", "model", "data", "skipped"}
 
@@ -166,12 +167,16 @@ def test_ground_truth_segmenter_scores_perfectly(data):
     assert r["odr_by_size"]["20-50cm"] == {"TI": 4, "SPI": 4, "odr": 1.0}
     assert r["odr_by_size"]["5-10cm"] == {"TI": 0, "SPI": 0, "odr": None}
     assert [b["TI"] for b in r["odr_by_distance"].values()] == [4, 4, 0]
+    assert r["odr_headline_by_size"]["10-20cm"] == {"TI": 4, "SPI": 4, "odr": 1.0}
+    # at 64x48 the morphology's squares are 1 px: the refined road is the raw one
+    assert r["odr_refined"] == 1.0 and r["odr_refined_off_road"] == 1.0
 
 
 def test_missing_one_of_two_obstacles_halves_odr_and_a_false_blob_counts_per_frame(data):
     r = evaluate(data, StubSegmenter(miss=[B], blob_frames=[2]))
     assert r["odr"] == 0.5
     assert r["nofp"] == 0.25                          # one false blob in four frames
+    assert r["odr_refined_off_road"] == 0.5           # B is road for the planner too
     assert r["odr_by_size"]["10-20cm"]["odr"] == 1.0 and r["odr_by_size"]["20-50cm"]["odr"] == 0
     # mIoU1: the stub's ids (wall 0, sky 1, floor 2) are mapped to the data's by name.
     assert r["miou1"] == 1.0
@@ -189,6 +194,8 @@ def test_headline_filters_range_and_area(data):
     r = evaluate(data, StubSegmenter(miss=[B], blob_frames=[0]), min_area_px=2000)
     assert r["odr"] == 0.0 and r["nofp"] == 0.0
     assert r["odr_by_size"]["10-20cm"]["odr"] == 1.0      # the bins keep every obstacle
+    assert r["odr_headline_by_size"]["10-20cm"]["TI"] == 0  # only the headline's (B)
+    assert r["odr_headline_by_size"]["20-50cm"] == {"TI": 4, "SPI": 0, "odr": 0.0}
     r = evaluate(data, GroundTruthSegmenter(), range_m=1.0)
     assert r["odr"] is None                               # nothing within 1 m
 

@@ -12,14 +12,19 @@ PipelineResult` against the ground truth the frame carries in ``frame.extras`` (
 * ``miou2``: stage-2 mIoU over road / obstacle / others (``SegResult.stage2``).
 * ``odr``, ``nofp`` (Eqs. 16-17) on the binary road image the segmenter outputs, and
   ``odr_refined``, ``nofp_refined`` on the road after the morphology (what the planner
-  sees). One rule for predicted obstacles (:func:`predicted_obstacles`): the non-road
-  pixels inside the Eq. 3 ROI of that road (:func:`smallobstacle.roi.road_roi`), as the
-  ground truth defines obstacles (:func:`smallobstacle.sim.world.stage2_label`); their
-  8-connected components are the predicted instances, matched by
-  :func:`smallobstacle.metrics.instance_scores`.
+  sees). ``odr_refined_off_road`` is the planner's view of the same: the share of the
+  headline's true obstacles at least half of whose pixels are off the refined road (an
+  obstacle the erosion joined to the road's border is no longer a hole inside the ROI, so
+  ``odr_refined`` misses it, but the planner still keeps off it; so does an obstacle the
+  network missed that the erosion's margin happens to cover). One rule for predicted
+  obstacles (:func:`predicted_obstacles`): the non-road pixels inside the Eq. 3 ROI of
+  that road (:func:`smallobstacle.roi.road_roi`), as the ground truth defines obstacles
+  (:func:`smallobstacle.sim.world.stage2_label`); their 8-connected components are the
+  predicted instances, matched by :func:`smallobstacle.metrics.instance_scores`.
 * The headline ``odr`` counts the true obstacles within ``range_m`` and of at least
   ``min_area_px`` visible pixels (given at 640x480, scaled with the image area); ``nofp``
-  counts the false predicted components of at least that area. ``odr_by_size`` and
+  counts the false predicted components of at least that area. ``odr_headline_by_size``
+  splits the headline's obstacles by size; ``odr_by_size`` and
   ``odr_by_distance`` report every true obstacle (:func:`obstacle_geometry` says how size
   and distance are measured).
 * ``hausdorff_m`` (Table 3): over the frames with a ground-truth route
@@ -258,8 +263,12 @@ class Evaluator:
         area = raw["gt_area"].astype(np.float64)
         with np.errstate(invalid="ignore"):
             headline = (area >= min_area) & (distance <= self.range_m)
+        # the planner's view: at least half of each true obstacle off the refined road
+        ids = instances.ravel().astype(np.int64)
+        off = np.bincount(ids, (result.refined_road.ravel() == 0), minlength=n + 1)[1:]
+        off_road = 2 * off >= np.maximum(raw["gt_area"], 1)
         self._obstacles.append(np.stack([area, headline, size, distance, raw["detected"],
-                                         refined["detected"]], axis=1))
+                                         refined["detected"], off_road], axis=1))
 
         if true_path_m(frame, self.path_range_m) is not None:
             d = path_distance_m(frame, result.plan, self.path_range_m)
@@ -276,16 +285,19 @@ class Evaluator:
         self._prev_road = seg.road
 
     def _table(self) -> np.ndarray:
-        return np.concatenate(self._obstacles) if self._obstacles else np.zeros((0, 6))
+        return np.concatenate(self._obstacles) if self._obstacles else np.zeros((0, 7))
 
     def _odr(self, rows: np.ndarray, refined: bool = False) -> float | None:
         return _number(rows[:, 5 if refined else 4].mean()) if len(rows) else None
 
-    def by_bins(self, column: str, refined: bool = False) -> dict:
+    def by_bins(self, column: str, refined: bool = False, headline: bool = False) -> dict:
         """ODR per size (``column="size"``, :data:`SIZE_BINS_M`) or distance (``"distance"``,
-        :data:`DISTANCE_BINS_M`) bin, every true obstacle: ``{label: {"TI", "SPI", "odr"}}``
-        (obstacles whose size or distance is unknown are in no bin)."""
+        :data:`DISTANCE_BINS_M`) bin, every true obstacle (``headline``: only the headline
+        ODR's): ``{label: {"TI", "SPI", "odr"}}`` (obstacles whose size or distance is
+        unknown are in no bin)."""
         t = self._table()
+        if headline:
+            t = t[t[:, 1] == 1]
         edges, names, col = ((SIZE_BINS_M, SIZE_BIN_LABELS, 2) if column == "size"
                              else (DISTANCE_BINS_M, DISTANCE_BIN_LABELS, 3))
         which = np.searchsorted(edges, t[:, col], side="right") - 1   # NaN -> len(edges)
@@ -339,7 +351,9 @@ class Evaluator:
             "nofp": _number(self.false_raw / frames) if frames else None,
             "odr_refined": self._odr(head, refined=True),
             "nofp_refined": _number(self.false_refined / frames) if frames else None,
+            "odr_refined_off_road": _number(head[:, 6].mean()) if len(head) else None,
             "odr_by_size": self.by_bins("size"),
+            "odr_headline_by_size": self.by_bins("size", headline=True),
             "odr_by_distance": self.by_bins("distance"),
             "hausdorff_m": haus,
             "temporal_consistency": tc,

@@ -49,6 +49,10 @@ free at the start (so the route searches). ``median_ms`` / ``p90_ms`` at
 the configured ``route_cell_px`` and at full resolution (``route_cell_px: 1``), and
 ``status_agreement``: the share of those masks on which the two plans' statuses
 (reached / blocked / oscillating) are the same.
+``demo`` (with ``--demo DIR``, a ``smallobstacle demo --out DIR`` folder): the back half
+of the config on the demo's own frames, the network's stage-2 output and the true
+labels (``DIR/masks``), each with its frame's camera model (the metric footprint):
+``median_ms`` per step and ``statuses`` per source over ``--demo-runs`` passes.
 Timings are wall-clock on whatever else the machine is running:
 ``load_average_1min`` says how busy it was.
 """
@@ -86,6 +90,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reference-runs", type=int, default=10,
                         help="timed runs of the reference per mask kind (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="first seed of the masks")
+    parser.add_argument("--demo", default=None, metavar="DIR",
+                        help="also time the back half on a `smallobstacle demo --out DIR` "
+                             "folder's frames (network output and true labels, metric)")
+    parser.add_argument("--demo-runs", type=int, default=20,
+                        help="passes over the demo frames (default 20)")
     add_config_argument(parser)
 
 
@@ -128,6 +137,64 @@ def _start_collides(road: np.ndarray, plan_cfg, ground) -> bool:
     r, c = robot_position(road.shape)
     kr, kc = int(k_rows[r]), int(k_cols[r])
     return not road[max(r - kr, 0):r + kr + 1, max(c - kc, 0):c + kc + 1].all()
+
+
+def _demo_masks(folder: str) -> list[tuple[dict, dict[str, np.ndarray]]]:
+    """Each demo frame's camera (``meta.json``) and stage-2 classes per source."""
+    import json
+    from pathlib import Path
+
+    import cv2
+
+    from smallobstacle.frame import InputError
+
+    masks = Path(folder) / "masks"
+    try:
+        cameras = json.loads((masks / "meta.json").read_text())["frames"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise InputError(f"--demo {folder}: no masks/meta.json (write the folder with "
+                         "smallobstacle demo --out DIR)") from None
+    frames = []
+    for k, camera in enumerate(cameras):
+        classes = {}
+        for source, prefix in (("network", "stage2"), ("ground_truth", "true")):
+            path = masks / f"{prefix}_{k:06d}.png"
+            image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            if image is None or image.ndim != 2:
+                raise InputError(f"--demo {folder}: {path.name} is missing or not a class map")
+            classes[source] = image
+        frames.append((camera, classes))
+    return frames
+
+
+def _demo_block(folder: str, post_cfg, plan_cfg, runs: int) -> dict:
+    """The ``demo`` block of the report (module docstring)."""
+    from smallobstacle.frame import CameraIntrinsics
+    from smallobstacle.geometry.ground import GroundModel
+    from smallobstacle.planning.backhalf import STEPS, BackHalf
+
+    back_half = BackHalf(post_cfg, plan_cfg)
+    frames = _demo_masks(folder)
+    out = {}
+    for source in ("network", "ground_truth"):
+        timings, statuses = [], {}
+        for i in range(WARMUP + runs):
+            for camera, classes in frames:
+                ground = None if camera.get("camera_height_m") is None else GroundModel(
+                    CameraIntrinsics.from_dict(camera["intrinsics"]),
+                    float(camera["camera_height_m"]), float(camera["camera_pitch_deg"]))
+                c = classes[source]
+                plan, _, t = back_half.run((c == 0).view(np.uint8), ground, c == 1)
+                if i >= WARMUP:
+                    timings.append(t)
+                    statuses[plan.status] = statuses.get(plan.status, 0) + 1
+        out[source] = {"median_ms": {step: _median([t[step] for t in timings])
+                                     for step in STEPS},
+                       "p90_total_ms": round(float(np.percentile(
+                           [t["total"] for t in timings], 90)), 4),
+                       "statuses": dict(sorted(statuses.items()))}
+    return {"folder": str(folder), "frames": len(frames), "runs": runs,
+            "morphology_mode": post_cfg.mode, **out}
 
 
 def _route_block(post_cfg, plan_cfg, ground, seed: int) -> dict:
@@ -176,8 +243,10 @@ def run(args: argparse.Namespace) -> dict:
     from smallobstacle.planning.backhalf import STEPS, BackHalf
     from smallobstacle.samples import road_mask
 
-    if args.runs < 1 or args.reference_runs < 1:
-        raise InputError("--runs and --reference-runs must be at least 1")
+    if args.runs < 1 or args.reference_runs < 1 or args.demo_runs < 1:
+        raise InputError("--runs, --reference-runs and --demo-runs must be at least 1")
+    if args.demo is not None:
+        _demo_masks(args.demo)  # a bad folder fails before any timing
     cfg = load_config(args.config)
     post_cfg, plan_cfg = postprocess_config(cfg), planning_config(cfg)
     paper_cfg = replace(plan_cfg, destination="paper")
@@ -224,6 +293,8 @@ def run(args: argparse.Namespace) -> dict:
             metric_ref.append(t)
             progress.update()
     route = _route_block(post_cfg, plan_cfg, ground, args.seed)
+    demo = None if args.demo is None else _demo_block(args.demo, post_cfg, plan_cfg,
+                                                      args.demo_runs)
     progress.close()
 
     def medians(runs: list[dict]) -> dict:
@@ -255,6 +326,7 @@ def run(args: argparse.Namespace) -> dict:
                    "reference_agrees": bool(metric_agrees),
                    "statuses": dict(sorted(metric_statuses.items()))},
         "route": route,
+        **({} if demo is None else {"demo": demo}),
         "config": cfg.get("name"),
         "cpu": cpu_info(),
         "cpu_count": os.cpu_count(),

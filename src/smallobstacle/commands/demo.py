@@ -13,7 +13,11 @@ Outputs in ``--out``: ``frame_NNNNNN.png`` panels, ``demo.mp4`` (H.264), ``plans
 (one plan per frame), ``metrics.json`` (the segmenter and the model's SHA-256, the
 paper's metrics over these frames (:class:`~smallobstacle.evaluation.Evaluator`),
 statuses, latencies, how many true obstacles the morphology kept, whether a path crosses
-a true obstacle, per-frame results) and ``config.yaml`` (the resolved config).
+a true obstacle, per-frame results), ``config.yaml`` (the resolved config) and
+``masks/``: per frame the segmenter's stage-2 classes ``stage2_NNNNNN.png`` and the true
+ones ``true_NNNNNN.png`` (0 road, 1 obstacle, 2 others, 255 ignore) with ``meta.json``
+(each frame's camera model), the inputs ``bench planning --demo DIR`` times the back
+half on.
 """
 
 from __future__ import annotations
@@ -98,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     out = output_dir(args.out, cfg, args.config)
 
     started = time.perf_counter()
-    records = []
+    records, cameras = [], []
     with (VideoWriter(out / "demo.mp4", fps=args.fps) as video,
           open(out / "plans.jsonl", "w") as jsonl):
         for k, frame in enumerate(tqdm(frames, total=args.frames, desc="demo", unit="frame",
@@ -111,6 +115,11 @@ def run(args: argparse.Namespace) -> int:
                            road_mask_image(refined), overlay],
                           ["(a) image", "(b) segmentation", "(c) morphology", "(d) path"])
             save_png(out / f"frame_{k:06d}.png", strip)
+            save_png(out / "masks" / f"stage2_{k:06d}.png", result.seg.stage2)
+            save_png(out / "masks" / f"true_{k:06d}.png", frame.extras["label"])
+            cameras.append({"intrinsics": frame.intrinsics.to_dict(),
+                            "camera_height_m": frame.camera_height_m,
+                            "camera_pitch_deg": frame.camera_pitch_deg})
             video.write(strip)
             records.append({
                 "frame": k, "name": frame.name, **plan.to_json(),
@@ -135,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
                "metrics": evaluator.report(), "statuses": statuses, "obstacles": obstacles,
                "median_latency_ms": latency}
     (out / "metrics.json").write_text(json.dumps({**summary, "per_frame": records}, indent=1))
+    (out / "masks" / "meta.json").write_text(json.dumps({"frames": cameras}, indent=1))
     emit({**summary, "out": str(out), "video": str(out / "demo.mp4"),
           "plans": str(out / "plans.jsonl"), "metrics_file": str(out / "metrics.json"),
           "wall_s": round(time.perf_counter() - started, 2)}, args.json)
