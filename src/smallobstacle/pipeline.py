@@ -55,18 +55,25 @@ class Pipeline:
         self.back_half = back_half
 
     @classmethod
-    def default(cls, model: str | Path | None = None, backend: str = "torch",
-                threads: int = 2) -> Pipeline:
+    def default(cls, model: str | Path | None = None, backend: str | None = None,
+                threads: int = 2, precision: str = "fp32",
+                onnx_dir: str | Path | None = None) -> Pipeline:
         """The shipped model (or the model file ``model``) and the back half of its config:
 
         >>> from smallobstacle import Pipeline
         >>> pipe = Pipeline.default()
         >>> result = pipe.step(frame)        # result.plan.path_m, result.plan.status, ...
+
+        ``precision="int8"`` runs onnxruntime's INT8 graphs (the shipped model's ship with
+        it; another model's come from ``smallobstacle export --precision int8`` in
+        ``onnx_dir``); ``backend`` defaults to torch, onnxruntime for INT8.
         """
         from smallobstacle.config import planning_config, postprocess_config
         from smallobstacle.segmenters.network import NetworkSegmenter
 
-        segmenter = NetworkSegmenter.from_model(model, backend=backend, threads=threads)
+        backend = backend or ("onnxruntime" if precision == "int8" else "torch")
+        segmenter = NetworkSegmenter.from_model(model, backend=backend, threads=threads,
+                                                precision=precision, onnx_dir=onnx_dir)
         config = segmenter.config
         return cls(segmenter, BackHalf(postprocess_config(config), planning_config(config)))
 
