@@ -28,6 +28,7 @@ SIZE = (96, 128)  # (h, w)
 def tiny_config() -> dict:
     cfg = load_config("compact")  # MobileNetV3-Small stage 1, -Large stage 2
     cfg["model"].update(width=SIZE[1], height=SIZE[0])
+    cfg["model"]["stage2"]["roi_crop"] = None  # the tests that crop set it
     return cfg
 
 

@@ -20,6 +20,7 @@ from smallobstacle.config import load_config
 def tiny_config(tmp_path):
     cfg = load_config("compact")
     cfg["model"].update(width=96, height=72, backbone_weights=None)  # random weights
+    cfg["model"]["stage2"]["roi_crop"] = None
     for stage in ("stage1", "stage2"):
         cfg["model"][stage].pop("backbone_weights", None)
     path = tmp_path / "tiny.yaml"

@@ -19,6 +19,7 @@ SIZE = (72, 96)  # network input (h, w): tiny, for speed
 def tiny_config() -> dict:
     cfg = load_config("compact")
     cfg["model"].update(width=SIZE[1], height=SIZE[0])
+    cfg["model"]["stage2"]["roi_crop"] = None  # stage 2 on the whole frame
     return cfg
 
 

@@ -65,6 +65,7 @@ def test_stage2_is_others_outside_the_roi_and_the_road_image_is_binary():
 def net():
     cfg = load_config("compact")
     cfg["model"].update(width=96, height=72, depth_encoding="depth")  # (B, 1, H, W) inputs
+    cfg["model"]["stage2"]["roi_crop"] = None
     torch.manual_seed(0)
     return build_two_stage(model_config(cfg))
 

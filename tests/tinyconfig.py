@@ -17,6 +17,7 @@ def tiny_config(**train) -> dict:
     train-section keys."""
     cfg = load_config("compact")
     cfg["model"].update(width=SIZE[1], height=SIZE[0], depth_encoding="depth")
+    cfg["model"]["stage2"]["roi_crop"] = None  # stage 2 on the whole (tiny) frame
     cfg["model"]["stage2"].update(encoder="mobilenet_v3_small", backbone_weights=None)
     cfg["train"].update({"batch_size": 2, "warmup_steps": 0, "checkpoint_minutes": 60.0,
                          "val_frames": 2, **train})

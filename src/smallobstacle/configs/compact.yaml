@@ -36,6 +36,7 @@ model:
   stage2:
     encoder: efficientnet_lite0
     backbone_weights: imagenet                # the weights packaged on PyPI
+    roi_crop: [240, 480]   # [h, w]: the ROI's box cut from the full frame at this budget (crop.py)
     decoder_channels: [96, 48, 32, 24, 16]
     decoder_blocks: [1, 1, 1, 1, 1]
   flow:                    # Eq. 1 propagation (smallobstacle.models.flow.FlowConfig)
