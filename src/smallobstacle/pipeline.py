@@ -64,9 +64,10 @@ class Pipeline:
         >>> pipe = Pipeline.default()
         >>> result = pipe.step(frame)        # result.plan.path_m, result.plan.status, ...
 
-        ``precision="int8"`` runs onnxruntime's INT8 graphs (the shipped model's ship with
-        it; another model's come from ``smallobstacle export --precision int8`` in
-        ``onnx_dir``); ``backend`` defaults to torch, onnxruntime for INT8.
+        ``precision="int8"`` runs onnxruntime's INT8 graphs that ``smallobstacle export
+        --precision int8`` wrote to ``onnx_dir`` (none ship with the package: on the
+        machines measured so far they lose too much accuracy, docs/benchmarks.md);
+        ``backend`` defaults to torch, onnxruntime for INT8.
         """
         from smallobstacle.config import planning_config, postprocess_config
         from smallobstacle.segmenters.network import NetworkSegmenter

@@ -8,12 +8,13 @@ each, so every timed frame after the first propagates the previous frame's featu
 warp, ROI, stage 2, on the ROI cut-out with ``model.stage2.roi_crop``). Reports the
 median of ``--runs`` timed steps after ``--warmup`` untimed ones.
 
-``--precision fp32 int8`` times each precision in the same run (onnxruntime; INT8: the
-shipped model's INT8 graphs or ``--onnx-dir``'s): the first one's figures at the top
-level and every one's under ``by_precision``. ``loop_fps`` adds the back half of the
-config (morphology, destination, APF, with the frames' camera model) to the segmenter:
-the whole loop a robot runs. ``cpu`` names the processor and whether it has the 8-bit
-dot-product extensions (AVX-512 VNNI, AVX-VNNI) onnxruntime's INT8 kernels use.
+``--precision fp32 int8`` times each precision in the same run (onnxruntime; INT8:
+``--onnx-dir``'s graphs, from ``smallobstacle export --precision int8``): the first
+one's figures at the top level and every one's under ``by_precision``. ``loop_fps`` adds
+the back half of the config (morphology, destination, APF, with the frames' camera
+model) to the segmenter: the whole loop a robot runs. ``cpu`` names the processor and
+whether it has the 8-bit dot-product extensions (AVX-512 VNNI, AVX-VNNI) onnxruntime's
+INT8 kernels use.
 """
 
 from __future__ import annotations
@@ -45,8 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="one or more, timed in this order in the same run (int8: "
                              "--backend onnxruntime)")
     parser.add_argument("--onnx-dir", default=None, metavar="DIR",
-                        help="INT8 graphs of a model that is not the shipped one "
-                             "(smallobstacle export --precision int8)")
+                        help="the INT8 graphs (smallobstacle export --precision int8)")
     parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
     parser.add_argument("--runs", type=int, default=20, help="timed frames")
     parser.add_argument("--warmup", type=int, default=3, help="untimed frames first")

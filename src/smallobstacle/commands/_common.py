@@ -138,13 +138,12 @@ def add_network_arguments(parser: argparse.ArgumentParser, runtime: bool = True)
                              "size, as the paper (default: the model's or config's own)")
     if runtime:
         parser.add_argument("--precision", choices=("fp32", "int8"), default="fp32",
-                            help="int8: onnxruntime's INT8 graphs (with --backend onnxruntime; "
-                                 "the shipped model's are shipped, others' come from "
-                                 "smallobstacle export --precision int8 and --onnx-dir)")
+                            help="int8: onnxruntime's INT8 graphs (with --backend onnxruntime "
+                                 "and --onnx-dir DIR written by smallobstacle export "
+                                 "--precision int8)")
         parser.add_argument("--onnx-dir", default=None, metavar="DIR",
                             help="onnxruntime graphs of this model (smallobstacle export); "
-                                 "default: exported to a temporary folder (fp32) or the "
-                                 "shipped INT8 graphs")
+                                 "default: float graphs exported to a temporary folder")
 
 
 def network_segmenter(args: argparse.Namespace, random_ok: bool = False, **kwargs):

@@ -67,8 +67,6 @@ MODEL_FORMAT = "smallobstacle-model-v1"
 # The shipped default model: the compact config trained by ``smallobstacle train``
 # (README, "The default model", gives the commands).
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "weights" / "compact.safetensors"
-# The shipped model's INT8 graphs (smallobstacle export --precision int8, docs/benchmarks.md)
-SHIPPED_INT8 = DEFAULT_MODEL.with_name("compact-int8")
 
 
 def build_two_stage(mc: ModelConfig, fc: FlowConfig | None = None) -> TwoStageNet:
@@ -146,11 +144,6 @@ def save_model(net: TwoStageNet, config: dict, path: str | Path, half: bool = Tr
     sha = file_sha256(path)
     path.with_name(path.name + ".sha256").write_text(f"{sha}  {path.name}\n")
     return sha
-
-
-def _shipped_sha256() -> str | None:
-    sha_file = DEFAULT_MODEL.with_name(DEFAULT_MODEL.name + ".sha256")
-    return sha_file.read_text().split()[0] if sha_file.is_file() else None
 
 
 def load_model(path: str | Path | None = None) -> tuple[dict, TwoStageNet, str]:
@@ -253,8 +246,8 @@ class NetworkSegmenter:
             see :meth:`smallobstacle.export.OrtBackend.from_net`); None exports to a
             temporary directory.
         precision: ``"fp32"`` or ``"int8"``: the INT8 graphs of ``smallobstacle export
-            --precision int8`` in ``onnx_dir`` (onnxruntime only; for the shipped model
-            the shipped INT8 graphs when ``onnx_dir`` is None).
+            --precision int8`` in ``onnx_dir`` (onnxruntime only; no INT8 graphs ship
+            with the package: docs/benchmarks.md says why).
     """
 
     def __init__(self, config: dict, weights: str | Path | None = None, backend: str = "torch",
@@ -285,9 +278,6 @@ class NetworkSegmenter:
             self.backend = TorchBackend(self.net, self.size, device)
         else:
             from smallobstacle.export import OrtBackend
-            if precision == "int8" and onnx_dir is None and model_sha256 is not None and (
-                    model_sha256 == _shipped_sha256()):
-                onnx_dir = SHIPPED_INT8 if SHIPPED_INT8.is_dir() else None
             self.backend = OrtBackend.from_net(self.net, self.size, threads=threads,
                                                onnx_dir=onnx_dir,
                                                stage2_size=self.model_config.stage2_size,
