@@ -4,7 +4,7 @@ postprocess:
   k2: 0.0208333333  # 1/48, erosion
   k3: 0.015625      # 1/64, dilation
   mode: keep_obstacles  # the closing keeps stage 2's obstacles (planning/morphology.py; paper: Eqs. 7-8)
-  keep_min_area_px: 0   # every obstacle component kept (docs/results.md, morphology modes)
+  keep_min_area_px: 25  # components of at least 25 px kept (docs/results.md, morphology modes)
 planning:
   alpha: 0.0416666667  # 1/24, T = alpha * w
   destination: reachable   # Eqs. 9-12 on the road 4-connected to the robot (beyond the paper)
