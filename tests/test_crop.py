@@ -118,3 +118,18 @@ def test_cut_uses_nearest_for_masks_and_linear_for_colour():
     colour = cut(np.repeat(image[..., None] * 200, 3, 2), (0, 0, 4, 4), (8, 8),
                  cv2.INTER_LINEAR)
     assert len(np.unique(colour)) > 2
+
+
+def test_roi_crop_flag_sets_the_budget_or_the_whole_frame_and_refuses_other_text():
+    from smallobstacle.commands._common import parse_size, with_roi_crop
+    from smallobstacle.config import load_config
+    from smallobstacle.frame import InputError
+
+    cfg = load_config("compact")
+    assert parse_size("480x240") == (240, 480) and parse_size("480") is None
+    assert with_roi_crop(cfg, "640X320")["model"]["stage2"]["roi_crop"] == [320, 640]
+    assert with_roi_crop(cfg, "none")["model"]["stage2"]["roi_crop"] is None
+    assert cfg["model"]["stage2"]["roi_crop"] == [240, 480]  # the config itself untouched
+    assert with_roi_crop(cfg, None) is cfg
+    with pytest.raises(InputError, match=r"--roi-crop 480: expected WIDTHxHEIGHT"):
+        with_roi_crop(cfg, "480")

@@ -1,8 +1,9 @@
 """INT8 graphs: onnxruntime's static quantisation of the exported network.
 
-``quantize_export(segmenter, frames, out_dir)`` takes a :class:`~smallobstacle.segmenters.
-network.NetworkSegmenter` on the onnxruntime backend (float32 graphs, :mod:`smallobstacle.
-export`) and writes INT8 graphs of the same four parts to ``out_dir``:
+``quantize_export(segmenter, record_feeds(segmenter, frames), out_dir)`` takes a
+:class:`~smallobstacle.segmenters.network.NetworkSegmenter` on the onnxruntime backend
+(float32 graphs, :mod:`smallobstacle.export`) and writes INT8 graphs of the same four
+parts to ``out_dir``:
 
 1. **Calibration inputs**: the segmenter runs on the calibration frames and every input
    it feeds each graph is recorded (:func:`record_feeds`), so the calibration sees what

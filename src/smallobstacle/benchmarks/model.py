@@ -35,8 +35,10 @@ from smallobstacle.commands._common import (
     add_network_arguments,
     check_device,
     network_segmenter,
+    parse_size,
 )
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
+from smallobstacle.labels import OBSTACLE
 from smallobstacle.segmenters.base import PARTS
 
 
@@ -70,13 +72,9 @@ def synthetic_sequence(n: int, size: tuple[int, int], step_px: int = 2) -> list[
 
 
 def _frame_size(text: str) -> tuple[int, int]:
-    """``"WxH"`` → ``(h, w)``."""
-    w, sep, h = text.lower().partition("x")
-    try:
-        size = (int(h), int(w))
-    except ValueError:
-        size = (0, 0)
-    if not sep or min(size) < 32:
+    """``"WxH"`` → ``(h, w)``, each at least 32."""
+    size = parse_size(text) or (0, 0)
+    if min(size) < 32:
         raise InputError(f"--frame-size {text!r}: expected WxH pixels, each at least 32, "
                          "e.g. 640x480")
     return size
@@ -141,7 +139,7 @@ def _time(seg, args: argparse.Namespace, size: tuple[int, int], precision: str) 
         result = seg.step(frame)
         if not result.propagated:
             raise RuntimeError("bench model: a moving sequence was not propagated")
-        t = back_half.run(result.road, ground, result.stage2 == 1)[2]["total"]
+        t = back_half.run(result.road, ground, result.stage2 == OBSTACLE)[2]["total"]
         if i >= args.warmup:
             for k in PARTS:
                 times[k].append(result.timings_ms[k])

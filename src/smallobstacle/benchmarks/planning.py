@@ -129,16 +129,6 @@ def _same_plan(a, b) -> bool:
             and bool(np.allclose(a.path_px, b.path_px, rtol=0, atol=1e-6)))
 
 
-def _start_collides(road: np.ndarray, plan_cfg, ground) -> bool:
-    from smallobstacle.planning.apf import footprint_half_sides
-    from smallobstacle.planning.destination import robot_position
-
-    k_rows, k_cols = footprint_half_sides(road.shape, plan_cfg, ground)
-    r, c = robot_position(road.shape)
-    kr, kc = int(k_rows[r]), int(k_cols[r])
-    return not road[max(r - kr, 0):r + kr + 1, max(c - kc, 0):c + kc + 1].all()
-
-
 def _demo_masks(folder: str) -> list[tuple[dict, dict[str, np.ndarray]]]:
     """Each demo frame's camera (``meta.json``) and stage-2 classes per source."""
     import json
@@ -171,6 +161,7 @@ def _demo_block(folder: str, post_cfg, plan_cfg, runs: int) -> dict:
     """The ``demo`` block of the report (module docstring)."""
     from smallobstacle.frame import CameraIntrinsics
     from smallobstacle.geometry.ground import GroundModel
+    from smallobstacle.labels import OBSTACLE, ROAD
     from smallobstacle.planning.backhalf import STEPS, BackHalf
 
     back_half = BackHalf(post_cfg, plan_cfg)
@@ -184,7 +175,7 @@ def _demo_block(folder: str, post_cfg, plan_cfg, runs: int) -> dict:
                     CameraIntrinsics.from_dict(camera["intrinsics"]),
                     float(camera["camera_height_m"]), float(camera["camera_pitch_deg"]))
                 c = classes[source]
-                plan, _, t = back_half.run((c == 0).view(np.uint8), ground, c == 1)
+                plan, _, t = back_half.run((c == ROAD).view(np.uint8), ground, c == OBSTACLE)
                 if i >= WARMUP:
                     timings.append(t)
                     statuses[plan.status] = statuses.get(plan.status, 0) + 1
@@ -201,10 +192,10 @@ def _route_block(post_cfg, plan_cfg, ground, seed: int) -> dict:
     """The ``route`` block of the report (module docstring)."""
     from dataclasses import replace
 
-    from smallobstacle.planning.apf import plan_path
+    from smallobstacle.planning.apf import footprint_half_sides, plan_path
     from smallobstacle.planning.destination import local_destination
     from smallobstacle.planning.morphology import refine_road
-    from smallobstacle.planning.route import route_plan
+    from smallobstacle.planning.route import robot_collides, route_plan
     from smallobstacle.samples import KINDS as ALL_KINDS
     from smallobstacle.samples import road_mask
 
@@ -219,7 +210,8 @@ def _route_block(post_cfg, plan_cfg, ground, seed: int) -> dict:
                 if destination is None:
                     continue
                 apf = plan_path(road, destination, plan_cfg, g)
-                if apf.status == "reached" or _start_collides(road, plan_cfg, g):
+                if apf.status == "reached" or robot_collides(
+                        road, *footprint_half_sides(road.shape, plan_cfg, g)):
                     continue  # no search: the route returns at once
                 statuses = []
                 for name, pcfg in (("configured", plan_cfg), ("full_resolution", full)):

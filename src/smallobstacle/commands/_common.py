@@ -173,21 +173,32 @@ def network_segmenter(args: argparse.Namespace, random_ok: bool = False, **kwarg
                             **kwargs)
 
 
+def parse_size(text: str) -> tuple[int, int] | None:
+    """``"WxH"`` (pixels, any case) → ``(h, w)``; None when ``text`` is not of that form."""
+    w, sep, h = text.lower().partition("x")
+    try:
+        return (int(h), int(w)) if sep else None
+    except ValueError:
+        return None
+
+
 def with_roi_crop(cfg: dict, text: str | None) -> dict:
     """``cfg`` with ``model.stage2.roi_crop`` set from ``--roi-crop WxH|none`` (a copy;
     ``cfg`` itself when ``text`` is None). Stage 2 is fully convolutional, so a model's
     weights run at any budget; the budget is checked by the model config."""
+    import copy
+
+    from smallobstacle.config import set_key
+
     if text is None:
         return cfg
-    if text.strip().lower() == "none":
-        crop = None
-    else:
-        w, sep, h = text.lower().partition("x")
-        if not (sep and w.strip().isdigit() and h.strip().isdigit()):
-            raise InputError(f"--roi-crop {text}: expected WIDTHxHEIGHT in pixels (e.g. "
-                             "480x240) or none")
-        crop = [int(h), int(w)]
-    return apply_sets(cfg, [f"model.stage2.roi_crop={crop if crop else 'null'}"], None)
+    crop = None if text.strip().lower() == "none" else parse_size(text)
+    if crop is None and text.strip().lower() != "none":
+        raise InputError(f"--roi-crop {text}: expected WIDTHxHEIGHT in pixels (e.g. "
+                         "480x240) or none")
+    cfg = copy.deepcopy(cfg)
+    set_key(cfg, "model.stage2.roi_crop", None if crop is None else list(crop))
+    return cfg
 
 
 def network_config(args: argparse.Namespace) -> dict:

@@ -94,6 +94,15 @@ def free_pixels(table: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray,
     return (table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]) == 0
 
 
+def robot_collides(road: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray) -> bool:
+    """Whether the robot's footprint at its own pixel (:func:`~smallobstacle.planning.
+    destination.robot_position`; half-sides ``k_rows``, ``k_cols`` ``(H,)`` per row) holds
+    a non-road pixel of ``road``: then no route starts."""
+    r, c = robot_position(road.shape)
+    kr, kc = int(k_rows[r]), int(k_cols[r])
+    return not road[max(r - kr, 0):r + kr + 1, max(c - kc, 0):c + kc + 1].all()
+
+
 def free_cells(table: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray,
                cell_px: int) -> np.ndarray:
     """``(ceil(H / c), ceil(W / c))`` bool: the cells of ``cell_px`` pixels a side whose
@@ -161,9 +170,8 @@ def route_plan(road: np.ndarray, destination: tuple[int, int], cfg: PlanningConf
     start = robot_position(road.shape)
     cell = cfg.route_cell_px
     grid = free_cells(table, k_rows, k_cols, cell)
-    if not (free_pixels(table, k_rows, k_cols, *(np.array(v) for v in start))
-            and grid[start[0] // cell, start[1] // cell]):
-        return None  # the robot's footprint already collides
+    if robot_collides(road, k_rows, k_cols) or not grid[start[0] // cell, start[1] // cell]:
+        return None  # the robot's footprint already collides (or its cell does)
     points, miss = _search(grid, start, destination, cell)
     if cell > 1:
         nearer = _nearer_end(table, k_rows, k_cols, points[-1], destination, cell)
