@@ -30,7 +30,7 @@ CLASSES = ["floor", "wall"]
 KEYS = {"miou1", "miou2", "odr", "nofp", "odr_refined", "nofp_refined", "odr_refined_off_road",
         "odr_headline_by_size", "odr_by_size",
         "odr_by_distance", "hausdorff_m", "temporal_consistency", "fps", "frames",
-        "segmenter", "model", "data", "skipped"}
+        "segmenter", "model", "network", "data", "skipped"}
 
 
 def _truth() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -219,7 +219,7 @@ def test_missing_scene_and_path_files_give_null_not_zero(tmp_path):
     r = json.loads(lines[-1])
     assert set(r) == KEYS
     assert r["miou1"] is None and r["hausdorff_m"] is None
-    assert r["odr"] == 1.0 and r["miou2"] == 1.0 and r["model"] is None
+    assert r["odr"] == 1.0 and r["miou2"] == 1.0 and r["model"] is None and r["network"] is None
     # A segmenter without scene output (scene_classes = ()) has no mIoU1 either.
     class NoScene(GroundTruthSegmenter):
         scene_classes = ()

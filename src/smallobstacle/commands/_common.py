@@ -136,6 +136,12 @@ def add_network_arguments(parser: argparse.ArgumentParser, runtime: bool = True)
                              "frame, resized to this pixel budget (model.stage2.roi_crop, "
                              "e.g. 480x240); 'none': the whole frame at the network's input "
                              "size, as the paper (default: the model's or config's own)")
+    parser.add_argument("--one-stage", action="store_true",
+                        help="stage 1's road alone (non-road inside its ROI = obstacle), "
+                             "stage 2 not run: the ablation's one-stage row (model.stages=1)")
+    parser.add_argument("--no-propagation", action="store_true",
+                        help="do not propagate the previous frame's features by the flow "
+                             "(Eq. 1): each frame on its own (model.flow.propagate=false)")
     if runtime:
         parser.add_argument("--precision", choices=("fp32", "int8"), default="fp32",
                             help="int8: onnxruntime's INT8 graphs (with --backend onnxruntime "
@@ -162,14 +168,12 @@ def network_segmenter(args: argparse.Namespace, random_ok: bool = False, **kwarg
         if args.weights is None and not random_ok:
             raise InputError(f"--config {args.config} needs --weights (a randomly initialised "
                              "network measures nothing); or name a --model")
-        cfg = with_roi_crop(network_config(args), getattr(args, "roi_crop", None))
-        return NetworkSegmenter(cfg, weights=args.weights, **kwargs)
+        return NetworkSegmenter(with_runtime_options(network_config(args), args),
+                                weights=args.weights, **kwargs)
     if args.backbone_weights is not None:
         raise InputError("--backbone-weights initialises a new network: name --config too")
-    if getattr(args, "roi_crop", None) is None:
-        return NetworkSegmenter.from_model(args.model, **kwargs)
-    config, net, sha = load_model(args.model)  # the same weights, stage 2 on another budget
-    return NetworkSegmenter(with_roi_crop(config, args.roi_crop), net=net, model_sha256=sha,
+    config, net, sha = load_model(args.model)  # run-time options keep the weights
+    return NetworkSegmenter(with_runtime_options(config, args), net=net, model_sha256=sha,
                             **kwargs)
 
 
@@ -198,6 +202,25 @@ def with_roi_crop(cfg: dict, text: str | None) -> dict:
                          "480x240) or none")
     cfg = copy.deepcopy(cfg)
     set_key(cfg, "model.stage2.roi_crop", None if crop is None else list(crop))
+    return cfg
+
+
+def with_runtime_options(cfg: dict, args: argparse.Namespace) -> dict:
+    """``cfg`` with the run-time network options of :func:`add_network_arguments` applied
+    (``--roi-crop``, ``--one-stage``, ``--no-propagation``; a copy when any is given):
+    they change how the weights run, never the weights."""
+    import copy
+
+    from smallobstacle.config import set_key
+
+    cfg = with_roi_crop(cfg, getattr(args, "roi_crop", None))
+    one, no_prop = getattr(args, "one_stage", False), getattr(args, "no_propagation", False)
+    if one or no_prop:
+        cfg = copy.deepcopy(cfg)
+        if one:
+            set_key(cfg, "model.stages", 1)
+        if no_prop:
+            set_key(cfg, "model.flow.propagate", False)
     return cfg
 
 

@@ -154,8 +154,13 @@ def evaluate(segmenter, cfg: dict, data: str, max_frames: int | None = None,
         evaluator.update(frame, pipeline.step(frame))
     skip_log = getattr(source, "skip_log", None)
     skipped = [] if skip_log is None else skip_log.skips
+    mc = getattr(segmenter, "model_config", None)
+    network = None if mc is None else {  # how the weights ran (run-time options included)
+        "depth_encoding": mc.depth_encoding, "stages": mc.stages,
+        "propagate": segmenter.flow_config.propagate and segmenter.net.flow is not None,
+        "roi_crop": None if mc.stage2.roi_crop is None else list(mc.stage2.roi_crop)}
     result = {**evaluator.report(), "model": getattr(segmenter, "model_sha256", None),
-              "data": str(data),
+              "network": network, "data": str(data),
               "skipped": {"count": len(skipped),
                           "frames": [f"{k.name}: {k.detail}" for k in skipped[:20]]}}
     return result, evaluator

@@ -72,3 +72,5 @@ augment:
   brightness: 0.25
   contrast: 0.25
   saturation: 0.25
+  obstacle_crop_p: 0.0     # chance that a crop keeps an obstacle in view (recipes: docs/benchmarks.md)
+  ramp: 0.0                # fraction of the budget over which the augmentations grow (0: all on)

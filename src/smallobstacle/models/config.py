@@ -69,6 +69,7 @@ class ModelConfig:
     stage1: StageConfig = StageConfig("resnet50")
     stage2: StageConfig = StageConfig("resnet34")
     flow: dict = field(default_factory=dict)
+    stages: int = 2  # 1: stage 1 alone gives the road (a run-time ablation, --one-stage)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -171,6 +172,9 @@ def model_config(cfg: dict | None = None) -> ModelConfig:
     m = dataclasses.replace(m, hha_mounting=(float(mounting[0]), float(mounting[1])))
     for key in ("width", "height"):
         check_number(f"model.{key}", getattr(m, key), 1, low_inclusive=True, integer=True)
+    if m.stages not in (1, 2) or isinstance(m.stages, bool):
+        raise InputError(f"config model.stages {m.stages!r}: expected 1 (stage 1's road "
+                         "alone) or 2")
     check_number("model.max_depth", m.max_depth, 0)
     for where, value in (("model", m.backbone_weights),
                          ("model.stage1", m.stage1.backbone_weights),

@@ -59,6 +59,7 @@ class FlowConfig:
     width: int = 24           # FlowNet first-stage channels
     input_scale: float = 0.5  # frames are read at this fraction of the network input
     scene_cut: float = 0.15   # photometric error threshold, 0-1 intensity
+    propagate: bool = True    # False: the trained flow net is not used at run time (ablation)
 
 
 def flow_config(values: dict | None) -> FlowConfig:
@@ -66,6 +67,9 @@ def flow_config(values: dict | None) -> FlowConfig:
     cfg = config_section(FlowConfig, values, "model.flow")
     if not isinstance(cfg.enabled, bool):
         raise InputError(f"config model.flow.enabled: expected true or false, got {cfg.enabled!r}")
+    if not isinstance(cfg.propagate, bool):
+        raise InputError(f"config model.flow.propagate: expected true or false, got "
+                         f"{cfg.propagate!r}")
     check_number("model.flow.width", cfg.width, 1, low_inclusive=True, integer=True)
     check_number("model.flow.input_scale", cfg.input_scale, 0, 1, high_inclusive=True)
     check_number("model.flow.scene_cut", cfg.scene_cut, 0)

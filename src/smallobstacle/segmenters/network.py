@@ -10,7 +10,9 @@ stage-1 decoder's skips (:mod:`smallobstacle.models.two_stage`). It does not pro
   current frame and the previous frame warped by the estimated flow is above
   ``model.flow.scene_cut`` (the flow cannot explain the change);
 
-and then uses the current frame's own features (plain RedNet). Frames are resized to the
+and then uses the current frame's own features (plain RedNet); with
+``model.flow.propagate: false`` it never propagates (the ablation's "without flow
+propagation", ``--no-propagation``). Frames are resized to the
 config's network resolution (``model.width × model.height``) by
 :func:`smallobstacle.preprocess.to_tensors` and the class maps are resized back to the
 frame's size with nearest-neighbour interpolation.
@@ -23,6 +25,10 @@ falls back to the frame's mounting or ``model.hha_mounting`` where no confident 
 found (:func:`~smallobstacle.geometry.hha.hha_ground`; ``SegResult.plane_source`` says
 which), and hands the graphs a ``(1, 3, h, w)`` ImageNet-normalised tensor in place of
 the ``(1, 1, h, w)`` depth. The cost is in ``timings_ms["encoding"]``.
+
+With ``model.stages: 1`` (``--one-stage``, the ablation's one-stage row) stage 2 does not
+run: stage 1's road classes are the road, the non-road pixels inside their Eq. 3 ROI the
+obstacles (:func:`smallobstacle.roi.stage2_label`, the ground truth's own rule).
 
 Two interchangeable backends run the same four parts (stage-1 encoder, flow + warp,
 stage-1 decoder, stage 2): :class:`TorchBackend` and
@@ -59,6 +65,7 @@ from smallobstacle.models.config import ModelConfig, model_config
 from smallobstacle.models.flow import FlowConfig, FlowNet, flow_config
 from smallobstacle.models.two_stage import TwoStageNet, binary_road, roi_mask, stage2_classes
 from smallobstacle.preprocess import depth_tensor, image_tensor, to_tensors
+from smallobstacle.roi import stage2_label
 from smallobstacle.segmenters.base import SegResult
 
 log = logging.getLogger(__name__)
@@ -323,7 +330,7 @@ class NetworkSegmenter:
         features = b.encode(rgb, depth)
         t2 = time.perf_counter()
         skips, propagated, t3 = None, False, t2
-        if (b.has_flow and self._prev_features is not None
+        if (b.has_flow and self.flow_config.propagate and self._prev_features is not None
                 and self._prev_frame_size == frame_size):
             propagated_skips, err = b.propagate(rgb, self._prev_rgb, self._prev_features)
             if err <= self.flow_config.scene_cut:  # else a scene cut: the frame's own skips
@@ -334,7 +341,10 @@ class NetworkSegmenter:
         scene = logits1[0].argmax(0).astype(np.uint8)
         roi = roi_mask(scene, self.net.road_class_ids)
         t5 = time.perf_counter()
-        if self.model_config.stage2.roi_crop is None:  # the paper's: the whole frame
+        if self.model_config.stages == 1:  # stage 1's road alone, enclosed non-road = obstacle
+            stage2 = stage2_label(np.isin(_resize_nearest(scene, frame_size),
+                                          self.net.road_class_ids))
+        elif self.model_config.stage2.roi_crop is None:  # the paper's: the whole frame
             logits2 = b.segment2(rgb, depth, roi)
             stage2 = _resize_nearest(stage2_classes(logits2[0], roi), frame_size)
         else:

@@ -32,6 +32,7 @@ What each does:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Mapping, Sequence
@@ -465,7 +466,8 @@ def scale_crop(sample: Mapping, factor: float, top: int, left: int,
 
 def random_scale_crop(sample: Mapping, rng: np.random.Generator, out_size: tuple[int, int],
                       scale: tuple[float, float] = (1.0, 1.5),
-                      kinds: Mapping[str, str] | None = None) -> dict:
+                      kinds: Mapping[str, str] | None = None,
+                      focus: np.ndarray | None = None) -> dict:
     """Random scale, then a random ``out_size = (h, w)`` crop (Sec. 4.1), the same for
     every array of ``sample`` (see :func:`scale_crop` for how each kind is resampled).
 
@@ -473,7 +475,9 @@ def random_scale_crop(sample: Mapping, rng: np.random.Generator, out_size: tuple
     smallest size at which the sample covers ``out_size`` (a crop of the whole width or
     height), so ``scale`` >= 1 never needs padding and the same setting serves 640x480
     sim frames, SUN RGB-D and Cityscapes at any network size. The crop's top-left corner
-    is uniform over the positions that fit.
+    is uniform over the positions that fit; with ``focus`` (an ``(H, W)`` bool mask with
+    at least one pixel, e.g. the obstacles) over the positions that fit and keep one
+    pixel of ``focus``, drawn uniformly, inside the crop.
     """
     lo, hi = scale
     if not 1 <= lo <= hi:
@@ -484,8 +488,16 @@ def random_scale_crop(sample: Mapping, rng: np.random.Generator, out_size: tuple
     h, w = size
     oh, ow = out_size
     factor = float(rng.uniform(lo, hi)) * max(oh / h, ow / w)  # round(H f) >= h, round(W f) >= w
-    top = int(rng.integers(0, round(h * factor) - oh + 1))
-    left = int(rng.integers(0, round(w * factor) - ow + 1))
+    top_max, left_max = round(h * factor) - oh, round(w * factor) - ow
+    if focus is not None and focus.any():
+        ys, xs = np.nonzero(focus)
+        k = int(rng.integers(len(ys)))
+        y, x = int(ys[k] * factor), int(xs[k] * factor)  # that pixel after scaling
+        top = int(rng.integers(max(0, y - oh + 1), min(y, top_max) + 1))
+        left = int(rng.integers(max(0, x - ow + 1), min(x, left_max) + 1))
+    else:
+        top = int(rng.integers(0, top_max + 1))
+        left = int(rng.integers(0, left_max + 1))
     return scale_crop(sample, factor, top, left, out_size, kinds)
 
 
@@ -565,6 +577,12 @@ class Augment:
        :func:`colour_jitter`): IDENTICAL for ``rgb`` and ``rgb_prev`` (one camera's gain
        and white balance over 1/15 s; the flow network's photometric error relies on it).
 
+    Two choices of the training recipe (docs/benchmarks.md, the recipes compared):
+    ``obstacle_crop_p``, the chance that step 1's crop keeps a stage-2 obstacle pixel in
+    view (``label == 1``; samples without one crop uniformly), and ``ramp``: the fraction
+    of the training budget over which the random augmentations grow from none to their
+    configured strength (:meth:`at`; 0 = all on from the start).
+
     Missing keys are skipped; unknown array keys are an :class:`InputError`; values that
     are not arrays pass through. The input dict and arrays are never modified.
     """
@@ -580,6 +598,8 @@ class Augment:
     contrast: float = 0.25
     saturation: float = 0.25
     hue_deg: float = 0.0
+    obstacle_crop_p: float = 0.0
+    ramp: float = 0.0
 
     def __post_init__(self) -> None:
         if self.out_size is not None:
@@ -600,17 +620,35 @@ class Augment:
         for v in lengths:
             check_number("augment.blur_lengths", v, 0, integer=True)
         object.__setattr__(self, "blur_lengths", lengths)
-        for name in ("flip_p", "depth_dropout_p", "blur_p"):
+        for name in ("flip_p", "depth_dropout_p", "blur_p", "obstacle_crop_p", "ramp"):
             _check_p(name, getattr(self, name))
         check_number("augment.blur_angle_deg", self.blur_angle_deg, 0, 180,
                      low_inclusive=True, high_inclusive=True)
         _check_jitter(self.brightness, self.contrast, self.saturation, self.hue_deg)
 
+    def at(self, progress: float) -> Augment:
+        """The augmentation ``progress`` (0-1) of the way through the training budget:
+        with ``ramp`` > 0 the scale range's upper end, the depth dropout, blur and flip
+        chances and the colour jitter are ``min(1, progress / ramp)`` of their values
+        (the obstacle crops are a sampling choice, not an augmentation: unchanged)."""
+        if self.ramp == 0 or progress >= self.ramp:
+            return self
+        f = max(0.0, progress) / self.ramp
+        lo, hi = self.scale
+        return dataclasses.replace(
+            self, scale=(lo, lo + f * (hi - lo)), flip_p=f * self.flip_p,
+            depth_dropout_p=f * self.depth_dropout_p, blur_p=f * self.blur_p,
+            brightness=f * self.brightness, contrast=f * self.contrast,
+            saturation=f * self.saturation, hue_deg=f * self.hue_deg, ramp=0.0)
+
     def __call__(self, sample: Mapping, rng: np.random.Generator) -> dict:
         """``sample`` dict -> a new augmented dict (shapes ``out_size`` or as given)."""
         out = dict(sample)
         if self.out_size is not None:
-            out = random_scale_crop(out, rng, self.out_size, self.scale)
+            focus = None
+            if self.obstacle_crop_p and "label" in out and rng.random() < self.obstacle_crop_p:
+                focus = np.asarray(out["label"]) == 1
+            out = random_scale_crop(out, rng, self.out_size, self.scale, focus=focus)
         out = random_hflip(out, rng, self.flip_p)
         seed = int(rng.integers(2 ** 63))
         for d, c, e in (("depth", "rgb", "hha"), ("depth_prev", "rgb_prev", "hha_prev")):

@@ -451,7 +451,8 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
                 for g in optimizer.param_groups:
                     g["lr"] = g["base_lr"] * factor
                 b0 = state["position"] * tc.batch_size
-                samples = [augment(cache.sample(i), rng) for i in order[b0:b0 + tc.batch_size]]
+                now = augment.at(budget_progress())  # augment.ramp: grown over the budget
+                samples = [now(cache.sample(i), rng) for i in order[b0:b0 + tc.batch_size]]
                 batch = to_batch(samples, dev)
                 normalise_depth(batch, mc.max_depth, mc.depth_encoding)
                 use_predicted = torch.from_numpy(rng.random(len(samples)) < tc.predicted_roi_p)

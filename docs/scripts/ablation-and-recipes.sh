@@ -1,0 +1,43 @@
+#!/bin/bash
+# The equal-budget training runs of docs/results.md (the ablation) and docs/benchmarks.md
+# (the training recipes compared), 2026-12-22. Every run trains stage 2 alone for the same
+# budget (MIN minutes, default 15, on THREADS threads, default 1) from the ImageNet
+# EfficientNet-Lite0 of the PyPI package, on the shipped stage 1 and flow network (frozen),
+# both simulated training splits, validated on the 48 validation frames; one setting
+# differs from the compact config per run:
+#   abl-ref       the compact config as it is (HHA, Eqs. 5-6 blur on half the samples)
+#   abl-noblur    augment.blur_p=0 (no Eqs. 5-6 motion blur)
+#   abl-depth     model.depth_encoding=depth (raw depth, the paper's input); stage 1 and
+#                 flow from the depth model shipped until 2026-12-21 (commit d94f7d6),
+#                 since stage 1's depth branch reads the same encoding
+#   rec-obstcrop  augment.obstacle_crop_p=0.5 (half the crops keep an obstacle in view)
+#   rec-ramp      augment.ramp=0.5 (augmentations grow over the first half of the budget)
+#   rec-lr        train.lr_stage2=0.001 (twice the compact config's)
+# Run from the repository root after `make test`, with the data splits of
+# docs/training.md. Resumable: run it again and each unfinished run continues from its
+# checkpoint; finished runs (summary.json) are skipped. Writes runs/<name>.
+set -e
+source .venv/bin/activate
+export MALLOC_MMAP_THRESHOLD_=4294967296 MALLOC_TRIM_THRESHOLD_=4294967296
+SHIPPED=src/smallobstacle/weights/compact.safetensors
+DEPTH_MODEL=runs/depth-model.safetensors
+[ -f $DEPTH_MODEL ] || git show d94f7d6:$SHIPPED > $DEPTH_MODEL
+run() {  # name init-model [--set values...]
+  local name=$1 init=$2; shift 2
+  [ -f runs/$name/summary.json ] && return 0
+  local R=""; [ -d runs/$name/checkpoint ] && R=--resume
+  smallobstacle train --config compact --cache runs/hha-cache --no-progress --json \
+    --data data/sim-indoor-train data/sim-outdoor-train --val data/val-indoor data/val-outdoor \
+    --stage 2 --minutes "${MIN:-15}" --threads "${THREADS:-1}" --out runs/$name $R \
+    --init $init --init-parts stage1,flow --set train.checkpoint_minutes=3 "$@"
+}
+for name in ${RUNS:-abl-ref abl-noblur abl-depth rec-obstcrop rec-ramp rec-lr}; do
+  case $name in
+    abl-ref)      run $name $SHIPPED ;;
+    abl-noblur)   run $name $SHIPPED augment.blur_p=0 ;;
+    abl-depth)    run $name $DEPTH_MODEL model.depth_encoding=depth ;;
+    rec-obstcrop) run $name $SHIPPED augment.obstacle_crop_p=0.5 ;;
+    rec-ramp)     run $name $SHIPPED augment.ramp=0.5 ;;
+    rec-lr)       run $name $SHIPPED train.lr_stage2=0.001 ;;
+  esac
+done
