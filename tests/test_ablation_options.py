@@ -7,6 +7,7 @@ import argparse
 
 import numpy as np
 import pytest
+from test_segmenter import frame, tiny_config
 
 from smallobstacle import labels
 from smallobstacle.commands._common import with_runtime_options
@@ -17,7 +18,6 @@ from smallobstacle.models.flow import flow_config
 from smallobstacle.roi import stage2_label
 from smallobstacle.segmenters.network import NetworkSegmenter
 from smallobstacle.training.augment import Augment
-from test_segmenter import frame, tiny_config
 
 
 def _args(**kw) -> argparse.Namespace:

@@ -12,11 +12,13 @@ import pytest
 from rosmsgs import STAMP, image_msg, info_msg, typestore
 
 from smallobstacle.frame import CameraIntrinsics, InputError
+from smallobstacle.geometry.cloud import Cloud
 from smallobstacle.planning.apf import Plan, stop_plan
 from smallobstacle.ros2.messages import (
     TOPICS,
     PlanBagWriter,
     TwistRule,
+    cloud_points,
     image_message,
     path_message,
     twist_command,
@@ -85,23 +87,29 @@ def test_plan_bag_reads_back_with_anyreader(tmp_path):
 
     path = tmp_path / "plans"
     overlay = np.full((4, 6, 3), 200, np.uint8)
+    cloud = Cloud(np.array([[2.0, 0.1, 0.3]], np.float32), np.zeros((2, 3), np.float32))
     with PlanBagWriter(path) as bag:
-        bag.write(plan(), STAMP, overlay)
+        bag.write(plan(), STAMP, overlay, cloud)
         bag.write(stop_plan(), STAMP + 10**8)
     with pytest.raises(InputError, match="already exists"):
         PlanBagWriter(path)
     with AnyReader([path]) as reader:
         assert {c.topic: c.msgtype for c in reader.connections} == {
             TOPICS["path"]: "nav_msgs/msg/Path", TOPICS["cmd_vel"]: "geometry_msgs/msg/Twist",
-            TOPICS["overlay"]: "sensor_msgs/msg/Image"}
+            TOPICS["overlay"]: "sensor_msgs/msg/Image",
+            TOPICS["obstacles"]: "sensor_msgs/msg/PointCloud2",
+            TOPICS["free"]: "sensor_msgs/msg/PointCloud2"}
         got = [(c.topic, t, reader.deserialize(raw, c.msgtype))
                for c, t, raw in reader.messages()]
     assert [(topic, t) for topic, t, _ in got] == [
         (TOPICS["path"], STAMP), (TOPICS["cmd_vel"], STAMP), (TOPICS["overlay"], STAMP),
+        (TOPICS["obstacles"], STAMP), (TOPICS["free"], STAMP),
         (TOPICS["path"], STAMP + 10**8), (TOPICS["cmd_vel"], STAMP + 10**8)]
-    assert len(got[0][2].poses) == 3 and got[3][2].poses == []
-    assert got[1][2].linear.x == pytest.approx(0.3) and got[4][2].linear.x == 0.0
+    assert len(got[0][2].poses) == 3 and got[5][2].poses == []
+    assert got[1][2].linear.x == pytest.approx(0.3) and got[6][2].linear.x == 0.0
     assert bytes(got[2][2].data) == overlay.tobytes()
+    np.testing.assert_array_equal(cloud_points(got[3][2]), cloud.obstacles)
+    assert cloud_points(got[4][2]).shape == (2, 3)
 
 
 def test_stream_planner_publishes_a_plan_and_a_stop_for_a_bad_pair():
@@ -128,14 +136,20 @@ def test_stream_planner_publishes_a_plan_and_a_stop_for_a_bad_pair():
     assert frame.intrinsics == k and frame.extras["mounting"] == "estimated"
     assert frame.camera_height_m == pytest.approx(1.777, abs=0.03)
     out = planner.step(colour, depth)
-    assert set(out) == {"path", "cmd_vel", "overlay"}
+    assert set(out) == {"path", "cmd_vel", "overlay", "obstacles", "free"}
+    walls = cloud_points(out["obstacles"])  # the office's walls and desks, above the floor
+    assert len(walls) > 1000 and (walls[:, 2] >= 0.025).mean() > 0.9
+    assert np.abs(cloud_points(out["free"])[:, 2]).max() < 0.025
+    planner.cloud = lambda: False  # nobody subscribes: no cloud is built
+    assert set(planner.step(colour, depth)) == {"path", "cmd_vel", "overlay"}
+    planner.cloud = True
     assert out["path"].header.stamp.sec == STAMP // 10**9
     assert out["overlay"].height == 480 and out["overlay"].encoding == "rgb8"
     bad = image_msg(TS, STAMP, rgb[..., 0].copy(), "mono8")  # not a depth encoding
     stopped = planner.step(colour, bad)
     assert set(stopped) == {"path", "cmd_vel"} and stopped["path"].poses == []
     assert (stopped["cmd_vel"].linear.x, stopped["cmd_vel"].angular.z) == (0.0, 0.0)
-    assert (planner.frames, planner.stops) == (2, 1)
+    assert (planner.frames, planner.stops) == (3, 1)
 
 
 def test_node_without_rclpy_exits_with_a_one_line_error(monkeypatch, capsys):

@@ -47,6 +47,16 @@ def ground_model(frame: Frame) -> GroundModel | None:
     return GroundModel(frame.intrinsics, frame.camera_height_m, frame.camera_pitch_deg)
 
 
+def costmap_cloud(frame: Frame, result: PipelineResult):
+    """The frame's marking and clearing points for a costmap
+    (:func:`smallobstacle.geometry.cloud.obstacle_cloud` on the segmenter's binary road
+    and the frame's depth, robot frame), or None when the mounting is unknown."""
+    from smallobstacle.geometry.cloud import obstacle_cloud
+
+    ground = ground_model(frame)
+    return None if ground is None else obstacle_cloud(result.seg.road, frame.depth, ground)
+
+
 class Pipeline:
     """Segmenter → back half, one frame at a time."""
 

@@ -15,7 +15,9 @@ bad frame: a frame the source could not read (it says why) or the pipeline could
 segment gets a ``stop`` record (``status: "stop"``, ``reason``, ``detail``) and the loop
 goes on; the summary counts them by reason (``skipped``). ``--out-bag DIR`` also writes
 each plan as a ROS 2 bag (:mod:`smallobstacle.ros2.messages`: ``/smallobstacle/path``,
-``/smallobstacle/cmd_vel``, ``/smallobstacle/overlay``, stamped like the input).
+``/smallobstacle/cmd_vel``, ``/smallobstacle/overlay`` and, where the mounting is known,
+the costmap clouds ``/smallobstacle/obstacles`` and ``/smallobstacle/free``, stamped like
+the input).
 
 ``--segmenter network`` runs the two-stage network (``--weights`` a safetensors file;
 without one the network is randomly initialised and its plans mean nothing);
@@ -152,7 +154,7 @@ def _segmenter(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from smallobstacle.geometry.camera import CameraGeometry
-    from smallobstacle.pipeline import Pipeline
+    from smallobstacle.pipeline import Pipeline, costmap_cloud
     from smallobstacle.planning.apf import stop_plan
     from smallobstacle.planning.backhalf import BackHalf
     from smallobstacle.ros2.messages import PlanBagWriter, frame_stamp_ns
@@ -243,7 +245,8 @@ def run(args: argparse.Namespace) -> int:
             if not args.no_images:
                 save_png(out / f"overlay_{k:06d}.png", overlay)
             if args.out_bag:
-                bag.write(result.plan, frame_stamp_ns(frame), overlay)
+                bag.write(result.plan, frame_stamp_ns(frame), overlay,
+                          costmap_cloud(frame, result))
     if getattr(source, "skip_log", None) is None:  # counted by the source, not in the stream
         skipped.update(getattr(source, "skipped", None) or {})
     if not totals:

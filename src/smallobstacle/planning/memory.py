@@ -58,12 +58,14 @@ import cv2
 import numpy as np
 
 from smallobstacle.frame import InputError
+from smallobstacle.geometry.cloud import DROP_M, FLAT_M
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.roi import predicted_obstacles
 
 CELL_M = 0.02   # one remembered point per cell of this size (the newest)
-FLAT_M = 0.025  # non-road measured within this of the ground lies flat: crossed at a cost
-DROP_M = 0.05   # any pixel measured this far below the ground is a drop: an obstacle
+# FLAT_M: non-road measured within this of the ground lies flat: crossed at a cost;
+# DROP_M: any pixel measured this far below the ground is a drop: an obstacle (one rule
+# with the costmap cloud, smallobstacle.geometry.cloud)
 WINDOW_PX = 9   # a pixel without depth takes the nearest reading this close; flat needs all flat
 
 

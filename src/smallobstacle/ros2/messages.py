@@ -1,4 +1,5 @@
-"""Plans as ROS 2 messages: ``nav_msgs/Path``, ``geometry_msgs/Twist``, ``sensor_msgs/Image``.
+"""Plans as ROS 2 messages: ``nav_msgs/Path``, ``geometry_msgs/Twist``, ``sensor_msgs/Image``,
+and the detections as ``sensor_msgs/PointCloud2`` for a Nav2 costmap.
 
 The same numbers feed two message libraries: ``rosbags``' type store (``run --out-bag``,
 the tests) and ``rclpy``'s generated classes (:mod:`smallobstacle.ros2.node`). A
@@ -23,6 +24,11 @@ the tests) and ``rclpy``'s generated classes (:mod:`smallobstacle.ros2.node`). A
     by ``rotate_deg`` over ``rotate_time_s`` (the paper's recovery; zero when
     ``rotate_deg`` is 0).
 * **Image** (``/smallobstacle/overlay``): the overlay as ``rgb8``, stamped like the input.
+* **PointCloud2** (``/smallobstacle/obstacles``, marking, and ``/smallobstacle/free``,
+  clearing): the points of :func:`smallobstacle.geometry.cloud.obstacle_cloud` in the
+  robot frame, fields ``x, y, z`` float32 (12 bytes a point, little-endian, one row,
+  dense), stamped like the input; only when the frame's mounting is known. README shows
+  the Nav2 obstacle-layer block that reads them.
 """
 
 from __future__ import annotations
@@ -40,9 +46,12 @@ from smallobstacle.planning.apf import Plan
 ROBOT_FRAME = "base_link"
 CAMERA_FRAME = "camera"
 TOPICS = {"path": "/smallobstacle/path", "cmd_vel": "/smallobstacle/cmd_vel",
-          "overlay": "/smallobstacle/overlay"}
+          "overlay": "/smallobstacle/overlay", "obstacles": "/smallobstacle/obstacles",
+          "free": "/smallobstacle/free"}
 TYPES = {"path": "nav_msgs/msg/Path", "cmd_vel": "geometry_msgs/msg/Twist",
-         "overlay": "sensor_msgs/msg/Image"}
+         "overlay": "sensor_msgs/msg/Image", "obstacles": "sensor_msgs/msg/PointCloud2",
+         "free": "sensor_msgs/msg/PointCloud2"}
+FLOAT32 = 7  # sensor_msgs/PointField.FLOAT32
 
 Factory = Callable[..., object]  # make(type_name, **fields) -> message
 
@@ -165,9 +174,36 @@ def image_message(rgb: np.ndarray, stamp_ns: int, make: Factory | None = None,
                 data=np.ascontiguousarray(rgb, np.uint8).reshape(-1))
 
 
+def cloud_message(points: np.ndarray, stamp_ns: int, make: Factory | None = None,
+                  frame_id: str = ROBOT_FRAME):
+    """``sensor_msgs/msg/PointCloud2`` of ``points`` ``(P, 3)`` metres ``(x, y, z)`` in
+    ``frame_id`` (module docstring)."""
+    make = make or rosbags_factory()
+    xyz = np.ascontiguousarray(points, "<f4").reshape(-1, 3)
+    fields = [make("sensor_msgs/msg/PointField", name=name, offset=4 * i, datatype=FLOAT32,
+                   count=1) for i, name in enumerate("xyz")]
+    return make("sensor_msgs/msg/PointCloud2", header=_header(make, stamp_ns, frame_id),
+                height=1, width=len(xyz), fields=fields, is_bigendian=False, point_step=12,
+                row_step=12 * len(xyz), data=xyz.view(np.uint8).reshape(-1), is_dense=True)
+
+
+def cloud_points(msg) -> np.ndarray:
+    """The ``(P, 3)`` float32 ``(x, y, z)`` of a PointCloud2 whose ``x, y, z`` fields are
+    float32 (any offsets and point step, either byte order): what a costmap reads."""
+    offsets = {f.name: int(f.offset) for f in msg.fields if int(f.datatype) == FLOAT32}
+    if not {"x", "y", "z"} <= set(offsets):
+        raise InputError("PointCloud2: expected float32 fields x, y and z")
+    n, step = int(msg.width) * int(msg.height), int(msg.point_step)
+    raw = np.frombuffer(bytes(msg.data), np.uint8)[:n * step].reshape(n, step)
+    dtype = np.dtype(">f4" if msg.is_bigendian else "<f4")
+    return np.stack([raw[:, offsets[k]:offsets[k] + 4].copy().view(dtype)[:, 0]
+                     for k in "xyz"], axis=1).astype(np.float32)
+
+
 class PlanBagWriter:
     """Writes plans as a ROS 2 bag (folder ``path``, must not exist): per frame a Path, a
-    Twist and, when given, the overlay Image, on :data:`TOPICS`. A context manager."""
+    Twist and, when given, the overlay Image and the costmap clouds, on :data:`TOPICS`.
+    A context manager."""
 
     def __init__(self, path: str | Path, rule: TwistRule | None = None,
                  robot_frame: str = ROBOT_FRAME, camera_frame: str = CAMERA_FRAME) -> None:
@@ -198,13 +234,19 @@ class PlanBagWriter:
     def __exit__(self, *exc) -> None:
         self.writer.close()
 
-    def write(self, plan: Plan, stamp_ns: int, overlay: np.ndarray | None = None) -> None:
-        """One frame's messages, stamped (header and bag time) ``stamp_ns``."""
+    def write(self, plan: Plan, stamp_ns: int, overlay: np.ndarray | None = None,
+              cloud=None) -> None:
+        """One frame's messages, stamped (header and bag time) ``stamp_ns``; ``cloud`` a
+        :class:`~smallobstacle.geometry.cloud.Cloud` (robot frame) or None."""
         messages = {"path": path_message(plan, stamp_ns, self.make, self.robot_frame),
                     "cmd_vel": twist_message(plan, self.rule, self.make)}
         if overlay is not None:
             messages["overlay"] = image_message(overlay, stamp_ns, self.make,
                                                 self.camera_frame)
+        if cloud is not None:
+            for key in ("obstacles", "free"):
+                messages[key] = cloud_message(getattr(cloud, key), stamp_ns, self.make,
+                                              self.robot_frame)
         for key, msg in messages.items():
             self.writer.write(self.connections[key], int(stamp_ns),
                               self.typestore.serialize_cdr(msg, TYPES[key]))

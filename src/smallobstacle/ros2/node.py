@@ -8,7 +8,11 @@ defaults), runs the pipeline on each pair, and publishes, stamped like the colou
 * ``/smallobstacle/path``: ``nav_msgs/Path`` in ``--robot-frame`` (``base_link``),
 * ``/smallobstacle/cmd_vel``: ``geometry_msgs/Twist`` (the rule in
   :mod:`smallobstacle.ros2.messages`),
-* ``/smallobstacle/overlay``: ``sensor_msgs/Image`` ``rgb8`` (unless ``--no-overlay``).
+* ``/smallobstacle/overlay``: ``sensor_msgs/Image`` ``rgb8`` (unless ``--no-overlay``),
+* ``/smallobstacle/obstacles`` and ``/smallobstacle/free``: ``sensor_msgs/PointCloud2``
+  in ``--robot-frame``, the marking and clearing points of a Nav2 costmap source
+  (:mod:`smallobstacle.geometry.cloud`; README's Nav2 block), when the mounting is known
+  (given or estimated); a cloud nobody subscribes to is not built.
 
 The mounting comes from ``--camera-height-m`` / ``--camera-pitch-deg``, else the
 ground-plane tracker estimates it from the depth. A pair that cannot be decoded or
@@ -49,6 +53,7 @@ from smallobstacle.ros2.messages import (
     TOPICS,
     Factory,
     TwistRule,
+    cloud_message,
     image_message,
     path_message,
     twist_message,
@@ -87,7 +92,7 @@ class StreamPlanner:
 
     def __init__(self, pipeline, make: Factory, camera=None, rule: TwistRule | None = None,
                  robot_frame: str = ROBOT_FRAME, camera_frame: str = CAMERA_FRAME,
-                 overlay: bool = True) -> None:
+                 overlay: bool = True, cloud=True) -> None:
         from smallobstacle.geometry.camera import CameraFlags, CameraGeometry
 
         self.pipeline, self.make = pipeline, make
@@ -95,6 +100,7 @@ class StreamPlanner:
         self.geometry = CameraGeometry(self.camera)
         self.rule, self.robot_frame, self.camera_frame = rule, robot_frame, camera_frame
         self.overlay = overlay
+        self.cloud = cloud  # bool, or a callable saying whether anyone subscribes now
         self.info = None
         self.frames = 0
         self.stops = 0
@@ -132,13 +138,14 @@ class StreamPlanner:
     def step(self, colour_msg, depth_msg, colour_type: str = "sensor_msgs/msg/Image",
              depth_type: str = "sensor_msgs/msg/Image") -> dict:
         """Plan on one pair; a pair that fails yields a ``stop`` plan (logged, counted)."""
+        from smallobstacle.pipeline import costmap_cloud
         from smallobstacle.planning.apf import stop_plan
         from smallobstacle.viz import draw_overlay
 
         stamp = colour_msg.header.stamp
         stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
         self.frames += 1
-        image = None
+        image = cloud = None
         try:
             frame = self.geometry.mount(self.frame(colour_msg, depth_msg, colour_type,
                                                    depth_type))
@@ -146,6 +153,8 @@ class StreamPlanner:
             plan = result.plan
             if self.overlay:
                 image = draw_overlay(frame.rgb, result.refined_road, plan)
+            if self.cloud() if callable(self.cloud) else self.cloud:
+                cloud = costmap_cloud(frame, result)
         except Exception as e:  # one bad pair never stops the node
             self.stops += 1
             log.warning("smallobstacle-ros2: frame %d: stop: %s: %s", self.frames,
@@ -155,6 +164,10 @@ class StreamPlanner:
                "cmd_vel": twist_message(plan, self.rule, self.make)}
         if image is not None:
             out["overlay"] = image_message(image, stamp_ns, self.make, self.camera_frame)
+        if cloud is not None:
+            for key in ("obstacles", "free"):
+                out[key] = cloud_message(getattr(cloud, key), stamp_ns, self.make,
+                                         self.robot_frame)
         return out
 
 
@@ -196,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     node = Node("smallobstacle")
     publishers = {key: node.create_publisher(_msg_class(key), topic, 10)
                   for key, topic in TOPICS.items()}
+    planner.cloud = lambda: any(publishers[k].get_subscription_count() > 0
+                                for k in ("obstacles", "free"))
 
     def on_pair(colour, depth) -> None:
         for key, msg in planner.step(colour, depth).items():

@@ -1,0 +1,78 @@
+"""The costmap source (geometry/cloud.py, ros2/messages.py): a rendered box on a floor as
+PointCloud2 through the rosbags type store, marking its faces and clearing the floor."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rosmsgs import STAMP, typestore
+from test_hha import BOX, HEIGHT_M, PITCH_DEG, K, render_floor_and_box
+
+from smallobstacle.geometry.cloud import obstacle_cloud
+from smallobstacle.geometry.ground import GroundModel
+from smallobstacle.ros2.messages import cloud_message, cloud_points, rosbags_factory
+
+TS = typestore(False)
+GROUND = GroundModel(K, HEIGHT_M, PITCH_DEG)
+TYPE = "sensor_msgs/msg/PointCloud2"
+
+
+def _scene():
+    depth, surface, _ = render_floor_and_box()
+    road = ((surface == 0) & (depth > 0)).astype(np.uint8)  # the floor is road, the box not
+    return depth, surface, road
+
+
+def test_the_box_is_marked_on_its_faces_and_the_floor_cleared():
+    depth, surface, road = _scene()
+    cloud = obstacle_cloud(road, depth, GROUND, stride=2, free_stride=4)
+    x, y, z = cloud.obstacles.T
+    rows, cols = np.nonzero((surface[::2, ::2] > 0) & (depth[::2, ::2] > 0))
+    face = surface[::2, ::2][rows, cols]
+    height = GROUND.pixel_to_robot(2 * rows, 2 * cols, depth[2 * rows, 2 * cols])[2]
+    assert len(x) == (height >= 0.025).sum() > 600  # the box's grid pixels but its lowest cm
+    assert (height[height < 0.025] >= 0).all() and (face[height < 0.025] == 2).all()
+    tol = 1e-3
+    assert (x >= BOX["forward"][0] - tol).all() and (x <= BOX["forward"][1] + tol).all()
+    assert (np.abs(y) <= BOX["lateral"][1] + tol).all()
+    assert (z >= 0.025).all() and z.max() == pytest.approx(BOX["up"][1], abs=tol)
+    front = face[height >= 0.025] == 2
+    assert front.sum() > 100
+    np.testing.assert_allclose(x[front], BOX["forward"][0], atol=1e-4)  # the front face
+    fx, fy, fz = cloud.free.T
+    assert len(fx) > 1000 and np.abs(fz).max() < 1e-4  # floor points, on the ground
+    inside = ((fx > BOX["forward"][0]) & (fx < BOX["forward"][1])
+              & (np.abs(fy) < BOX["lateral"][1]))
+    assert not inside.any()  # nothing cleared under the box
+
+
+def test_flat_non_road_is_neither_marked_nor_cleared_and_a_drop_is_marked():
+    depth, surface, road = _scene()
+    marking = np.zeros_like(road, bool)
+    marking[200:220, 40:80] = True  # a patch of floor the segmenter did not call road
+    road[marking] = 0
+    hole = np.zeros_like(road, bool)
+    hole[220:236, 200:240] = True  # floor the segmenter calls road, 24 % farther: a drop
+    depth = depth.copy()
+    depth[hole] *= 1.2
+    cloud = obstacle_cloud(road, depth, GROUND, stride=2, free_stride=2)
+    depth0, _, road0 = _scene()
+    plain = obstacle_cloud(road0, depth0, GROUND, stride=2, free_stride=2)
+    drops = cloud.obstacles[:, 2] < -0.05
+    assert drops.sum() == hole[::2, ::2].sum()  # every hole pixel marked, z = -0.24 h
+    np.testing.assert_allclose(cloud.obstacles[drops, 2], -0.2 * HEIGHT_M, atol=1e-4)
+    np.testing.assert_array_equal(cloud.obstacles[~drops], plain.obstacles)  # patch: unmarked
+    assert len(plain.free) - len(cloud.free) == (marking | hole)[::2, ::2].sum()  # uncleared
+
+
+def test_cloud_round_trips_through_the_typestore_as_float32_xyz():
+    depth, _, road = _scene()
+    cloud = obstacle_cloud(road, depth, GROUND)
+    msg = cloud_message(cloud.obstacles, STAMP, rosbags_factory(TS), "base_link")
+    back = TS.deserialize_cdr(TS.serialize_cdr(msg, TYPE), TYPE)
+    assert (back.height, back.width, back.point_step) == (1, len(cloud.obstacles), 12)
+    assert [f.name for f in back.fields] == ["x", "y", "z"] and back.header.frame_id == "base_link"
+    assert back.header.stamp.sec == STAMP // 10**9
+    np.testing.assert_array_equal(cloud_points(back), cloud.obstacles)
+    empty = cloud_message(np.zeros((0, 3)), STAMP, rosbags_factory(TS))
+    assert cloud_points(TS.deserialize_cdr(TS.serialize_cdr(empty, TYPE), TYPE)).shape == (0, 3)
