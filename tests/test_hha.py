@@ -37,8 +37,10 @@ HEIGHT_M, PITCH_DEG = 1.2, 15.0
 BOX = {"forward": (2.0, 2.4), "lateral": (-0.3, 0.3), "up": (0.0, 0.25)}
 
 
-def render_floor_and_box(height_m: float = HEIGHT_M, pitch_deg: float = PITCH_DEG):
-    """Exact depth of a flat floor and one axis-aligned box on it, by ray casting: ``(depth
+def render_floor_and_box(height_m: float = HEIGHT_M, pitch_deg: float = PITCH_DEG,
+                         box: dict = BOX):
+    """Exact depth of a flat floor and one axis-aligned box on it (``box``: metres
+    forward, lateral (left) and up from the camera's foot), by ray casting: ``(depth
     (H, W) float32, surface (H, W) uint8: 0 floor, 1 box top, 2 box front face, 3 other box
     faces)`` and the true plane."""
     plane = GroundPlane.from_mounting(height_m, pitch_deg)
@@ -51,8 +53,8 @@ def render_floor_and_box(height_m: float = HEIGHT_M, pitch_deg: float = PITCH_DE
     # ray z = t (rays have z = 1); the box's axes: forward, left, up from the camera's foot
     d = np.stack([rays @ forward, rays @ left, rays @ n], axis=2)
     origin = np.array([0.0, 0.0, height_m])
-    lows = np.array([BOX["forward"][0], BOX["lateral"][0], BOX["up"][0]])
-    highs = np.array([BOX["forward"][1], BOX["lateral"][1], BOX["up"][1]])
+    lows = np.array([box["forward"][0], box["lateral"][0], box["up"][0]])
+    highs = np.array([box["forward"][1], box["lateral"][1], box["up"][1]])
     with np.errstate(divide="ignore", invalid="ignore"):
         t1, t2 = (lows - origin) / d, (highs - origin) / d
     near, far = np.minimum(t1, t2), np.maximum(t1, t2)

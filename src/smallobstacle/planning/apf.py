@@ -144,6 +144,16 @@ class Plan:
         }
 
 
+def metric_path(plan: Plan) -> np.ndarray:
+    """``(N, 2)`` float64 robot-frame ``(x, y)`` metres of the plan up to its first point
+    above the horizon; ``(0, 2)`` without a metric path."""
+    if plan.path_m is None or len(plan.path_m) == 0:
+        return np.zeros((0, 2))
+    finite = np.isfinite(plan.path_m).all(axis=1)
+    n = len(finite) if finite.all() else int(np.argmin(finite))
+    return np.asarray(plan.path_m[:n], np.float64)
+
+
 def footprint_half_sides(shape: tuple[int, int], cfg: PlanningConfig,
                          ground: GroundModel | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The robot's footprint on each row of an ``(H, W)`` image: half-sides

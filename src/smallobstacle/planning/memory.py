@@ -152,6 +152,13 @@ class ObstacleMemory:
         self._cache: dict[tuple[int, int], tuple] = {}
         self.reset()
 
+    def set_ground(self, ground: GroundModel) -> None:
+        """Use the camera model ``ground`` from now on (a live camera's mounting is
+        re-estimated every frame); the stored points, in the odometry frame, stay."""
+        if ground != self.ground:
+            self.ground = ground
+            self._cache.clear()
+
     def reset(self) -> None:
         """Forget everything (a new stream or episode)."""
         self.points = np.zeros((0, 2), np.float64)       # obstacles: no motion may touch

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from smallobstacle.frame import Frame, InputError
-from smallobstacle.planning.apf import Plan
+from smallobstacle.planning.apf import Plan, metric_path
 
 ROBOT_FRAME = "base_link"
 CAMERA_FRAME = "camera"
@@ -72,16 +72,6 @@ class TwistRule:
             if not getattr(self, name) > 0:
                 raise InputError(f"twist rule: {name} must be positive, got "
                                  f"{getattr(self, name)}")
-
-
-def metric_path(plan: Plan) -> np.ndarray:
-    """``(N, 2)`` float64 robot-frame ``(x, y)`` metres of the plan up to its first point
-    above the horizon; ``(0, 2)`` without a metric path."""
-    if plan.path_m is None or len(plan.path_m) == 0:
-        return np.zeros((0, 2))
-    finite = np.isfinite(plan.path_m).all(axis=1)
-    n = len(finite) if finite.all() else int(np.argmin(finite))
-    return np.asarray(plan.path_m[:n], np.float64)
 
 
 def path_poses(plan: Plan) -> np.ndarray:
@@ -157,8 +147,12 @@ def path_message(plan: Plan, stamp_ns: int, make: Factory | None = None,
 
 def twist_message(plan: Plan, rule: TwistRule | None = None, make: Factory | None = None):
     """``geometry_msgs/msg/Twist`` of ``plan`` by :func:`twist_command`."""
+    return velocity_message(*twist_command(plan, rule), make)
+
+
+def velocity_message(v: float, w: float, make: Factory | None = None):
+    """``geometry_msgs/msg/Twist``: forward ``v`` m/s, yaw rate ``w`` rad/s (left > 0)."""
     make = make or rosbags_factory()
-    v, w = twist_command(plan, rule)
     return make("geometry_msgs/msg/Twist",
                 linear=make("geometry_msgs/msg/Vector3", x=v, y=0.0, z=0.0),
                 angular=make("geometry_msgs/msg/Vector3", x=0.0, y=0.0, z=w))
@@ -198,6 +192,35 @@ def cloud_points(msg) -> np.ndarray:
     dtype = np.dtype(">f4" if msg.is_bigendian else "<f4")
     return np.stack([raw[:, offsets[k]:offsets[k] + 4].copy().view(dtype)[:, 0]
                      for k in "xyz"], axis=1).astype(np.float32)
+
+
+def yaw_of(q) -> float:
+    """The yaw (rad, about z) of a ``geometry_msgs/Quaternion``."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def stamp_ns_of(msg) -> int:
+    """A stamped message's ``header.stamp`` in nanoseconds."""
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def odometry_pose(msg) -> tuple[int, float, float, float]:
+    """``(stamp_ns, x, y, yaw)`` of a ``nav_msgs/Odometry`` (its pose in its own frame)."""
+    p = msg.pose.pose
+    return stamp_ns_of(msg), float(p.position.x), float(p.position.y), yaw_of(p.orientation)
+
+
+def tf_poses(msg, parent: str, child: str) -> list[tuple[int, float, float, float]]:
+    """``(stamp_ns, x, y, yaw)`` of each transform ``parent`` → ``child`` in a
+    ``tf2_msgs/TFMessage`` (direct transforms only, leading ``/`` ignored)."""
+    out = []
+    for t in msg.transforms:
+        if (t.header.frame_id.lstrip("/"), t.child_frame_id.lstrip("/")) == (
+                parent.lstrip("/"), child.lstrip("/")):
+            tr = t.transform
+            out.append((stamp_ns_of(t), float(tr.translation.x), float(tr.translation.y),
+                        yaw_of(tr.rotation)))
+    return out
 
 
 class PlanBagWriter:

@@ -18,6 +18,17 @@ The mounting comes from ``--camera-height-m`` / ``--camera-pitch-deg``, else the
 ground-plane tracker estimates it from the depth. A pair that cannot be decoded or
 segmented publishes a ``stop`` plan (zero Twist, empty Path) and the node goes on.
 
+**Obstacle memory** (as ``simulate``'s): with odometry (``--odometry topic``, a
+``nav_msgs/Odometry`` on ``--odom-topic``, the default; or ``--odometry tf``, the
+``--odom-frame`` → ``--robot-frame`` transforms on ``/tf``) the node keeps what it saw in
+:class:`~smallobstacle.planning.memory.ObstacleMemory` (odometry frame) and commands
+the robot with :class:`~smallobstacle.planning.control.Driver`: the plan's command, then
+the memory's guard, which turns a motion that would touch a remembered obstacle (one the
+camera no longer shows, 1.5 m ahead and nearer) into a detour, a turn or a stop. A frame
+with no pose within 0.2 s plans without the memory (counted, said once); odometry that
+jumps (a reset) clears the memory, with a warning (:mod:`smallobstacle.ros2.odometry`).
+``--odometry none``, or no odometry arriving: the plan's Twist rule alone.
+
 ``rclpy`` is not on PyPI: it comes with a ROS 2 installation (``source
 /opt/ros/<distro>/setup.bash``, then ``pip install smallobstacle`` in that
 environment). Without it, ``smallobstacle-ros2`` exits with a one-line error (code 2).
@@ -57,6 +68,7 @@ from smallobstacle.ros2.messages import (
     image_message,
     path_message,
     twist_message,
+    velocity_message,
 )
 
 log = logging.getLogger(__name__)
@@ -88,11 +100,16 @@ class StreamPlanner:
         make: the message factory of the outputs.
         camera: the user's camera flags (intrinsics until a CameraInfo arrives, mounting).
         rule, robot_frame, camera_frame, overlay: as the outputs need.
+        cloud: publish the costmap clouds (a bool, or a callable asked every frame).
+        odometry: a :class:`~smallobstacle.ros2.odometry.PoseHistory` fed by
+            :meth:`odom` / :meth:`tf`, with ``driver`` the
+            :class:`~smallobstacle.planning.control.Driver` (module docstring: the obstacle
+            memory); None: no memory, the Twist rule alone.
     """
 
     def __init__(self, pipeline, make: Factory, camera=None, rule: TwistRule | None = None,
                  robot_frame: str = ROBOT_FRAME, camera_frame: str = CAMERA_FRAME,
-                 overlay: bool = True, cloud=True) -> None:
+                 overlay: bool = True, cloud=True, odometry=None, driver=None) -> None:
         from smallobstacle.geometry.camera import CameraFlags, CameraGeometry
 
         self.pipeline, self.make = pipeline, make
@@ -101,9 +118,58 @@ class StreamPlanner:
         self.rule, self.robot_frame, self.camera_frame = rule, robot_frame, camera_frame
         self.overlay = overlay
         self.cloud = cloud  # bool, or a callable saying whether anyone subscribes now
+        self.odometry, self.driver = odometry, driver
+        if (odometry is None) != (driver is None):
+            raise InputError("StreamPlanner: odometry and driver come together")
+        self.memory = None  # an ObstacleMemory from the first posed frame with a mounting
         self.info = None
         self.frames = 0
         self.stops = 0
+        self.unposed = 0  # frames planned without the memory: no pose near their stamp
+
+    def odom(self, msg) -> None:
+        """Take a ``nav_msgs/Odometry`` (its pose, the odometry frame)."""
+        from smallobstacle.ros2.messages import odometry_pose
+
+        self._pose(*odometry_pose(msg))
+
+    def tf(self, msg, parent: str = "odom") -> None:
+        """Take the ``parent`` → robot-frame transforms of a ``tf2_msgs/TFMessage``."""
+        from smallobstacle.ros2.messages import tf_poses
+
+        for pose in tf_poses(msg, parent, self.robot_frame):
+            self._pose(*pose)
+
+    def _pose(self, stamp_ns: int, x: float, y: float, yaw: float) -> None:
+        if self.odometry is not None and self.odometry.add(stamp_ns, x, y, yaw):
+            log.warning("smallobstacle-ros2: the odometry jumped (a reset?): obstacle "
+                        "memory cleared")
+            if self.memory is not None:
+                self.memory.reset()
+            self.driver.reset()
+
+    def _command(self, frame: Frame, result, stamp_ns: int) -> tuple[float, float]:
+        """The driver's ``(v, w)`` for this frame, guarded by the memory when posed."""
+        from smallobstacle.pipeline import ground_model
+        from smallobstacle.planning.memory import ObstacleMemory
+
+        v, w = self.driver.command(result.plan)
+        pose = self.odometry.at(stamp_ns)
+        if pose is None:
+            if self.unposed == 0:
+                log.warning("smallobstacle-ros2: no odometry pose near frame %d's stamp: "
+                            "planning without the obstacle memory (counted)", self.frames)
+            self.unposed += 1
+            return v, w
+        ground = ground_model(frame)
+        if ground is not None:
+            if self.memory is None:
+                self.memory = ObstacleMemory(ground, max_height_m=self.driver.robot.height_m)
+            self.memory.set_ground(ground)
+            self.memory.update(result.seg.road, pose, stamp_ns * 1e-9, frame.depth)
+        if self.memory is None:
+            return v, w
+        return self.driver.guard(v, w, pose, self.memory, result.plan)
 
     def camera_info(self, msg) -> None:
         """Keep the latest calibrated ``CameraInfo``'s intrinsics."""
@@ -145,7 +211,7 @@ class StreamPlanner:
         stamp = colour_msg.header.stamp
         stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
         self.frames += 1
-        image = cloud = None
+        image = cloud = command = None
         try:
             frame = self.geometry.mount(self.frame(colour_msg, depth_msg, colour_type,
                                                    depth_type))
@@ -155,13 +221,16 @@ class StreamPlanner:
                 image = draw_overlay(frame.rgb, result.refined_road, plan)
             if self.cloud() if callable(self.cloud) else self.cloud:
                 cloud = costmap_cloud(frame, result)
+            if self.odometry is not None:
+                command = self._command(frame, result, stamp_ns)
         except Exception as e:  # one bad pair never stops the node
             self.stops += 1
             log.warning("smallobstacle-ros2: frame %d: stop: %s: %s", self.frames,
                         type(e).__name__, e)
             plan = stop_plan()
         out = {"path": path_message(plan, stamp_ns, self.make, self.robot_frame),
-               "cmd_vel": twist_message(plan, self.rule, self.make)}
+               "cmd_vel": (twist_message(plan, self.rule, self.make) if command is None
+                           else velocity_message(*command, self.make))}
         if image is not None:
             out["overlay"] = image_message(image, stamp_ns, self.make, self.camera_frame)
         if cloud is not None:
@@ -180,6 +249,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--segmenter", choices=("network",), default="network")
     p.add_argument("--max-time-diff", type=float, default=0.02, metavar="S")
     p.add_argument("--robot-frame", default=ROBOT_FRAME)
+    p.add_argument("--odometry", choices=("topic", "tf", "none"), default="topic",
+                   help="the obstacle memory's poses: a nav_msgs/Odometry topic (default), "
+                        "the TF tree (--odom-frame -> --robot-frame on /tf), or none")
+    p.add_argument("--odom-topic", default="/odom")
+    p.add_argument("--odom-frame", default="odom")
+    p.add_argument("--robot-length-m", type=float, default=0.5,
+                   help="the footprint's length for the memory's guard (its width is the "
+                        "config's planning.robot_width_m)")
     p.add_argument("--no-overlay", action="store_true")
     for flag in ("--fx", "--fy", "--cx", "--cy", "--camera-height-m", "--camera-pitch-deg"):
         p.add_argument(flag, type=float, default=None)
@@ -217,6 +294,15 @@ def main(argv: list[str] | None = None) -> int:
             publishers[key].publish(msg)
 
     node.create_subscription(CameraInfo, args.info_topic, planner.camera_info, 10)
+    if args.odometry == "topic":
+        from nav_msgs.msg import Odometry
+
+        node.create_subscription(Odometry, args.odom_topic, planner.odom, 50)
+    elif args.odometry == "tf":
+        from tf2_msgs.msg import TFMessage
+
+        node.create_subscription(TFMessage, "/tf",
+                                 lambda msg: planner.tf(msg, args.odom_frame), 50)
     subs = [message_filters.Subscriber(node, Image, t) for t in (args.rgb_topic,
                                                                   args.depth_topic)]
     sync = message_filters.ApproximateTimeSynchronizer(subs, 10, args.max_time_diff)
@@ -248,9 +334,27 @@ def _planner(args: argparse.Namespace) -> StreamPlanner:
     cfg = segmenter.config
     camera = CameraFlags(args.fx, args.fy, args.cx, args.cy, args.camera_height_m,
                          args.camera_pitch_deg)
-    pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), planning_config(cfg)))
+    plan_cfg = planning_config(cfg)
+    pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), plan_cfg))
+    odometry = driver = None
+    if args.odometry != "none":
+        odometry, driver = memory_driver(plan_cfg, args.robot_length_m)
     return StreamPlanner(pipeline, rclpy_factory(), camera, robot_frame=args.robot_frame,
-                         overlay=not args.no_overlay)
+                         overlay=not args.no_overlay, odometry=odometry, driver=driver)
+
+
+def memory_driver(plan_cfg, robot_length_m: float = 0.5, rule: TwistRule | None = None):
+    """The node's ``(PoseHistory, Driver)``: the robot ``robot_length_m`` x
+    ``planning.robot_width_m``, the Twist rule's speed, yaw-rate limit and look-ahead, its
+    recovery turn over ``rotate_time_s`` (the driver's step), ``planning.rotate_deg``."""
+    from smallobstacle.planning.control import Driver, Robot
+    from smallobstacle.ros2.odometry import PoseHistory
+
+    rule = rule or TwistRule()
+    robot = Robot(length_m=robot_length_m, width_m=plan_cfg.robot_width_m,
+                  max_speed_mps=rule.speed_mps, max_yaw_rate=rule.max_yaw_rate)
+    return PoseHistory(), Driver(robot, rule.rotate_time_s, rule.lookahead_m,
+                                 rotate_deg=plan_cfg.rotate_deg)
 
 
 if __name__ == "__main__":
