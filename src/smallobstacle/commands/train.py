@@ -126,21 +126,32 @@ def run(args: argparse.Namespace) -> int:
         torch.distributed.init_process_group("nccl" if args.device.startswith("cuda")
                                              else "gloo")
     cache_root = Path(args.cache) if args.cache else out / "cache"
+    build = build_cache
+    if tc.stage2_crops:  # stage 2 on the ROI cut-outs (training.crops), not the frames
+        if args.stage != "2" or mc.stage2.roi_crop is None:
+            raise InputError("train.stage2_crops: trains stage 2 alone (--stage 2) on its "
+                             "model.stage2.roi_crop cut-outs; this run has --stage "
+                             f"{args.stage}, roi_crop {mc.stage2.roi_crop}")
+        from smallobstacle.training.crops import CROPS, build_crop_cache
+
+        def build(specs, root, size, scene, progress, hha_mounting):
+            return build_crop_cache(specs, Path(root) / CROPS, mc.stage2.roi_crop, progress,
+                                    hha_mounting)
     # rank 0 builds the cache; the others wait for it, then open it
     if rank == 0:
-        cache = build_cache(args.data, cache_root, mc.size, mc.scene,
-                            progress=not args.no_progress, hha_mounting=mc.hha_mounting)
+        cache = build(args.data, cache_root, mc.size, mc.scene,
+                      progress=not args.no_progress, hha_mounting=mc.hha_mounting)
     if world > 1:
         torch.distributed.barrier()
     if rank != 0:
-        cache = build_cache(args.data, cache_root, mc.size, mc.scene, progress=False,
-                            hha_mounting=mc.hha_mounting)
+        cache = build(args.data, cache_root, mc.size, mc.scene, progress=False,
+                      hha_mounting=mc.hha_mounting)
     val = None
     if args.val:
         val_root = cache_root / VAL  # inside the folder the user named
         if rank == 0:
-            val = build_cache(args.val, val_root, mc.size, mc.scene,
-                              progress=not args.no_progress, hha_mounting=mc.hha_mounting)
+            val = build(args.val, val_root, mc.size, mc.scene,
+                        progress=not args.no_progress, hha_mounting=mc.hha_mounting)
 
     parts = _init_parts(args)
     if parts is not None:

@@ -41,8 +41,9 @@ are written into ``ROOT/.building`` and moved into place when complete, ``cache.
 last, so an interrupted build leaves no cache that looks complete.
 
 The cache never deletes what it did not write: a folder that holds anything but a
-cache's own files (``cache.json``, the ``.npy`` arrays above, ``.building`` and the
-validation cache ``val/``) is refused with one line, so ``--cache`` pointed at a dataset
+cache's own files (``cache.json``, the ``.npy`` arrays above, ``.building``, the
+validation cache ``val/`` and stage 2's cut-outs ``crops/``, :mod:`smallobstacle.training.crops`)
+is refused with one line, so ``--cache`` pointed at a dataset
 or a folder of notes leaves it as it was.
 """
 
@@ -71,6 +72,7 @@ PER_FRAME = ("plane", "plane_source", "prev", "anchor")
 FILES = (*(f"{k}.npy" for k in (*ARRAYS, *PER_FRAME)), "cache.json")
 BUILDING = ".building"  # where a cache is written before it is moved into place
 VAL = "val"  # the validation cache, inside the training cache's folder
+CROPS = "crops"  # stage 2's ROI cut-outs (training.crops), inside either cache's folder
 
 
 def _resize(image: np.ndarray, size: tuple[int, int], interpolation: int) -> np.ndarray:
@@ -191,7 +193,8 @@ def claim_cache_folder(root: Path) -> dict | None:
     if not root.is_dir():
         raise InputError(f"{root}: --cache names a file, not a folder")
     info = _read_info(root)
-    foreign = sorted(p.name for p in root.iterdir() if p.name not in (*FILES, BUILDING, VAL))
+    foreign = sorted(p.name for p in root.iterdir()
+                     if p.name not in (*FILES, BUILDING, VAL, CROPS))
     if foreign and info is None:
         raise InputError(f"{root}: not a training cache and not empty (holds {foreign[0]!r}"
                          f"{f' and {len(foreign) - 1} more' if len(foreign) > 1 else ''}); "

@@ -80,6 +80,7 @@ class TrainConfig:
     epochs: int = 100               # budget unless --epochs / --minutes
     stage2_class_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     predicted_roi_p: float = 0.5    # chance that stage 2 trains on stage 1's predicted ROI
+    stage2_crops: bool = False      # --stage 2 on the ROI cut-outs of training.crops
     flow_loss_weight: float = 0.5
     checkpoint_minutes: float = 5.0
     val_frames: int = 48            # frames of --val scored at each checkpoint
@@ -105,6 +106,9 @@ class TrainConfig:
         check_number("train.warmup_steps", self.warmup_steps, 0, low_inclusive=True,
                      integer=True)
         check_number("train.seed", self.seed, 0, low_inclusive=True, integer=True)
+        if not isinstance(self.stage2_crops, bool):
+            raise InputError(f"config train.stage2_crops: expected true or false, got "
+                             f"{self.stage2_crops!r}")
         w = self.stage2_class_weights
         if isinstance(w, str) or not isinstance(w, list | tuple) or len(w) != 3:
             raise InputError(f"config train.stage2_class_weights: expected 3 numbers, got {w!r}")
@@ -325,6 +329,31 @@ def validate(net: TwoStageNet, cache: TrainCache, frames: int, max_depth: float,
     return {"miou1": miou1, "road_iou": float(iou2[0]), "obstacle_iou": float(iou2[1])}
 
 
+@torch.no_grad()
+def validate_crops(net: TwoStageNet, cache, frames: int, max_depth: float,
+                   device: torch.device, encoding: str = "depth") -> dict[str, float]:
+    """Stage 2 alone on ``frames`` ROI cut-outs of a
+    :class:`~smallobstacle.training.crops.CropCache` spread over it, on their true ROI:
+    ``road_iou``, ``obstacle_iou`` (``miou1`` NaN: stage 1 does not run)."""
+    from smallobstacle.metrics import ConfusionMatrix
+    from smallobstacle.models.two_stage import stage2_classes
+
+    was_training = net.training
+    net.eval()
+    cm2 = ConfusionMatrix(3)
+    for i in np.linspace(0, len(cache) - 1, min(frames, len(cache))).astype(int):
+        s = cache.sample(int(i))
+        batch = to_batch([s], device)
+        normalise_depth(batch, max_depth, encoding)
+        roi = (s["label"] != OTHERS) & (s["label"] != IGNORE)
+        logits = net.segment2(batch["rgb"], batch["depth"],
+                              torch.from_numpy(roi)[None, None].float().to(device))
+        cm2.update(stage2_classes(logits[0], roi), s["label"])
+    net.train(was_training)
+    iou2 = cm2.iou()
+    return {"miou1": float("nan"), "road_iou": float(iou2[0]), "obstacle_iou": float(iou2[1])}
+
+
 # ------------------------------------------------------------------------------- loop
 def distributed() -> tuple[int, int]:
     """``(rank, world_size)`` from torchrun's environment (``(0, 1)`` otherwise)."""
@@ -350,9 +379,14 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
 
     if stage not in STAGES:
         raise InputError(f"--stage {stage!r}: expected one of {', '.join(STAGES)}")
+    from smallobstacle.training.crops import CropCache
+
     tc = train_config(config)
     mc = model_config(config)
-    augment = augment_config(config, mc.size)
+    crops = isinstance(cache, CropCache)  # stage 2 on the ROI cut-outs, the true ROI
+    if crops and stage != "2":
+        raise InputError(f"--stage {stage}: the ROI cut-outs train stage 2 only (--stage 2)")
+    augment = augment_config(config, cache.size if crops else mc.size)
     epochs = epochs if epochs is not None else (None if minutes else tc.epochs)
     rank, world = distributed()
     dev = torch.device(device)
@@ -424,7 +458,8 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
                "images_per_s": round(state["images"] / max(state["elapsed_s"], 1e-9), 3)}
         row.update({k: round(float(np.mean(v)), 5) for k, v in running.items()})
         if val is not None:
-            scores = validate(net, val, tc.val_frames, mc.max_depth, dev, mc.depth_encoding)
+            check = validate_crops if isinstance(val, CropCache) else validate
+            scores = check(net, val, tc.val_frames, mc.max_depth, dev, mc.depth_encoding)
             row.update({f"val_{k}": round(v, 4) for k, v in scores.items()})
         with open(csv_path, "a", newline="") as f:
             csv.DictWriter(f, fields).writerow({k: row.get(k, "") for k in fields})
@@ -456,6 +491,8 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
                 batch = to_batch(samples, dev)
                 normalise_depth(batch, mc.max_depth, mc.depth_encoding)
                 use_predicted = torch.from_numpy(rng.random(len(samples)) < tc.predicted_roi_p)
+                if crops:  # no stage-1 ROI is cut with the samples
+                    use_predicted[:] = False
                 losses = model(batch, use_predicted.to(dev))
                 optimizer.zero_grad(set_to_none=True)
                 losses["total"].backward()
