@@ -4,15 +4,20 @@
 # budget (MIN minutes, default 15, on THREADS threads, default 1) from the ImageNet
 # EfficientNet-Lite0 of the PyPI package, on the shipped stage 1 and flow network (frozen),
 # both simulated training splits, validated on the 48 validation frames; one setting
-# differs from the compact config per run:
-#   abl-ref       the compact config as it is (HHA, Eqs. 5-6 blur on half the samples)
+# differs per run. The training recipes (docs/benchmarks.md), each against the compact
+# config as it is:
+#   rec-ref       the compact config as it is (HHA, all augmentations from the start,
+#                 30 % predicted ROI, lr 5e-4)
+#   rec-ramp      augment.ramp=0.5 (augmentations grow over the first half of the budget)
+#   rec-obstcrop  augment.obstacle_crop_p=0.5 (half the crops keep an obstacle in view)
+#   rec-lr        train.lr_stage2=0.001 (twice the compact config's)
+#   rec-trueroi   train.predicted_roi_p=0 (the true ROI only: stage 1 does not run)
+# The ablation (docs/results.md), each with the recipe chosen above ($RECIPE):
+#   abl-ref       the chosen recipe
 #   abl-noblur    augment.blur_p=0 (no Eqs. 5-6 motion blur)
 #   abl-depth     model.depth_encoding=depth (raw depth, the paper's input); stage 1 and
 #                 flow from the depth model shipped until 2026-12-21 (commit d94f7d6),
 #                 since stage 1's depth branch reads the same encoding
-#   rec-obstcrop  augment.obstacle_crop_p=0.5 (half the crops keep an obstacle in view)
-#   rec-ramp      augment.ramp=0.5 (augmentations grow over the first half of the budget)
-#   rec-lr        train.lr_stage2=0.001 (twice the compact config's)
 # Run from the repository root after `make test`, with the data splits of
 # docs/training.md. Resumable: run it again and each unfinished run continues from its
 # checkpoint; finished runs (summary.json) are skipped. Writes runs/<name>.
@@ -31,13 +36,16 @@ run() {  # name init-model [--set values...]
     --stage 2 --minutes "${MIN:-15}" --threads "${THREADS:-1}" --out runs/$name $R \
     --init $init --init-parts stage1,flow --set train.checkpoint_minutes=3 "$@"
 }
-for name in ${RUNS:-abl-ref abl-noblur abl-depth rec-obstcrop rec-ramp rec-lr}; do
+RECIPE=${RECIPE:-"augment.ramp=0.5 train.predicted_roi_p=0"}  # chosen: docs/benchmarks.md
+for name in ${RUNS:-rec-ref rec-ramp rec-obstcrop rec-lr rec-trueroi abl-noblur abl-depth}; do
   case $name in
-    abl-ref)      run $name $SHIPPED ;;
-    abl-noblur)   run $name $SHIPPED augment.blur_p=0 ;;
-    abl-depth)    run $name $DEPTH_MODEL model.depth_encoding=depth ;;
-    rec-obstcrop) run $name $SHIPPED augment.obstacle_crop_p=0.5 ;;
+    rec-ref)      run $name $SHIPPED ;;
     rec-ramp)     run $name $SHIPPED augment.ramp=0.5 ;;
+    rec-obstcrop) run $name $SHIPPED augment.obstacle_crop_p=0.5 ;;
     rec-lr)       run $name $SHIPPED train.lr_stage2=0.001 ;;
+    rec-trueroi)  run $name $SHIPPED train.predicted_roi_p=0 ;;
+    abl-ref)      run $name $SHIPPED $RECIPE ;;
+    abl-noblur)   run $name $SHIPPED $RECIPE augment.blur_p=0 ;;
+    abl-depth)    run $name $DEPTH_MODEL $RECIPE model.depth_encoding=depth ;;
   esac
 done
