@@ -58,21 +58,21 @@ def test_with_depth_an_obstacle_is_remembered_where_it_stands_not_where_its_ray_
     v = (rows - K.cy) / K.fy
     phi = math.radians(15.0)
     depth = np.where(road == 0, face_depth(1.3), 0.0).astype(np.float32)  # none elsewhere
-    memory = ObstacleMemory(GROUND, stride=1)
+    memory = ObstacleMemory(GROUND, behind_m=0.0, stride=1)
     memory.update(road, (0.0, 0.0, 0.0), depth=depth)
     np.testing.assert_allclose(memory.points[:, 0], 1.3, atol=1e-6)
     assert abs(memory.points[:, 1].mean() - 0.2 * 1.3 / 1.5) < 0.02  # same rays, nearer
-    without = ObstacleMemory(GROUND, stride=1)
+    without = ObstacleMemory(GROUND, behind_m=0.0, stride=1)
     without.update(road, (0.0, 0.0, 0.0))  # the rays' ground points, 1.45-1.55 m
     assert abs(without.points[:, 0].mean() - 1.5) < 0.02
     road = np.ones((H, W), np.uint8)
     road[:40] = 0  # non-road above the horizon (row 49): a ceiling 2.5 m up, 2-5 m ahead
     depth = np.zeros((H, W), np.float32)
     depth[:40] = (-1.3 / (v * math.cos(phi) + math.sin(phi)))[:40]  # z = 1.2 - d (...) = 2.5
-    ceiling = ObstacleMemory(GROUND, stride=1, keep_m=10.0)
+    ceiling = ObstacleMemory(GROUND, behind_m=0.0, stride=1, keep_m=10.0)
     ceiling.update(road, (0.0, 0.0, 0.0), depth=depth)
     assert len(ceiling.points) == 0
-    low = ObstacleMemory(GROUND, stride=1, keep_m=10.0, max_height_m=3.0)
+    low = ObstacleMemory(GROUND, behind_m=0.0, stride=1, keep_m=10.0, max_height_m=3.0)
     low.update(road, (0.0, 0.0, 0.0), depth=depth)  # a robot 3 m tall would touch it
     assert len(low.points) > 1000 and np.hypot(*low.points.T).max() <= 10.0
 
@@ -287,14 +287,14 @@ def test_a_pixel_without_a_reading_takes_the_nearest_reading_not_the_ground_behi
     road = road_with_hole(1.5, 0.2)
     depth = np.where(road == 0, face_depth(1.4), 0.0).astype(np.float32)
     depth[::2] = 0.0
-    filled = ObstacleMemory(GROUND, stride=1)
+    filled = ObstacleMemory(GROUND, behind_m=0.0, stride=1)
     filled.update(road, (0.0, 0.0, 0.0), depth=depth)
     np.testing.assert_allclose(filled.points[:, 0], 1.4, atol=0.005)
-    alone = ObstacleMemory(GROUND, stride=1, window_px=1)
+    alone = ObstacleMemory(GROUND, behind_m=0.0, stride=1, window_px=1)
     alone.update(road, (0.0, 0.0, 0.0), depth=depth)
     assert alone.points[:, 0].max() > 1.5 and alone.points[:, 0].min() == pytest.approx(1.4)
     with pytest.raises(InputError):
-        ObstacleMemory(GROUND, window_px=0)
+        ObstacleMemory(GROUND, behind_m=0.0, window_px=0)
 
 
 def test_flat_non_road_beside_a_raised_pixel_stays_an_obstacle():
@@ -308,7 +308,7 @@ def test_flat_non_road_beside_a_raised_pixel_stays_an_obstacle():
     depth = np.where(top, plane_depth(0.05), plane_depth(0.0)).astype(np.float32)
     counts = {}
     for window in (1, 9):
-        memory = ObstacleMemory(GROUND, stride=1, window_px=window)
+        memory = ObstacleMemory(GROUND, behind_m=0.0, stride=1, window_px=window)
         memory.update(road, (0.0, 0.0, 0.0), depth=depth)
         counts[window] = len(memory.points), len(memory.flat_points)
         d = np.hypot(memory.points[:, 0] - 1.5, memory.points[:, 1])
@@ -372,3 +372,31 @@ def test_a_detour_turning_on_the_spot_keeps_turning_the_same_way():
         driver.detour_spin = spin
         gv, gw = driver.guard(v, w, np.zeros(3), memory, straight)
         assert gv == 0.0 and np.sign(gw) == spin and driver.detour_spin == spin
+
+
+def test_a_remembered_face_blocks_the_volume_behind_it_so_a_detour_cannot_cut_in():
+    """A box's front face 1.3 m ahead, 0.4 m wide: the memory blocks 0.3 m behind it along
+    the rays, so a motion into the box's unseen side (beside and behind the face) hits;
+    with ``behind_m=0`` only the face is remembered and the same motion passes."""
+    road = road_with_hole(1.5, 0.0, half=0.2)
+    depth = np.where(road == 0, face_depth(1.3), 0.0).astype(np.float32)
+    faces = ObstacleMemory(GROUND, stride=1, behind_m=0.0)
+    volume = ObstacleMemory(GROUND, stride=1)
+    for m in (faces, volume):
+        m.update(road, (0.0, 0.0, 0.0), depth=depth)
+    np.testing.assert_allclose(faces.points[:, 0], 1.3, atol=1e-6)
+    along = np.hypot(*volume.points.T)
+    face_r = np.hypot(*faces.points.T)
+    assert along.max() == pytest.approx(face_r.max() + 0.3, abs=0.02)
+    assert len(volume.points) > 5 * len(faces.points)  # 15 cells deep, thinned
+    # a 0.2 m wide footprint sliding in sideways 1.45 m ahead: behind the face, unseen
+    states = np.array([[1.45, y, 0.0] for y in np.linspace(0.6, 0.0, 13)])
+    assert volume.hits(states, 0.1, 0.2) and not faces.hits(states, 0.1, 0.2)
+    # seen again as road, the volume goes like any point: only what lies in the blind
+    # zone below the bottom row (the face itself, 1.3 m ahead, and the first cells) stays
+    before = len(volume.points)
+    volume.update(np.ones((H, W), np.uint8), (0.0, 0.0, 0.0), t=5.0)
+    rows, _ = GROUND.ground_to_pixel(*volume.points.T)
+    assert 0 < len(volume.points) < before and (rows > H - 0.5).all()
+    with pytest.raises(InputError, match="behind_m >= 0"):
+        ObstacleMemory(GROUND, behind_m=-0.1)

@@ -44,6 +44,12 @@ robot is about to make against it, as a robot's local costmap does:
   once); points farther than ``keep_m`` from the robot are dropped, and of the points
   in one 2 cm cell only the newest is kept (:func:`thin`: a wall seen in many frames
   is not stored many times over; the guard's 3 cm margin covers the cell).
+* **volumes**: the camera sees an obstacle's faces, not its back, so each point placed
+  by a reading also blocks ``behind_m`` (0.3 m by default, a brick's or a carton's
+  depth; 0: faces only) behind it along the viewing direction (from the robot's
+  position when it was seen), one point per ``CELL_M``: a detour round a remembered box
+  cannot cut into the side the camera never saw. A later frame that sees road there
+  replaces them like any stored point.
 * **hits** (each command): whether the robot's footprint rectangle, grown by
   ``margin_m``, covers a stored point at any of the poses of a motion
   (:func:`footprint_hits`; :meth:`ObstacleMemory.near` narrows the points to those a
@@ -67,6 +73,7 @@ CELL_M = 0.02   # one remembered point per cell of this size (the newest)
 # DROP_M: any pixel measured this far below the ground is a drop: an obstacle (one rule
 # with the costmap cloud, smallobstacle.geometry.cloud)
 WINDOW_PX = 9   # a pixel without depth takes the nearest reading this close; flat needs all flat
+BEHIND_M = 0.3  # a measured face point blocks this much behind it (the unseen volume)
 
 
 def robot_frame(points: np.ndarray, states) -> tuple[np.ndarray, np.ndarray]:
@@ -132,19 +139,23 @@ class ObstacleMemory:
     goes to ``flat_points`` (0: all are obstacles); ``window_px`` (odd; an even one is
     rounded up): a pixel without a reading takes the nearest one this close, and a flat
     pixel needs all non-road this close flat too; ``drop_m``: any pixel measured more
-    than this below the ground is a drop, an obstacle, whatever the segmenter says.
+    than this below the ground is a drop, an obstacle, whatever the segmenter says;
+    ``behind_m``: how far behind each measured face point the obstacle is taken to extend
+    (module docstring, volumes).
     """
 
     def __init__(self, ground: GroundModel, keep_m: float = 2.0, hold_s: float = 1.0,
                  stride: int = 2, borders: bool = True, max_height_m: float = 1.3,
                  flat_m: float = FLAT_M, window_px: int = WINDOW_PX,
-                 drop_m: float = DROP_M) -> None:
+                 drop_m: float = DROP_M, behind_m: float = BEHIND_M) -> None:
         if not (keep_m > 0 and hold_s >= 0 and int(stride) >= 1
-                and 0 <= flat_m < max_height_m and int(window_px) >= 1 and drop_m > 0):
+                and 0 <= flat_m < max_height_m and int(window_px) >= 1 and drop_m > 0
+                and behind_m >= 0):
             raise InputError(f"obstacle memory: need keep_m > 0, hold_s >= 0, stride >= 1, "
-                             f"0 <= flat_m < max_height_m, window_px >= 1 and drop_m > 0, got "
-                             f"{keep_m}, {hold_s}, {stride}, {flat_m}, {max_height_m}, "
-                             f"{window_px}, {drop_m}")
+                             f"0 <= flat_m < max_height_m, window_px >= 1, drop_m > 0 and "
+                             f"behind_m >= 0, got {keep_m}, {hold_s}, {stride}, {flat_m}, "
+                             f"{max_height_m}, {window_px}, {drop_m}, {behind_m}")
+        self.behind_m = float(behind_m)
         self.ground, self.keep_m, self.stride = ground, float(keep_m), int(stride)
         self.hold_s, self.borders = float(hold_s), bool(borders)
         self.max_height_m, self.flat_m = float(max_height_m), float(flat_m)
@@ -181,18 +192,18 @@ class ObstacleMemory:
     def _measure(self, depth: np.ndarray, hit: np.ndarray, rows: np.ndarray,
                  cols: np.ndarray, gx: np.ndarray, gy: np.ndarray,
                  grid_shape: tuple[int, int]):
-        """The grid pixels ``(rows, cols)`` (of :meth:`_grid`, shaped ``grid_shape``,
-        robot-frame ground points ``(gx, gy)``, ``hit``: which are non-road) placed with
-        the frame's ``depth``
-        ``(H, W)``:
-        ``(x, y, flat, low, drop)``, each ``(G,)``. A pixel with a reading is its 3-D point; one
-        without takes the nearest reading within ``window_px`` (a stereo hole on an obstacle
-        gets its own face, not the ground behind it that its ray meets), unless that lies
-        below the ground, where it keeps the ground point. ``flat``: measured within
-        ``flat_m`` of the ground, and so is every non-road pixel of the grid within the
-        window (the low rim of an obstacle stays one); ``low``: not above ``max_height_m``;
-        ``drop``: its own reading more than ``drop_m`` below the ground, whatever the
-        segmenter called it (a kerb's edge, a stair: no footprint goes there)."""
+        """The grid pixels ``(rows, cols)`` (of :meth:`_grid`, shaped ``grid_shape``, robot-
+        frame ground points ``(gx, gy)``, ``hit``: which are non-road) placed with the
+        frame's ``depth`` ``(H, W)``: ``(x, y, flat, low, drop, placed)``, each ``(G,)``. A
+        pixel with a reading is its 3-D point; one without takes the nearest reading within
+        ``window_px`` (a stereo hole on an obstacle gets its own face, not the ground behind
+        it that its ray meets), unless that lies below the ground, where it keeps the ground
+        point. ``flat``: measured within ``flat_m`` of the ground, and so is every non-road
+        pixel of the grid within the window (the low rim of an obstacle stays one); ``low``:
+        not above ``max_height_m``; ``drop``: its own reading more than ``drop_m`` below the
+        ground, whatever the segmenter called it (a kerb's edge, a stair: no footprint goes
+        there); ``placed``: the point comes from a reading (its own or the window's), not
+        the ray."""
         d = np.asarray(depth, np.float32)
         valid = np.isfinite(d) & (d > 0)
         kernel = np.ones((self.window_px, self.window_px), np.uint8)
@@ -208,7 +219,7 @@ class ObstacleMemory:
         k = max(1, self.window_px // self.stride) | 1
         raised = cv2.dilate(raised, np.ones((k, k), np.uint8)).ravel() > 0
         return (x, y, level & ~raised, ~use | (pz < self.max_height_m),
-                own & (pz < -self.drop_m))
+                own & (pz < -self.drop_m), use)
 
     def update(self, road: np.ndarray, pose, t: float = 0.0,
                depth: np.ndarray | None = None) -> None:
@@ -234,14 +245,15 @@ class ObstacleMemory:
             keep = (~seen | (held & ~again)) & (np.hypot(fx, fy) <= self.keep_m)
         rows, cols, gx, gy, grid_shape = self._grid((h, w))
         hit = obstacle[rows, cols]
-        flat = np.zeros(len(gx), bool)
+        flat = placed = np.zeros(len(gx), bool)
         if depth is not None:
-            gx, gy, flat, low, drop = self._measure(depth, hit, rows, cols, gx, gy,
-                                                      grid_shape)
+            gx, gy, flat, low, drop, placed = self._measure(depth, hit, rows, cols, gx, gy,
+                                                              grid_shape)
             hit = (hit & low) | drop
-        gx, gy, flat = gx[hit], gy[hit], flat[hit]
+        gx, gy, flat, placed = gx[hit], gy[hit], flat[hit], placed[hit]
         near = np.isfinite(gx) & (np.hypot(gx, gy) <= self.keep_m)
-        gx, gy, flat = gx[near], gy[near], flat[near]
+        gx, gy, flat, placed = gx[near], gy[near], flat[near], placed[near]
+        gx, gy, flat = self._volumes(gx, gy, flat, placed)
         new = odometry_frame(np.column_stack([gx, gy]), (x0, y0, yaw))
         now = np.full(len(new), float(t))
         hard, soft = keep & ~was_flat, keep & was_flat
@@ -249,6 +261,21 @@ class ObstacleMemory:
                                         np.concatenate([seen_s[hard], now[~flat]]))
         self.flat_points, self.flat_seen_s = thin(np.concatenate([stored[soft], new[flat]]),
                                                   np.concatenate([seen_s[soft], now[flat]]))
+
+    def _volumes(self, x: np.ndarray, y: np.ndarray, flat: np.ndarray, placed: np.ndarray):
+        """The robot-frame points ``(x, y)`` with, behind each ``placed`` one that is not
+        ``flat``, points every :data:`CELL_M` up to ``behind_m`` farther along its
+        direction from the robot (module docstring, volumes)."""
+        face = placed & ~flat
+        if self.behind_m <= 0 or not face.any():
+            return x, y, flat
+        steps = np.arange(1, int(self.behind_m / CELL_M + 1e-9) + 1) * CELL_M  # (K,)
+        fx, fy = x[face], y[face]
+        r = np.maximum(np.hypot(fx, fy), 1e-9)
+        bx = (fx + fx / r * steps[:, None]).ravel()  # (K * F,)
+        by = (fy + fy / r * steps[:, None]).ravel()
+        return (np.concatenate([x, bx]), np.concatenate([y, by]),
+                np.concatenate([flat, np.zeros(len(bx), bool)]))
 
     def near(self, state, radius_m: float, flat: bool = False) -> np.ndarray:
         """The stored obstacle points ``(P, 2)`` (with ``flat``, the flat ones) within
