@@ -400,3 +400,28 @@ def test_a_remembered_face_blocks_the_volume_behind_it_so_a_detour_cannot_cut_in
     assert 0 < len(volume.points) < before and (rows > H - 0.5).all()
     with pytest.raises(InputError, match="behind_m >= 0"):
         ObstacleMemory(GROUND, behind_m=-0.1)
+
+
+def test_after_eight_recovery_turns_in_a_row_the_guard_detours_towards_the_goal():
+    """A robot whose every view is blocked (the image planner's ``blocked``) turns on the
+    spot; from the 8th turn in a row the guard takes a detour towards the goal's
+    direction instead, round the remembered wall, and holds it."""
+    memory = ObstacleMemory(GROUND)
+    ys = np.arange(-0.6, 0.3, 0.02)
+    memory.points = np.column_stack([np.full(len(ys), 0.8), ys])  # a wall ahead, open left
+    memory.seen_s = np.zeros(len(ys))
+    driver = Driver(Robot(), 0.2, 1.5)
+    blocked = Plan("blocked", None, np.zeros((0, 2)), None, 15.0, 0)
+    state = (0.0, 0.0, 0.0)
+    for turn in range(1, 9):
+        v, w = driver.command(blocked, heading=0.0)
+        assert (v, w) != (0.0, 0.0) and v == 0.0
+        guarded = driver.guard(v, w, state, memory, blocked)
+        if turn < 8:
+            assert guarded == (v, w) and driver.detour_goal is None  # the recovery turn
+    assert driver.spins == 8 and driver.detour_goal is not None  # a detour, held
+    assert driver.detour_goal[0] == pytest.approx(2.0)  # 2 m towards the goal
+    reached = Plan("reached", (10, 20), np.zeros((2, 2)), np.array([[0.5, 0.0], [1.0, 0.0]]),
+                   0.0, 3)
+    driver.command(reached, heading=0.0)
+    assert driver.spins == 0

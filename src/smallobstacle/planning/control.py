@@ -50,6 +50,7 @@ GUARD_ARC_STEP = 0.15               # the detour's candidate yaw rates this far 
 DETOUR_SPEEDS = (0.5, 0.25, 0.0)    # ... and forward speeds (fractions of the limit)
 DETOUR_EXTENT_M = 2.0               # the detour's grid reaches this far ahead and to the sides
 DETOUR_SPIN_COST = 0.2              # ... and a turn on the spot against its last costs this (m)
+SPIN_DETOUR_TURNS = 8               # this many recovery turns in a row: a detour to the goal
 PARTIAL_RULES = ("follow", "turn")
 
 
@@ -151,6 +152,7 @@ class Driver:
         self.detour_goal: tuple[float, float] | None = None  # odometry frame, metres
         self.detour_spin = 0.0  # the sign of the detour's last motion if a turn on the spot
         self.heading: float | None = None  # the last command's heading from the goal, rad
+        self.spins = 0  # recovery turns on the spot since a plan was last followed
 
     def command(self, plan: Plan, heading: float | None = None) -> tuple[float, float]:
         """``(v m/s, w rad/s, positive = left)`` executing ``plan`` for one step;
@@ -159,13 +161,13 @@ class Driver:
         if plan.status == "stop":
             return 0.0, 0.0
         if plan.status == "reached":
-            self.turn_deg = 0.0
+            self.turn_deg, self.spins = 0.0, 0
             return pure_pursuit(plan, self.robot, self.lookahead_m)
         if self.partial == "follow":
             xy = metric_path(plan)
             if len(xy) >= 2 and float(np.hypot(xy[:, 0], xy[:, 1]).max()) >= self.follow_m:
                 v, w = pure_pursuit(plan, self.robot, self.lookahead_m)
-                self.turn_deg = 0.0
+                self.turn_deg, self.spins = 0.0, 0
                 return self.robot.limit(v / 2, w / 2)
         if self.turn_deg == 0.0:
             self.turn_deg = float(plan.rotate_deg)
@@ -173,6 +175,7 @@ class Driver:
             after = math.degrees(math.remainder(heading, 2 * math.pi)) + self.turn_deg
             if abs(after) > self.heading_limit_deg and after * self.turn_deg > 0:
                 self.turn_deg = -self.turn_deg  # back towards the goal's side
+        self.spins += 1
         return self.robot.limit(0.0, math.radians(self.turn_deg) / self.dt)
 
     def guard(self, v: float, w: float, state, memory: ObstacleMemory,
@@ -211,6 +214,11 @@ class Driver:
            from the side that holds more of the points just ahead), the other turn,
            backing up, standing still.
 
+        A recovery turn that is clear becomes a detour towards the goal's direction too
+        once :data:`SPIN_DETOUR_TURNS` turns have followed each other without a plan to
+        follow (a robot the image planner finds blocked in every view otherwise only
+        turns; the memory's volumes keep that detour out of a box's unseen side).
+
         A ``stop`` plan (a frame that could not be segmented) stands still, detour or not."""
         if plan is not None and plan.status == "stop":
             return 0.0, 0.0  # a frame that could not be segmented: stand still, whatever
@@ -231,7 +239,8 @@ class Driver:
         ahead = self._plan_point(v, plan)
         closed = ahead is not None and len(memory.near(odometry_frame(ahead, state)[0],
                                                        r.width_m / 2 + GUARD_MARGIN_M)) > 0
-        if clear(v, w, horizon) and (held is None or (v > 0 and not closed)):
+        spinning = v == 0 and w != 0 and self.spins >= SPIN_DETOUR_TURNS and held is None
+        if clear(v, w, horizon) and (held is None or (v > 0 and not closed)) and not spinning:
             self.detour_goal, self.detour_spin = None, 0.0
             return v, w
         # the segmenter called road what the memory holds there: towards the goal instead
