@@ -98,12 +98,21 @@ def kept_obstacles(obstacles: np.ndarray, min_area_px: int) -> np.ndarray:
     mask = np.not_equal(obstacles, 0).view(np.uint8)
     if min_area_px <= 1:
         return mask.view(bool)
-    n, ids, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return mask.view(bool)
+    box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))  # the labels' only
+    part = np.ascontiguousarray(mask[box])
+    # 16-bit labels (twice as fast) while there cannot be 65535 components: fewer pixels
+    ltype = cv2.CV_16U if int(part.sum()) < 65535 else cv2.CV_32S
+    n, ids, stats, _ = cv2.connectedComponentsWithStats(part, connectivity=8, ltype=ltype)
     big = stats[:, cv2.CC_STAT_AREA] >= min_area_px
     if big[1:].all():
         return mask.view(bool)  # no component to drop
     big[0] = False
-    return np.take(big, ids)  # a lookup per pixel; take is twice as fast as indexing
+    out = np.zeros(mask.shape, bool)
+    out[box] = np.take(big, ids)  # a lookup per pixel; take is twice as fast as indexing
+    return out
 
 
 def refine_road(road: np.ndarray, cfg: PostprocessConfig | None = None,
