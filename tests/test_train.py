@@ -13,6 +13,7 @@ import pytest
 import torch
 import yaml
 from tinyconfig import SIZE, tiny_config
+from tinydata import generated_dataset
 
 from smallobstacle.cli import main
 from smallobstacle.config import load_config
@@ -35,11 +36,7 @@ from smallobstacle.training.trainer import (
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("data") / "tiny"
-    assert main(["generate", "--scenario", "indoor", "--sequences", "2", "--frames", "3",
-                 "--width", "96", "--height", "72", "--seed", "3", "--out", str(root),
-                 "--no-progress"]) == 0
-    return root
+    return generated_dataset(tmp_path_factory.mktemp("data") / "tiny")
 
 
 @pytest.fixture(scope="module")

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import yaml
 from tinyconfig import tiny_config
+from tinydata import generated_dataset
 
 from smallobstacle import labels
 from smallobstacle.cli import main
@@ -25,11 +26,7 @@ CROP = (32, 64)  # (h, w) of the cut-outs
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("data") / "tiny"
-    assert main(["generate", "--scenario", "indoor", "--sequences", "2", "--frames", "3",
-                 "--width", "96", "--height", "72", "--seed", "3", "--out", str(root),
-                 "--no-progress"]) == 0
-    return root
+    return generated_dataset(tmp_path_factory.mktemp("data") / "tiny")
 
 
 def _config(tmp_path: Path, crop=CROP) -> Path:

@@ -29,3 +29,14 @@ def tiny_dataset(root: Path, frames: int = 2, scenario: str | None = "indoor") -
         writer.write_frame("seq000", i, rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
                            np.full((H, W), 2.0, np.float32), np.zeros((H, W), np.uint8))
     return root
+
+
+def generated_dataset(root: Path) -> Path:
+    """2 sequences x 3 frames of the simulated indoor world at 96x72 (``smallobstacle
+    generate``, seed 3) under ``root``, for training tests."""
+    from smallobstacle.cli import main
+
+    assert main(["generate", "--scenario", "indoor", "--sequences", "2", "--frames", "3",
+                 "--width", "96", "--height", "72", "--seed", "3", "--out", str(root),
+                 "--no-progress"]) == 0
+    return root
