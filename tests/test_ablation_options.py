@@ -21,8 +21,8 @@ from smallobstacle.training.augment import Augment
 
 
 def _args(**kw) -> argparse.Namespace:
-    return argparse.Namespace(**{"roi_crop": None, "one_stage": False,
-                                 "no_propagation": False, **kw})
+    return argparse.Namespace(**{"roi_crop": None, "one_stage": False, "no_propagation": False,
+                                 "obstacle_min_height_m": None, **kw})
 
 
 def test_runtime_options_set_their_keys_on_a_copy_and_bad_values_are_refused():
@@ -109,3 +109,49 @@ def test_ramp_grows_the_augmentations_linearly_over_its_fraction_of_the_budget()
     rgb = _sample()["rgb"]
     out = start({"rgb": rgb[:30, :40]}, np.random.default_rng(0))["rgb"]
     np.testing.assert_array_equal(out, rgb[:30, :40])  # nothing changes at the start
+
+
+def test_obstacle_pixels_on_the_flat_ground_become_road_and_the_box_stays():
+    """One-stage (stage 1's road patched) on a rendered floor with a 25 cm box: stage 1
+    leaves a hole at the box and another on the bare floor; with
+    ``obstacle_min_height_m`` 0.02 the floor's hole is road, the box's stays obstacle."""
+    from test_hha import HEIGHT_M, PITCH_DEG, K, render_floor_and_box
+
+    from smallobstacle.frame import Frame
+
+    depth, surface, _ = render_floor_and_box()
+    frame = Frame(np.full((*depth.shape, 3), 128, np.uint8), depth, K,
+                  camera_height_m=HEIGHT_M, camera_pitch_deg=PITCH_DEG)
+    cfg = tiny_config()
+    cfg["model"].update(stages=1, depth_encoding="hha")
+    results = {}
+    for height in (None, 0.02):
+        cfg["model"]["obstacle_min_height_m"] = height
+        seg = NetworkSegmenter(cfg)
+        road_id = int(seg.net.road_class_ids[0])
+        h, w = seg.size
+        box = _resize(surface > 0, (h, w))
+        floor_hole = np.zeros((h, w), bool)
+        floor_hole[h - 12:h - 6, 8:20] = True
+        logits = np.zeros((1, seg.net.stage1.num_classes, h, w), np.float32)
+        logits[0, road_id] = np.where(box | floor_hole, -1.0, 1.0)
+        logits[0, road_id, :h // 3] = -1.0  # wall above
+        seg.backend.decode = lambda features, skips, lg=logits: lg
+        results[height] = seg.step(frame).stage2
+    on_box, on_floor = surface > 0, _resize(floor_hole, depth.shape)
+    plain, checked = results[None], results[0.02]
+    assert (plain[on_floor] == labels.OBSTACLE).mean() > 0.9  # the network's false obstacle
+    assert (checked[on_floor] == labels.ROAD).all()  # flat: road
+    assert (checked[on_box & (plain == labels.OBSTACLE)] == labels.OBSTACLE).mean() > 0.9
+    args = _args(obstacle_min_height_m="0.03")
+    assert with_runtime_options(load_config("compact"), args)["model"][
+        "obstacle_min_height_m"] == 0.03
+    with pytest.raises(InputError, match="--obstacle-min-height-m nan: expected metres"):
+        with_runtime_options(load_config("compact"), _args(obstacle_min_height_m="nan"))
+
+
+def _resize(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    import cv2
+
+    return cv2.resize(mask.astype(np.uint8), (size[1], size[0]),
+                      interpolation=cv2.INTER_NEAREST).astype(bool)

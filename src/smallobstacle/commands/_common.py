@@ -139,6 +139,10 @@ def add_network_arguments(parser: argparse.ArgumentParser, runtime: bool = True)
     parser.add_argument("--one-stage", action="store_true",
                         help="stage 1's road alone (non-road inside its ROI = obstacle), "
                              "stage 2 not run: the ablation's one-stage row (model.stages=1)")
+    parser.add_argument("--obstacle-min-height-m", default=None, metavar="M|none",
+                        help="stage 2's obstacle pixels whose reading lies within M metres "
+                             "of the ground plane become road (model.obstacle_min_height_m; "
+                             "none: off; default: the model's or config's own)")
     parser.add_argument("--no-propagation", action="store_true",
                         help="do not propagate the previous frame's features by the flow "
                              "(Eq. 1): each frame on its own (model.flow.propagate=false)")
@@ -207,13 +211,18 @@ def with_roi_crop(cfg: dict, text: str | None) -> dict:
 
 def with_runtime_options(cfg: dict, args: argparse.Namespace) -> dict:
     """``cfg`` with the run-time network options of :func:`add_network_arguments` applied
-    (``--roi-crop``, ``--one-stage``, ``--no-propagation``; a copy when any is given):
-    they change how the weights run, never the weights."""
+    (``--roi-crop``, ``--obstacle-min-height-m``, ``--one-stage``, ``--no-propagation``; a
+    copy when any is given): they change how the weights run, never the weights."""
     import copy
 
     from smallobstacle.config import set_key
 
     cfg = with_roi_crop(cfg, getattr(args, "roi_crop", None))
+    height = getattr(args, "obstacle_min_height_m", None)
+    if height is not None:
+        value = None if height.strip().lower() == "none" else _metres(height)
+        cfg = copy.deepcopy(cfg)
+        set_key(cfg, "model.obstacle_min_height_m", value)
     one, no_prop = getattr(args, "one_stage", False), getattr(args, "no_propagation", False)
     if one or no_prop:
         cfg = copy.deepcopy(cfg)
@@ -222,6 +231,18 @@ def with_runtime_options(cfg: dict, args: argparse.Namespace) -> dict:
         if no_prop:
             set_key(cfg, "model.flow.propagate", False)
     return cfg
+
+
+def _metres(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not (math.isfinite(value) and value >= 0):
+        raise InputError(f"--obstacle-min-height-m {text}: expected metres >= 0 or none")
+    return value
 
 
 def network_config(args: argparse.Namespace) -> dict:

@@ -158,7 +158,8 @@ def evaluate(segmenter, cfg: dict, data: str, max_frames: int | None = None,
     network = None if mc is None else {  # how the weights ran (run-time options included)
         "depth_encoding": mc.depth_encoding, "stages": mc.stages,
         "propagate": segmenter.flow_config.propagate and segmenter.net.flow is not None,
-        "roi_crop": None if mc.stage2.roi_crop is None else list(mc.stage2.roi_crop)}
+        "roi_crop": None if mc.stage2.roi_crop is None else list(mc.stage2.roi_crop),
+        "obstacle_min_height_m": mc.obstacle_min_height_m}
     result = {**evaluator.report(), "model": getattr(segmenter, "model_sha256", None),
               "network": network, "data": str(data),
               "skipped": {"count": len(skipped),

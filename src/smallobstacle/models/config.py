@@ -70,6 +70,7 @@ class ModelConfig:
     stage2: StageConfig = StageConfig("resnet34")
     flow: dict = field(default_factory=dict)
     stages: int = 2  # 1: stage 1 alone gives the road (a run-time ablation, --one-stage)
+    obstacle_min_height_m: float | None = None  # obstacle pixels lower than this: road
 
     @property
     def size(self) -> tuple[int, int]:
@@ -172,6 +173,8 @@ def model_config(cfg: dict | None = None) -> ModelConfig:
     m = dataclasses.replace(m, hha_mounting=(float(mounting[0]), float(mounting[1])))
     for key in ("width", "height"):
         check_number(f"model.{key}", getattr(m, key), 1, low_inclusive=True, integer=True)
+    if m.obstacle_min_height_m is not None:
+        check_number("model.obstacle_min_height_m", m.obstacle_min_height_m, 0)
     if m.stages not in (1, 2) or isinstance(m.stages, bool):
         raise InputError(f"config model.stages {m.stages!r}: expected 1 (stage 1's road "
                          "alone) or 2")

@@ -26,6 +26,13 @@ found (:func:`~smallobstacle.geometry.hha.hha_ground`; ``SegResult.plane_source`
 which), and hands the graphs a ``(1, 3, h, w)`` ImageNet-normalised tensor in place of
 the ``(1, 1, h, w)`` depth. The cost is in ``timings_ms["encoding"]``.
 
+With ``model.obstacle_min_height_m: h`` (``--obstacle-min-height-m``; beyond the paper)
+stage 2's obstacle pixels whose depth reading lies within ``h`` of the ground plane (the
+plane HHA uses: tracked, else the mounting, else ``model.hha_mounting``;
+:func:`smallobstacle.geometry.plane.heights_above`) become road: a component the network
+spreads over the flat ground round an obstacle shrinks to what stands up, and a stain it
+takes for an obstacle goes. Pixels without a reading keep the network's class.
+
 With ``model.stages: 1`` (``--one-stage``, the ablation's one-stage row) stage 2 does not
 run: stage 1's road classes are the road, the non-road pixels inside their Eq. 3 ROI the
 obstacles (:func:`smallobstacle.roi.stage2_label`, the ground truth's own rule).
@@ -59,8 +66,8 @@ from torch import Tensor
 from smallobstacle.crop import crop_box, crop_intrinsics, cut, paste
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.geometry.hha import hha, hha_ground
-from smallobstacle.geometry.plane import GroundPlaneTracker
-from smallobstacle.labels import ROAD_SCENE_CLASSES, road_class_ids
+from smallobstacle.geometry.plane import GroundPlaneTracker, heights_above
+from smallobstacle.labels import OBSTACLE, ROAD, ROAD_SCENE_CLASSES, road_class_ids
 from smallobstacle.models.config import ModelConfig, model_config
 from smallobstacle.models.flow import FlowConfig, FlowNet, flow_config
 from smallobstacle.models.two_stage import TwoStageNet, binary_road, roi_mask, stage2_classes
@@ -291,7 +298,8 @@ class NetworkSegmenter:
                                                precision=precision)
         self.backend_name = backend
         self.precision = precision
-        self.tracker = GroundPlaneTracker() if self.model_config.depth_encoding == "hha" else None
+        self.tracker = (GroundPlaneTracker() if self.model_config.depth_encoding == "hha"
+                        or self.model_config.obstacle_min_height_m is not None else None)
         self.reset()
 
     @classmethod
@@ -323,7 +331,9 @@ class NetworkSegmenter:
             plane, plane_source = hha_ground(
                 frame.depth, frame.intrinsics, self.tracker,
                 (frame.camera_height_m, frame.camera_pitch_deg), self.model_config.hha_mounting)
-        rgb, depth = b.inputs(*to_tensors(frame, self.size, self.model_config.max_depth, plane))
+        hha_plane = plane if self.model_config.depth_encoding == "hha" else None
+        rgb, depth = b.inputs(*to_tensors(frame, self.size, self.model_config.max_depth,
+                                          hha_plane))
         frame_size = (frame.height, frame.width)
 
         t1 = time.perf_counter()
@@ -348,7 +358,10 @@ class NetworkSegmenter:
             logits2 = b.segment2(rgb, depth, roi)
             stage2 = _resize_nearest(stage2_classes(logits2[0], roi), frame_size)
         else:
-            stage2 = self._segment2_crop(frame, _resize_nearest(roi, frame_size), plane)
+            stage2 = self._segment2_crop(frame, _resize_nearest(roi, frame_size), hha_plane)
+        if self.model_config.obstacle_min_height_m is not None and plane is not None:
+            stage2 = flat_obstacles_to_road(stage2, heights_above(
+                frame.depth, frame.intrinsics, plane), self.model_config.obstacle_min_height_m)
         t6 = time.perf_counter()
 
         self._prev_rgb, self._prev_features, self._prev_frame_size = rgb, features, frame_size
@@ -380,6 +393,15 @@ class NetworkSegmenter:
         roi_c = cut(roi, box, size)
         logits2 = self.backend.segment2(*self.backend.inputs(rgb, depth_t), roi_c)
         return paste(stage2_classes(logits2[0], roi_c), box, roi.shape)
+
+
+def flat_obstacles_to_road(stage2: np.ndarray, heights: np.ndarray,
+                           min_height_m: float) -> np.ndarray:
+    """``stage2`` ``(H, W)`` uint8 with its obstacle pixels whose height above the ground
+    ``heights`` ``(H, W)`` metres (NaN: no reading) is below ``min_height_m`` in magnitude
+    made road (a drop deeper than that stays an obstacle); a new array."""
+    flat = (stage2 == OBSTACLE) & (np.abs(np.nan_to_num(heights, nan=np.inf)) < min_height_m)
+    return np.where(flat, np.uint8(ROAD), stage2)
 
 
 def _resize_nearest(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
