@@ -12,7 +12,8 @@
 #   rec-obstcrop  augment.obstacle_crop_p=0.5 (half the crops keep an obstacle in view)
 #   rec-lr        train.lr_stage2=0.001 (twice the compact config's)
 #   rec-trueroi   train.predicted_roi_p=0 (the true ROI only: stage 1 does not run)
-# The ablation (docs/results.md), each with the recipe chosen above ($RECIPE):
+# The ablation (docs/results.md), ABL_MIN minutes each (default 30: at 15 no recipe has
+# learnt obstacles yet), all with one recipe ($RECIPE: twice the learning rate, the fastest above):
 #   abl-ref       the chosen recipe
 #   abl-noblur    augment.blur_p=0 (no Eqs. 5-6 motion blur)
 #   abl-depth     model.depth_encoding=depth (raw depth, the paper's input); stage 1 and
@@ -27,17 +28,19 @@ export MALLOC_MMAP_THRESHOLD_=4294967296 MALLOC_TRIM_THRESHOLD_=4294967296
 SHIPPED=src/smallobstacle/weights/compact.safetensors
 DEPTH_MODEL=runs/depth-model.safetensors
 [ -f $DEPTH_MODEL ] || git show d94f7d6:$SHIPPED > $DEPTH_MODEL
-run() {  # name init-model [--set values...]
+run() {  # name init-model [--set values...]; abl-* runs train ABL_MIN minutes (30)
   local name=$1 init=$2; shift 2
+  local minutes=${MIN:-15}; [[ $name == abl-* ]] && minutes=${ABL_MIN:-30}
   [ -f runs/$name/summary.json ] && return 0
   local R=""; [ -d runs/$name/checkpoint ] && R=--resume
   smallobstacle train --config compact --cache runs/hha-cache --no-progress --json \
     --data data/sim-indoor-train data/sim-outdoor-train --val data/val-indoor data/val-outdoor \
-    --stage 2 --minutes "${MIN:-15}" --threads "${THREADS:-1}" --out runs/$name $R \
+    --stage 2 --minutes "$minutes" --threads "${THREADS:-1}" --out runs/$name $R \
     --init $init --init-parts stage1,flow --set train.checkpoint_minutes=3 "$@"
 }
-RECIPE=${RECIPE:-"augment.ramp=0.5 train.predicted_roi_p=0"}  # chosen: docs/benchmarks.md
-for name in ${RUNS:-rec-ref rec-ramp rec-obstcrop rec-lr rec-trueroi abl-noblur abl-depth}; do
+# the ablation's recipe: the fastest of the recipes above at 15 min (lr 1e-3)
+RECIPE=${RECIPE:-"train.lr_stage2=0.001"}
+for name in ${RUNS:-rec-ref rec-ramp rec-obstcrop rec-lr rec-trueroi abl-ref abl-noblur abl-depth}; do
   case $name in
     rec-ref)      run $name $SHIPPED ;;
     rec-ramp)     run $name $SHIPPED augment.ramp=0.5 ;;
