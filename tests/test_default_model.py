@@ -60,13 +60,14 @@ def office_floor_iou() -> float:
 
 
 def test_on_the_real_office_frame_the_road_covers_about_half_the_floor(office_floor_iou):
-    # a regression guard: measured 0.498 with the shipped model (HHA, stage 2 on the
-    # 480x240 ROI crop, trained on simulated frames only); the model before it 0.505
-    # (0.515 on the whole frame), the depth-input model before that 0.491
+    # a regression guard: measured 0.504 with the shipped model (HHA, stage 2 on the
+    # 480x240 ROI crop, obstacle pixels within 2 cm of the floor made road, trained on
+    # simulated frames only; 0.498 without that rule); the model before it 0.505 (0.515
+    # on the whole frame), the depth-input model before that 0.491
     assert office_floor_iou >= 0.49
 
 
-@pytest.mark.xfail(strict=True, reason="the shipped model reaches 0.498, short of issue "
+@pytest.mark.xfail(strict=True, reason="the shipped model reaches 0.504, short of issue "
                                        "18's 0.8: remove this mark when a model does")
 def test_on_the_real_office_frame_the_road_covers_the_floor_plane(office_floor_iou):
     assert office_floor_iou >= 0.8
@@ -90,7 +91,7 @@ def desk_top_road_share(k: int) -> tuple[float, int]:
 
 @pytest.mark.parametrize("k", [1, 2])
 def test_on_the_real_desk_frames_the_desk_top_is_not_road(k):
-    # measured 0.6 % and 0.1 % (the model before: 0.9 / 0.3 %; the depth-input model:
-    # 14 % and 32 %)
+    # measured 0.6 % and 0.1 % (unchanged by the 2 cm rule; the model before: 0.9 / 0.3 %;
+    # the depth-input model: 14 % and 32 %)
     share, pixels = desk_top_road_share(k)
     assert pixels > 50000 and share <= 0.10

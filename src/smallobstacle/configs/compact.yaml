@@ -28,6 +28,7 @@ model:
   max_depth: 10.0          # metres mapped to 1.0 (smallobstacle.preprocess)
   depth_encoding: hha      # the depth branches read HHA (smallobstacle.geometry.hha); paper: depth
   fusion: sum              # f_RGB + f_D, element-wise
+  obstacle_min_height_m: 0.02  # obstacle pixels within 2 cm of the ground plane: road (docs/results.md, the ablation); paper: null
   backbone_weights: null   # ImageNet init of both stages (a stage's own key wins)
   stage1:
     encoder: mobilenet_v3_small
