@@ -17,6 +17,7 @@ from smallobstacle.geometry.plane import (
     GroundPlaneTracker,
     fit_ground_plane,
     heights_above,
+    heights_at,
 )
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
@@ -272,3 +273,15 @@ def test_no_level_plane_gives_none():
         fit_ground_plane(np.full((120, 160), -1.0, np.float32), k)
     with pytest.raises(InputError):
         GroundPlaneTracker(alpha=0.0)
+
+
+def test_heights_at_some_pixels_are_heights_above_there():
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.5, 8.0, (48, 64)).astype(np.float32)
+    depth[:4] = 0.0
+    depth[4:8] = np.nan
+    k, plane = CameraIntrinsics.default(64, 48), GroundPlane.from_mounting(1.2, 15.0)
+    rows, cols = rng.integers(0, 48, 200), rng.integers(0, 64, 200)
+    np.testing.assert_allclose(heights_at(depth, k, plane, rows, cols),
+                               heights_above(depth, k, plane)[rows, cols], rtol=1e-5,
+                               atol=1e-5, equal_nan=True)

@@ -294,6 +294,16 @@ class GroundPlaneTracker:
         return self.plane
 
 
+def heights_at(depth: np.ndarray, intrinsics: CameraIntrinsics, plane: GroundPlane,
+               rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """:func:`heights_above` at the pixels ``(rows, cols)`` only: ``(N,)`` float64 metres
+    (NaN where there is no reading), for a few thousand pixels of a large image."""
+    k, n = intrinsics, plane.normal
+    z = np.asarray(depth)[rows, cols].astype(np.float64)
+    z = np.where(np.isfinite(z) & (z > 0), z, np.nan)
+    return z * (n[0] * (cols - k.cx) / k.fx + n[1] * (rows - k.cy) / k.fy + n[2]) + plane.offset
+
+
 def heights_above(depth: np.ndarray, intrinsics: CameraIntrinsics,
                   plane: GroundPlane) -> np.ndarray:
     """``(H, W)`` float32 metres above ``plane`` of every pixel's reading (NaN where there

@@ -66,7 +66,7 @@ from torch import Tensor
 from smallobstacle.crop import crop_box, crop_intrinsics, cut, paste
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.geometry.hha import hha, hha_ground
-from smallobstacle.geometry.plane import GroundPlaneTracker, heights_above
+from smallobstacle.geometry.plane import GroundPlaneTracker, heights_at
 from smallobstacle.labels import OBSTACLE, ROAD, ROAD_SCENE_CLASSES, road_class_ids
 from smallobstacle.models.config import ModelConfig, model_config
 from smallobstacle.models.flow import FlowConfig, FlowNet, flow_config
@@ -360,8 +360,8 @@ class NetworkSegmenter:
         else:
             stage2 = self._segment2_crop(frame, _resize_nearest(roi, frame_size), hha_plane)
         if self.model_config.obstacle_min_height_m is not None and plane is not None:
-            stage2 = flat_obstacles_to_road(stage2, heights_above(
-                frame.depth, frame.intrinsics, plane), self.model_config.obstacle_min_height_m)
+            stage2 = flat_obstacles_to_road(stage2, frame.depth, frame.intrinsics, plane,
+                                            self.model_config.obstacle_min_height_m)
         t6 = time.perf_counter()
 
         self._prev_rgb, self._prev_features, self._prev_frame_size = rgb, features, frame_size
@@ -395,13 +395,18 @@ class NetworkSegmenter:
         return paste(stage2_classes(logits2[0], roi_c), box, roi.shape)
 
 
-def flat_obstacles_to_road(stage2: np.ndarray, heights: np.ndarray,
+def flat_obstacles_to_road(stage2: np.ndarray, depth: np.ndarray, intrinsics, plane,
                            min_height_m: float) -> np.ndarray:
-    """``stage2`` ``(H, W)`` uint8 with its obstacle pixels whose height above the ground
-    ``heights`` ``(H, W)`` metres (NaN: no reading) is below ``min_height_m`` in magnitude
-    made road (a drop deeper than that stays an obstacle); a new array."""
-    flat = (stage2 == OBSTACLE) & (np.abs(np.nan_to_num(heights, nan=np.inf)) < min_height_m)
-    return np.where(flat, np.uint8(ROAD), stage2)
+    """``stage2`` ``(H, W)`` uint8 with its obstacle pixels whose ``depth`` reading (metres;
+    0 or NaN: none) lies less than ``min_height_m`` from the ground ``plane`` made road (a
+    drop deeper than that stays an obstacle); a new array. Heights are computed at the
+    obstacle pixels only (:func:`~smallobstacle.geometry.plane.heights_at`)."""
+    rows, cols = np.nonzero(stage2 == OBSTACLE)
+    out = stage2.copy()
+    if len(rows):
+        flat = np.abs(heights_at(depth, intrinsics, plane, rows, cols)) < min_height_m
+        out[rows[flat], cols[flat]] = ROAD  # NaN compares False: no reading, no change
+    return out
 
 
 def _resize_nearest(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
