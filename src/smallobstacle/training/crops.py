@@ -33,11 +33,10 @@ measures stage 2 alone, not comparable with a run validated through stage 1).
 
 from __future__ import annotations
 
-import json
-import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -50,10 +49,11 @@ from smallobstacle.geometry.hha import DEFAULT_MOUNTING, hha, hha_ground
 from smallobstacle.geometry.plane import GroundPlaneTracker
 from smallobstacle.roi import road_roi
 from smallobstacle.training.data import (  # noqa: F401  (CROPS: the folder's name)
-    BUILDING,
     CROPS,
+    MappedCache,
     claim_cache_folder,
     data_fingerprint,
+    write_cache,
 )
 
 CROP_VERSION = 1
@@ -61,18 +61,10 @@ ARRAYS = ("rgb", "depth", "hha", "label")
 
 
 @dataclass
-class CropCache:
+class CropCache(MappedCache):
     """The arrays of a built crop cache (memory-mapped, read-only) and its record."""
 
-    root: Path
-    info: dict
-    arrays: dict[str, np.ndarray]
-
-    @classmethod
-    def open(cls, root: str | Path) -> CropCache:
-        root = Path(root)
-        info = json.loads((root / "cache.json").read_text())
-        return cls(root, info, {k: np.load(root / f"{k}.npy", mmap_mode="r") for k in ARRAYS})
+    KEYS: ClassVar[tuple[str, ...]] = ARRAYS
 
     def __len__(self) -> int:
         return len(self.arrays["label"])
@@ -146,15 +138,7 @@ def build_crop_cache(specs: list[str], root: str | Path, crop_size: tuple[int, i
             out["label"].append(cut(label, box, size))
     if not out["label"]:
         raise InputError(f"no frame of {', '.join(map(str, specs))} has a road to cut")
-    tmp = root / BUILDING
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    for key in ARRAYS:
-        np.save(tmp / f"{key}.npy", np.stack(out.pop(key)))
-    (tmp / "cache.json").write_text(json.dumps({**want, "frames": len(np.load(
-        tmp / "label.npy", mmap_mode="r")), "no_road": empty}, indent=1))
-    (root / "cache.json").unlink(missing_ok=True)
-    for name in (*(f"{k}.npy" for k in ARRAYS), "cache.json"):  # cache.json last
-        (tmp / name).replace(root / name)
-    tmp.rmdir()
+    frames = len(out["label"])
+    write_cache(root, ((key, np.stack(out.pop(key))) for key in ARRAYS),
+                {**want, "frames": frames, "no_road": empty})
     return CropCache.open(root)

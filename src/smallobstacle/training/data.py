@@ -50,12 +50,15 @@ or a folder of notes leaves it as it was.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
 import shutil
 import sys
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -100,22 +103,30 @@ def source_scene_classes(source, frame) -> tuple[str, ...] | None:
 
 
 @dataclass
-class TrainCache:
-    """The arrays of a built cache (memory-mapped, read-only) and its description."""
+class MappedCache:
+    """The arrays of a built cache (memory-mapped, read-only, the names in ``KEYS``) and
+    its description (``cache.json``)."""
 
     root: Path
     info: dict
     arrays: dict[str, np.ndarray]
+    KEYS: ClassVar[tuple[str, ...]] = ()
 
     @classmethod
-    def open(cls, root: str | Path) -> TrainCache:
+    def open(cls, root: str | Path):
         root = Path(root)
         info_path = root / "cache.json"
         if not info_path.is_file():
             raise InputError(f"{info_path}: missing (not a training cache)")
         info = json.loads(info_path.read_text())
-        arrays = {k: np.load(root / f"{k}.npy", mmap_mode="r") for k in (*ARRAYS, *PER_FRAME)}
-        return cls(root, info, arrays)
+        return cls(root, info, {k: np.load(root / f"{k}.npy", mmap_mode="r") for k in cls.KEYS})
+
+
+@dataclass
+class TrainCache(MappedCache):
+    """The frame cache: the arrays of the module docstring."""
+
+    KEYS: ClassVar[tuple[str, ...]] = (*ARRAYS, *PER_FRAME)
 
     def __len__(self) -> int:
         return len(self.arrays["prev"])
@@ -311,21 +322,31 @@ def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
                   f"(first: {first.name}: {first.detail})", file=sys.stderr)
     if not frames:
         raise InputError(f"no frames in {', '.join(map(str, specs))}")
+    dtypes = {"rgb": np.uint8, "depth": np.float16, "hha": np.uint8, "scene": np.uint8,
+              "label": np.uint8, "flow": np.float16, "flow_valid": bool}
+    arrays = ((key, np.stack([f[key] for f in frames]).astype(dtypes[key])) for key in ARRAYS)
+    per_frame = ((key, np.array([f[key] for f in frames], dtype)) for key, dtype in (
+        ("plane", np.float32), ("plane_source", np.uint8), ("prev", np.int32),
+        ("anchor", bool)))
+    write_cache(root, itertools.chain(arrays, per_frame),
+                {**want, "frames": len(frames), "skipped": skipped})
+    return TrainCache.open(root)
+
+
+def write_cache(root: Path, arrays: Iterable[tuple[str, np.ndarray]], record: dict) -> None:
+    """Write a cache into ``root``: each ``(name, array)`` as ``name.npy`` (saved as it
+    comes, so only one stacked array need be in memory) and ``record`` as ``cache.json``,
+    all in ``root/.building`` first and moved into place when complete, ``cache.json``
+    last (the module docstring: an interrupted build leaves no complete-looking cache)."""
     tmp = root / BUILDING
     shutil.rmtree(tmp, ignore_errors=True)  # a build of ours that was interrupted
     tmp.mkdir(parents=True)
-    dtypes = {"rgb": np.uint8, "depth": np.float16, "hha": np.uint8, "scene": np.uint8,
-              "label": np.uint8, "flow": np.float16, "flow_valid": bool}
-    for key in ARRAYS:
-        np.save(tmp / f"{key}.npy", np.stack([f[key] for f in frames]).astype(dtypes[key]))
-    np.save(tmp / "plane.npy", np.stack([f["plane"] for f in frames]))
-    np.save(tmp / "plane_source.npy", np.array([f["plane_source"] for f in frames], np.uint8))
-    np.save(tmp / "prev.npy", np.array([f["prev"] for f in frames], np.int32))
-    np.save(tmp / "anchor.npy", np.array([f["anchor"] for f in frames], bool))
-    (tmp / "cache.json").write_text(json.dumps({**want, "frames": len(frames),
-                                                "skipped": skipped}, indent=1))
+    names = []
+    for name, array in arrays:
+        np.save(tmp / f"{name}.npy", array)
+        names.append(f"{name}.npy")
+    (tmp / "cache.json").write_text(json.dumps(record, indent=1))
     (root / "cache.json").unlink(missing_ok=True)  # no complete-looking cache meanwhile
-    for name in FILES:  # cache.json last
+    for name in (*names, "cache.json"):  # cache.json last
         (tmp / name).replace(root / name)
     tmp.rmdir()
-    return TrainCache.open(root)
