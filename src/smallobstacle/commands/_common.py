@@ -218,18 +218,19 @@ def with_runtime_options(cfg: dict, args: argparse.Namespace) -> dict:
     from smallobstacle.config import set_key
 
     cfg = with_roi_crop(cfg, getattr(args, "roi_crop", None))
+    keys = {}
     height = getattr(args, "obstacle_min_height_m", None)
     if height is not None:
-        value = None if height.strip().lower() == "none" else _metres(height)
+        keys["model.obstacle_min_height_m"] = (None if height.strip().lower() == "none"
+                                               else _metres(height))
+    if getattr(args, "one_stage", False):
+        keys["model.stages"] = 1
+    if getattr(args, "no_propagation", False):
+        keys["model.flow.propagate"] = False
+    if keys:
         cfg = copy.deepcopy(cfg)
-        set_key(cfg, "model.obstacle_min_height_m", value)
-    one, no_prop = getattr(args, "one_stage", False), getattr(args, "no_propagation", False)
-    if one or no_prop:
-        cfg = copy.deepcopy(cfg)
-        if one:
-            set_key(cfg, "model.stages", 1)
-        if no_prop:
-            set_key(cfg, "model.flow.propagate", False)
+        for key, value in keys.items():
+            set_key(cfg, key, value)
     return cfg
 
 

@@ -67,6 +67,7 @@ from smallobstacle.ros2.messages import (
     cloud_message,
     image_message,
     path_message,
+    stamp_ns_of,
     twist_message,
     velocity_message,
 )
@@ -196,8 +197,7 @@ class StreamPlanner:
             found, iw, ih = self.info
             found = found.scaled(w / iw, h / ih) if (iw, ih) != (w, h) and iw and ih else found
         intrinsics, _ = resolve_intrinsics(found, self.camera, w, h)
-        stamp = colour_msg.header.stamp
-        stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        stamp_ns = stamp_ns_of(colour_msg)
         return Frame(rgb, depth, intrinsics, timestamp=stamp_ns * 1e-9,
                      name=f"ros2/{self.frames:06d}", extras={"stamp_ns": stamp_ns})
 
@@ -208,8 +208,7 @@ class StreamPlanner:
         from smallobstacle.planning.apf import stop_plan
         from smallobstacle.viz import draw_overlay
 
-        stamp = colour_msg.header.stamp
-        stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        stamp_ns = stamp_ns_of(colour_msg)
         self.frames += 1
         image = cloud = command = None
         try:

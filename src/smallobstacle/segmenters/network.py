@@ -29,7 +29,7 @@ the ``(1, 1, h, w)`` depth. The cost is in ``timings_ms["encoding"]``.
 With ``model.obstacle_min_height_m: h`` (``--obstacle-min-height-m``; beyond the paper)
 stage 2's obstacle pixels whose depth reading lies within ``h`` of the ground plane (the
 plane HHA uses: tracked, else the mounting, else ``model.hha_mounting``;
-:func:`smallobstacle.geometry.plane.heights_above`) become road: a component the network
+:func:`smallobstacle.geometry.plane.heights_at`) become road: a component the network
 spreads over the flat ground round an obstacle shrinks to what stands up, and a stain it
 takes for an obstacle goes. Pixels without a reading keep the network's class.
 

@@ -387,6 +387,7 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
     if crops and stage != "2":
         raise InputError(f"--stage {stage}: the ROI cut-outs train stage 2 only (--stage 2)")
     augment = augment_config(config, cache.size if crops else mc.size)
+    roi_p = 0.0 if crops else tc.predicted_roi_p  # no stage-1 ROI is cut with the cut-outs
     epochs = epochs if epochs is not None else (None if minutes else tc.epochs)
     rank, world = distributed()
     dev = torch.device(device)
@@ -490,9 +491,7 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
                 samples = [now(cache.sample(i), rng) for i in order[b0:b0 + tc.batch_size]]
                 batch = to_batch(samples, dev)
                 normalise_depth(batch, mc.max_depth, mc.depth_encoding)
-                use_predicted = torch.from_numpy(rng.random(len(samples)) < tc.predicted_roi_p)
-                if crops:  # no stage-1 ROI is cut with the samples
-                    use_predicted[:] = False
+                use_predicted = torch.from_numpy(rng.random(len(samples)) < roi_p)
                 losses = model(batch, use_predicted.to(dev))
                 optimizer.zero_grad(set_to_none=True)
                 losses["total"].backward()
