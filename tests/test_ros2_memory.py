@@ -1,4 +1,4 @@
-"""The ROS 2 node's obstacle memory (ros2/node.py, ros2/odometry.py): a recorded drive
+"""The ROS 2 node's obstacle memory (ros2/node.py, sources/odometry.py): a recorded drive
 towards a box that leaves the camera's view, replayed as rosbags messages; odometry from
 nav_msgs/Odometry and TF; jumps and missing poses."""
 
@@ -21,8 +21,8 @@ from smallobstacle.planning.control import GUARD_HORIZON_S, arc, sweep_times
 from smallobstacle.planning.memory import footprint_hits
 from smallobstacle.ros2.messages import rosbags_factory
 from smallobstacle.ros2.node import StreamPlanner, memory_driver
-from smallobstacle.ros2.odometry import PoseHistory
 from smallobstacle.segmenters.range import RangeSegmenter
+from smallobstacle.sources.odometry import PoseHistory
 
 TS = typestore(False)
 T = TS.types

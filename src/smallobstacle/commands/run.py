@@ -19,6 +19,22 @@ each plan as a ROS 2 bag (:mod:`smallobstacle.ros2.messages`: ``/smallobstacle/p
 the costmap clouds ``/smallobstacle/obstacles`` and ``/smallobstacle/free``, stamped like
 the input).
 
+**Driving** (a recording of a robot: frames with odometry, ``extras["odometry"]``, and a
+known mounting; :mod:`smallobstacle.sources.rosbag`): each plan is turned into the
+command the robot would be given, as ``simulate`` drives its robot
+(:class:`smallobstacle.planning.control.GuardedDriver` on
+:func:`~smallobstacle.planning.control.camera_driver`: one step every ``1 /
+--control-hz`` seconds, recovery turns no farther than 90 deg from ``--goal-yaw-deg``
+in the odometry frame, and with ``--memory``, the default, the obstacle memory's guard
+and detour). The record carries ``command`` ``[v, w]`` (m/s, rad/s) and ``odometry``
+``[x, y, yaw]``, the bag's ``/smallobstacle/cmd_vel`` the same command; odometry that
+jumps (a reset) clears the memory (said, counted in ``driving.jumps``). A bag recorded
+by ``simulate --out-bag`` thus gives the plans and commands ``simulate`` drove (the
+segmenter's plane tracker starting as there: ``--segmenter range`` on an episode of
+``--seed 0``, the network on a run's first episode). Without odometry, ``command`` is
+absent and the bag's Twist follows the plan (:func:`smallobstacle.ros2.messages.
+twist_command`).
+
 ``--segmenter network`` runs the two-stage network (``--weights`` a safetensors file;
 without one the network is randomly initialised and its plans mean nothing);
 ``--segmenter ground-truth`` plans on the source's true labels (simulated worlds and
@@ -99,6 +115,22 @@ def add_stream_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--tum-depth-scale", type=float, default=5000.0, metavar="UNITS",
                        help="tum:DIR depth PNG units per metre (default 5000, the TUM "
                             "benchmark's; 1000 for a recording in millimetres)")
+    group.add_argument("--odom-topic", default=None,
+                       help="bag nav_msgs/Odometry topic (default: the only one, else TF)")
+    group.add_argument("--odom-frame", default="odom",
+                       help="odometry frame of the TF poses (default: odom)")
+    group.add_argument("--robot-frame", default="base_link",
+                       help="robot frame, origin on the ground under the camera; the TF "
+                            "mounting hangs below it (default: base_link)")
+    group.add_argument("--memory", action=argparse.BooleanOptionalAction, default=True,
+                       help="with odometry: guard each command with the obstacle memory "
+                            "(default: on)")
+    group.add_argument("--control-hz", type=float, default=None,
+                       help="with odometry: the driver's control rate (default: 4, "
+                            "simulate's)")
+    group.add_argument("--goal-yaw-deg", type=float, default=0.0,
+                       help="with odometry: the goal's direction in the odometry frame "
+                            "(recovery turns stay within 90 deg of it; default: 0, +x)")
     group.add_argument("--out-bag", default=None, metavar="DIR",
                        help="also write the plans as a ROS 2 bag (a new folder): nav_msgs/Path, "
                             "geometry_msgs/Twist, the overlay as sensor_msgs/Image")
@@ -117,7 +149,66 @@ def _camera_and_stream(args: argparse.Namespace):
     camera = CameraFlags(args.fx, args.fy, args.cx, args.cy, args.camera_height_m,
                          args.camera_pitch_deg)
     return camera, StreamOptions(camera, args.rgb_topic, args.depth_topic, args.info_topic,
-                                 args.max_time_diff, scale)
+                                 args.max_time_diff, scale,
+                                 getattr(args, "odom_topic", None),
+                                 getattr(args, "odom_frame", "odom"),
+                                 getattr(args, "robot_frame", "base_link"))
+
+
+class _Drive:
+    """The robot's driver over a recording with odometry (module docstring: Driving);
+    built at the first frame with a pose and a mounting."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        from smallobstacle.planning.control import CONTROL_HZ
+        from smallobstacle.sources.odometry import PoseHistory
+
+        hz = CONTROL_HZ if args.control_hz is None else args.control_hz
+        if not (math.isfinite(hz) and hz > 0):
+            raise InputError(f"--control-hz must be positive, got {args.control_hz}")
+        if not math.isfinite(args.goal_yaw_deg):
+            raise InputError(f"--goal-yaw-deg must be a finite number, got "
+                             f"{args.goal_yaw_deg}")
+        self.dt, self.memory = 1.0 / hz, args.memory
+        self.goal_yaw = math.radians(args.goal_yaw_deg)
+        self.driver = None
+        self.history = PoseHistory()  # for its jumps
+        self.frames = self.jumps = 0
+
+    def reset(self) -> None:
+        """A new sequence: forget the memory, the recovery and the poses."""
+        if self.driver is not None:
+            self.driver.reset()
+        self.history.poses.clear()
+
+    def command(self, frame, result) -> tuple[float, float] | None:
+        """The ``(v, w)`` the robot is given for this frame, or None without a pose or a
+        mounting (before the first frame with both)."""
+        from smallobstacle.pipeline import ground_model
+        from smallobstacle.planning.control import GuardedDriver, camera_driver
+        from smallobstacle.ros2.messages import frame_stamp_ns
+
+        pose = frame.extras.get("odometry")
+        ground = ground_model(frame)
+        if pose is None or (self.driver is None and ground is None):
+            return None
+        if self.driver is None:
+            self.driver = GuardedDriver(camera_driver(ground, frame.width, frame.height,
+                                                      dt=self.dt), memory=self.memory)
+        if self.history.add(frame_stamp_ns(frame), *pose):
+            log.warning("run: frame %s: the odometry jumped (a reset?): obstacle memory "
+                        "cleared", frame.name)
+            self.driver.reset()
+            self.jumps += 1
+        self.frames += 1
+        heading = math.remainder(pose[2] - self.goal_yaw, 2 * math.pi)
+        return self.driver.command(result.plan, pose, result.seg.road, frame.depth, ground,
+                                   frame.timestamp, heading=heading)
+
+    def to_json(self) -> dict:
+        return {"frames": self.frames, "guarded": 0 if self.driver is None
+                else self.driver.guarded, "jumps": self.jumps, "memory": self.memory}
+
 
 
 def _with_skips(source):
@@ -171,6 +262,7 @@ def run(args: argparse.Namespace) -> int:
     camera, stream = _camera_and_stream(args)
     source = open_source(args.source, args.max_frames, stream)
     geometry = CameraGeometry(camera)
+    drive = _Drive(args)
     segmenter = _segmenter(args)
     cfg = apply_sets(getattr(segmenter, "config", None) or network_config(args), args.set)
     pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), planning_config(cfg)))
@@ -219,6 +311,7 @@ def run(args: argparse.Namespace) -> int:
             if frame.extras.get("sequence") != previous:  # a new sequence: forget the last
                 pipeline.reset()
                 geometry.reset()
+                drive.reset()
             previous = frame.extras.get("sequence")
             try:
                 result = pipeline.step(geometry.mount(frame))
@@ -227,12 +320,16 @@ def run(args: argparse.Namespace) -> int:
                 log.warning("run: frame %d (%s): stop: %s", k, frame.name, detail)
                 stop(k, frame.name, "segmentation failed", detail, frame_stamp_ns(frame))
                 continue
+            command = drive.command(frame, result)
             record = {"frame": k, "name": frame.name, "propagated": result.seg.propagated,
                       **result.plan.to_json(),
                       "latency_ms": {key: round(v, 3) for key, v in result.timings_ms.items()},
                       "mounting": frame.extras["mounting"]}
             if "ground_plane" in frame.extras:
                 record["ground_plane"] = frame.extras["ground_plane"]
+            if command is not None:
+                record["command"] = [round(c, 6) for c in command]
+                record["odometry"] = frame.extras["odometry"]
             distance = path_distance_m(frame, result.plan, args.path_range_m)
             if distance is not None:
                 record["hausdorff_m"] = round(distance, 4)
@@ -246,7 +343,7 @@ def run(args: argparse.Namespace) -> int:
                 save_png(out / f"overlay_{k:06d}.png", overlay)
             if args.out_bag:
                 bag.write(result.plan, frame_stamp_ns(frame), overlay,
-                          costmap_cloud(frame, result))
+                          costmap_cloud(frame, result), command)
     if getattr(source, "skip_log", None) is None:  # counted by the source, not in the stream
         skipped.update(getattr(source, "skipped", None) or {})
     if not totals:
@@ -259,6 +356,6 @@ def run(args: argparse.Namespace) -> int:
               "mean": round(float(np.mean(distances)), 4)},
           "skipped": {"count": sum(skipped.values()), "reasons": dict(skipped)},
           "out": str(out), "plans": str(out / "plans.jsonl"), "video": str(out / "run.mp4"),
-          "bag": args.out_bag},
+          "bag": args.out_bag, "driving": drive.to_json() if drive.frames else None},
          args.json)
     return 0

@@ -24,12 +24,20 @@ Prints a markdown table (one row per scenario and mode) and, with ``--json``, on
 object last. ``--out DIR`` writes ``episodes.jsonl`` (every episode with its trajectory),
 ``summary.json`` and ``config.yaml``; ``--video PATH`` writes the first episode of each
 scenario and mode as an MP4 with the overlay (``PATH`` itself when there is one of them,
-else ``PATH`` with ``_SCENARIO_MODE`` before the suffix).
+else ``PATH`` with ``_SCENARIO_MODE`` before the suffix). ``--out-bag DIR`` records the
+same first episodes as ROS 2 bags (``DIR`` itself, else ``DIR_SCENARIO_MODE``), as a
+real robot would have recorded them: colour, depth, camera info, odometry, TF (the
+mounting on ``/tf_static``) and, beside them, the plans and the commands the robot drove
+(:class:`smallobstacle.ros2.messages.PlanBagWriter` with ``sensors``; stamps from
+:data:`BAG_START_NS`). ``smallobstacle run --source DIR --segmenter ...`` replays such
+a bag through the same pipeline and driver and gives the same plans and commands
+(:mod:`smallobstacle.commands.run`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 from pathlib import Path
@@ -51,6 +59,7 @@ from smallobstacle.commands._common import (
 from smallobstacle.frame import InputError
 
 MIN_HEIGHT_M = 0.05  # the fused rule's confident obstacles stand this high (and the noise)
+BAG_START_NS = 1_000_000_000  # a recorded episode's time 0 (a zero stamp means "unset")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -87,6 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="small obstacles per episode (default: 3,10)")
     parser.add_argument("--video", default=None, metavar="PATH",
                         help="MP4 of the first episode (per scenario and mode) with the overlay")
+    parser.add_argument("--out-bag", default=None, metavar="DIR",
+                        help="record the first episode (per scenario and mode) as a ROS 2 "
+                             "bag: colour, depth, camera info, odometry, TF, plans, commands")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="write episodes.jsonl, summary.json and config.yaml here")
     parser.add_argument("--workers", type=int, default=1,
@@ -142,16 +154,15 @@ def episode_config(args: argparse.Namespace):
                          obstacles=_pair(args.obstacles, int, "--obstacles"))
 
 
-def _segmenter(mode: str, seed: int, network, reliable_m: float):
+def _segmenter(mode: str, network, reliable_m: float):
     """A fresh segmenter of ``mode`` for one episode (the network itself is reused)."""
-    from smallobstacle.geometry.plane import GroundPlaneTracker
     from smallobstacle.segmenters.fused import FusedSegmenter
     from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
     from smallobstacle.segmenters.range import RangeSegmenter
 
     if mode == "oracle":
         return GroundTruthSegmenter()
-    geometric = RangeSegmenter(tracker=GroundPlaneTracker(rng=seed))
+    geometric = RangeSegmenter()  # a fresh tracker, seeded as run's: a recording replays
     if mode == "range":
         return geometric
     if mode == "ours":
@@ -163,6 +174,13 @@ def _segmenter(mode: str, seed: int, network, reliable_m: float):
 def _video_path(path: str, scenario: str, mode: str, single: bool) -> Path:
     p = Path(path)
     return p if single else p.with_name(f"{p.stem}_{scenario}_{mode}{p.suffix or '.mp4'}")
+
+
+def _bag_path(path: str, scenario: str, mode: str, single: bool) -> str:
+    p = Path(path) if single else Path(f"{path}_{scenario}_{mode}")
+    if p.exists():
+        raise InputError(f"--out-bag {p}: already exists (a bag is written to a new folder)")
+    return str(p)
 
 
 def overlay(frame, result, plan, state, mode: str) -> np.ndarray:
@@ -247,26 +265,37 @@ class _Runner:
                                                         sensor.max_range_m)
         return self._reliable[scenario]
 
-    def episode(self, scenario: str, mode: str, index: int, video: str | None) -> dict:
-        """One episode's :meth:`EpisodeResult.to_json`, with its overlay video when named."""
-        from smallobstacle.pipeline import Pipeline
+    def episode(self, scenario: str, mode: str, index: int, video: str | None,
+                bag: str | None = None) -> dict:
+        """One episode's :meth:`EpisodeResult.to_json`, with its overlay video and its
+        recording (``bag``, a ROS 2 bag folder) when named."""
+        from smallobstacle.pipeline import Pipeline, costmap_cloud
+        from smallobstacle.ros2.messages import PlanBagWriter
         from smallobstacle.sim.episode import run_episode
         from smallobstacle.viz import VideoWriter
 
         spec = self.spec(scenario, index)
-        pipeline = Pipeline(_segmenter(mode, spec.seed, self.network, self.reliable_m(scenario)),
+        pipeline = Pipeline(_segmenter(mode, self.network, self.reliable_m(scenario)),
                             self.back_half)
-        writer, hook = None, None
-        if video is not None:
-            writer = VideoWriter(video, fps=self.episode_cfg.control_hz)
+        with contextlib.ExitStack() as stack:
+            writer = recorder = None
+            if video is not None:
+                writer = stack.enter_context(VideoWriter(video,
+                                                         fps=self.episode_cfg.control_hz))
+            if bag is not None:
+                recorder = stack.enter_context(PlanBagWriter(bag, sensors=True))
 
-            def hook(frame, result, plan, state):
-                writer.write(overlay(frame, result, plan, state, mode))
-        try:
-            return run_episode(spec, pipeline, mode, self.episode_cfg, on_step=hook).to_json()
-        finally:
-            if writer is not None:
-                writer.close()
+            def hook(frame, result, plan, state, command):
+                if writer is not None:
+                    writer.write(overlay(frame, result, plan, state, mode))
+                if recorder is not None:
+                    stamp = BAG_START_NS + round(frame.timestamp * 1e9)
+                    recorder.write_sensors(frame, state, command, stamp)
+                    cloud = None if result is None else costmap_cloud(frame, result)
+                    recorder.write(plan, stamp, None, cloud, command)
+
+            return run_episode(spec, pipeline, mode, self.episode_cfg,
+                               on_step=hook if writer or recorder else None).to_json()
 
 
 _RUNNER: _Runner | None = None  # the worker process's runner (--workers > 1)
@@ -352,17 +381,20 @@ def run(args: argparse.Namespace) -> int:
     order = sorted(modes, key=lambda m: m != "oracle")
     # Episode by episode across scenarios and modes: a run stopped early has compared
     # the modes on the same episodes.
-    tasks, videos = [], []
+    tasks, videos, bags = [], [], []
     for i in range(args.episodes):
         for scenario in scenarios:
             for mode in order:
-                video = None
+                video = bag = None
                 if args.video and i == 0:
                     video = str(output_file(_video_path(args.video, scenario, mode, single),
                                             "--video"))
                     videos.append(video)
+                if args.out_bag and i == 0:
+                    bag = _bag_path(args.out_bag, scenario, mode, single)
+                    bags.append(bag)
                 if (scenario, mode, args.seed + i) not in done:
-                    tasks.append((scenario, mode, i, video))
+                    tasks.append((scenario, mode, i, video, bag))
     records = dict(done)
     bar = tqdm(total=len(tasks), desc="episodes", unit="episode")
     pool = None
@@ -402,6 +434,7 @@ def run(args: argparse.Namespace) -> int:
     print(table)
     report = {**run_info, "episodes": args.episodes, "workers": args.workers,
               "summary": summaries, "targets": _targets(summaries), "videos": videos,
+              "bags": bags,
               "out": None if out is None else str(out)}
     if out is not None:
         (out / "summary.json").write_text(json.dumps({**report, "table": table}, indent=1))

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from smallobstacle.frame import InputError
+from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import Plan, metric_path
 from smallobstacle.planning.costmap import cost_to_go
 from smallobstacle.planning.memory import (
@@ -52,6 +53,9 @@ DETOUR_EXTENT_M = 2.0               # the detour's grid reaches this far ahead a
 DETOUR_SPIN_COST = 0.2              # ... and a turn on the spot against its last costs this (m)
 SPIN_DETOUR_TURNS = 8               # this many recovery turns in a row: a detour to the goal
 PARTIAL_RULES = ("follow", "turn")
+CONTROL_HZ = 4.0                    # the robot plans and commands this often (Hz) ...
+LOOKAHEAD_MARGIN_M = 0.5            # ... pure pursuit looks this far past the nearest ground
+MEMORY_KEEP_M = 2.0                 # ... and the memory holds obstacle points this close
 
 
 @dataclass(frozen=True)
@@ -339,3 +343,69 @@ def sweep_times(v: float, w: float, dt: float) -> np.ndarray:
     """Sample times ``(N,)`` in ``(0, dt]`` at most 1 cm and 1 deg of motion apart."""
     n = max(1, math.ceil(max(abs(v) * dt / SWEEP_STEP_M, abs(w) * dt / SWEEP_STEP_RAD)))
     return np.linspace(dt / n, dt, n)
+
+
+def nearest_ground_m(ground: GroundModel, width: int, height: int) -> float:
+    """How far ahead (m) the camera first sees the ground: the bottom row's centre."""
+    return float(ground.pixel_to_ground(height - 1, width // 2)[0])
+
+
+def camera_driver(ground: GroundModel, width: int, height: int, robot: Robot | None = None,
+                  dt: float = 1.0 / CONTROL_HZ, lookahead_margin_m: float = LOOKAHEAD_MARGIN_M,
+                  **kwargs) -> Driver:
+    """The :class:`Driver` of a robot whose camera (``ground``, a ``width`` x ``height``
+    image) first sees the ground :func:`nearest_ground_m` ahead: pure pursuit looks
+    ``lookahead_margin_m`` past that, one step lasts ``dt`` seconds; ``kwargs`` go to
+    :class:`Driver` (``partial``, ``heading_limit_deg``, ``rotate_deg``). ``simulate``
+    and ``run`` on a recording with odometry build their drivers with it."""
+    lookahead = nearest_ground_m(ground, width, height) + lookahead_margin_m
+    return Driver(robot or Robot(), dt, lookahead, **kwargs)
+
+
+class GuardedDriver:
+    """A :class:`Driver` and the obstacle memory it is guarded by, over a stream of
+    frames: what ``simulate`` drives its robot with and ``run`` / the ROS 2 node command
+    a real one with (one rule in one place).
+
+    Each :meth:`command`: the driver's command for the plan; with a ``pose`` (odometry
+    frame) the frame's road and depth go into the memory
+    (:class:`~smallobstacle.planning.memory.ObstacleMemory`, made from the first frame
+    with a ``ground`` model, its ground replaced by each later frame's) and
+    :meth:`Driver.guard` checks the command against it; without a pose, or before any
+    frame had a ground model, the plan's command alone. ``guarded`` counts the commands
+    the guard changed."""
+
+    def __init__(self, driver: Driver, keep_m: float = MEMORY_KEEP_M,
+                 memory: bool = True) -> None:
+        self.driver, self.keep_m, self.use_memory = driver, float(keep_m), bool(memory)
+        self.memory: ObstacleMemory | None = None
+        self.guarded = 0
+
+    def reset(self) -> None:
+        """A new stream or episode: forget the memory and any recovery under way."""
+        self.driver.reset()
+        if self.memory is not None:
+            self.memory.reset()
+
+    def command(self, plan: Plan, pose=None, road: np.ndarray | None = None,
+                depth: np.ndarray | None = None, ground: GroundModel | None = None,
+                t: float = 0.0, heading: float | None = None) -> tuple[float, float]:
+        """``(v m/s, w rad/s)`` for ``plan`` at ``pose`` ``(x, y, yaw)`` (None: unknown);
+        ``road`` ``(H, W)`` the segmenter's binary road before the morphology and
+        ``depth`` ``(H, W)`` metres of the same frame (None when it could not be
+        segmented), ``t`` its time (s), ``heading`` the robot's yaw from the goal's
+        direction (rad, if known)."""
+        v, w = self.driver.command(plan, heading=heading)
+        if pose is None or not self.use_memory:
+            return v, w
+        if ground is not None and road is not None:
+            if self.memory is None:
+                self.memory = ObstacleMemory(ground, keep_m=self.keep_m,
+                                             max_height_m=self.driver.robot.height_m)
+            self.memory.set_ground(ground)
+            self.memory.update(road, pose, t, depth)
+        if self.memory is None:
+            return v, w
+        safe = self.driver.guard(v, w, pose, self.memory, plan)
+        self.guarded += safe != (v, w)
+        return safe

@@ -24,6 +24,12 @@ the tests) and ``rclpy``'s generated classes (:mod:`smallobstacle.ros2.node`). A
     by ``rotate_deg`` over ``rotate_time_s`` (the paper's recovery; zero when
     ``rotate_deg`` is 0).
 * **Image** (``/smallobstacle/overlay``): the overlay as ``rgb8``, stamped like the input.
+* **A robot's recording** (``PlanBagWriter(sensors=True)``, ``simulate --out-bag``):
+  :data:`SENSOR_TOPICS`, a RealSense's colour (``rgb8``) and aligned depth (``32FC1``)
+  with their ``CameraInfo`` in ``camera_color_optical_frame``, ``nav_msgs/Odometry`` on
+  ``/odom`` and ``odom`` → ``base_link`` on ``/tf``, and the mounting ``base_link`` →
+  ``camera_color_optical_frame`` on ``/tf_static``; what the robot was commanded on
+  ``/smallobstacle/cmd_vel`` beside its plans.
 * **PointCloud2** (``/smallobstacle/obstacles``, marking, and ``/smallobstacle/free``,
   clearing): the points of :func:`smallobstacle.geometry.cloud.obstacle_cloud` in the
   robot frame, fields ``x, y, z`` float32 (12 bytes a point, little-endian, one row,
@@ -52,6 +58,17 @@ TYPES = {"path": "nav_msgs/msg/Path", "cmd_vel": "geometry_msgs/msg/Twist",
          "overlay": "sensor_msgs/msg/Image", "obstacles": "sensor_msgs/msg/PointCloud2",
          "free": "sensor_msgs/msg/PointCloud2"}
 FLOAT32 = 7  # sensor_msgs/PointField.FLOAT32
+# A robot's recording (simulate --out-bag): a RealSense's topics, odometry and TF; the
+# node's default topics, so a bag replayed with `ros2 bag play` drives the node as is.
+ODOM_FRAME = "odom"
+OPTICAL_FRAME = "camera_color_optical_frame"
+SENSOR_TOPICS = {"rgb": "/camera/color/image_raw",
+                 "depth": "/camera/aligned_depth_to_color/image_raw",
+                 "info": "/camera/color/camera_info", "odom": "/odom", "tf": "/tf",
+                 "tf_static": "/tf_static"}
+SENSOR_TYPES = {"rgb": "sensor_msgs/msg/Image", "depth": "sensor_msgs/msg/Image",
+                "info": "sensor_msgs/msg/CameraInfo", "odom": "nav_msgs/msg/Odometry",
+                "tf": "tf2_msgs/msg/TFMessage", "tf_static": "tf2_msgs/msg/TFMessage"}
 
 Factory = Callable[..., object]  # make(type_name, **fields) -> message
 
@@ -168,6 +185,79 @@ def image_message(rgb: np.ndarray, stamp_ns: int, make: Factory | None = None,
                 data=np.ascontiguousarray(rgb, np.uint8).reshape(-1))
 
 
+def depth_message(depth: np.ndarray, stamp_ns: int, make: Factory | None = None,
+                  frame_id: str = OPTICAL_FRAME):
+    """``sensor_msgs/msg/Image`` ``32FC1`` (metres, REP 118; 0 = no reading) of an
+    ``(H, W)`` depth image: the floats exactly as they are."""
+    make = make or rosbags_factory()
+    h, w = depth.shape
+    data = np.ascontiguousarray(depth, "<f4").view(np.uint8).reshape(-1)
+    return make("sensor_msgs/msg/Image", header=_header(make, stamp_ns, frame_id), height=h,
+                width=w, encoding="32FC1", is_bigendian=0, step=4 * w, data=data)
+
+
+def camera_info_message(intrinsics, width: int, height: int, stamp_ns: int,
+                        make: Factory | None = None, frame_id: str = OPTICAL_FRAME):
+    """``sensor_msgs/msg/CameraInfo`` of a pinhole camera without distortion."""
+    make = make or rosbags_factory()
+    k = intrinsics
+    roi = make("sensor_msgs/msg/RegionOfInterest", x_offset=0, y_offset=0, height=0,
+               width=0, do_rectify=False)
+    return make("sensor_msgs/msg/CameraInfo", header=_header(make, stamp_ns, frame_id),
+                height=int(height), width=int(width), distortion_model="plumb_bob",
+                d=np.zeros(5), k=np.array([k.fx, 0, k.cx, 0, k.fy, k.cy, 0, 0, 1], float),
+                r=np.eye(3).reshape(-1),
+                p=np.array([k.fx, 0, k.cx, 0, 0, k.fy, k.cy, 0, 0, 0, 1, 0], float),
+                binning_x=0, binning_y=0, roi=roi)
+
+
+def _quaternion(make: Factory, xyzw):
+    x, y, z, w = (float(v) for v in xyzw)
+    return make("geometry_msgs/msg/Quaternion", x=x, y=y, z=z, w=w)
+
+
+def _yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    return 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
+
+
+def odometry_message(pose, command: tuple[float, float], stamp_ns: int,
+                     make: Factory | None = None, odom_frame: str = ODOM_FRAME,
+                     robot_frame: str = ROBOT_FRAME):
+    """``nav_msgs/msg/Odometry``: ``pose`` ``(x, y, yaw)`` in ``odom_frame``, the twist
+    ``command`` ``(v, w)`` in ``robot_frame`` (covariances zero: exact, as simulated)."""
+    make = make or rosbags_factory()
+    x, y, yaw = (float(v) for v in pose)
+    v, w = (float(c) for c in command)
+    vector = "geometry_msgs/msg/Vector3"
+    pose_msg = make("geometry_msgs/msg/Pose",
+                    position=make("geometry_msgs/msg/Point", x=x, y=y, z=0.0),
+                    orientation=_quaternion(make, _yaw_quaternion(yaw)))
+    twist = make("geometry_msgs/msg/Twist", linear=make(vector, x=v, y=0.0, z=0.0),
+                 angular=make(vector, x=0.0, y=0.0, z=w))
+    return make("nav_msgs/msg/Odometry", header=_header(make, stamp_ns, odom_frame),
+                child_frame_id=robot_frame,
+                pose=make("geometry_msgs/msg/PoseWithCovariance", pose=pose_msg,
+                          covariance=np.zeros(36)),
+                twist=make("geometry_msgs/msg/TwistWithCovariance", twist=twist,
+                           covariance=np.zeros(36)))
+
+
+def tf_message(transforms, stamp_ns: int, make: Factory | None = None):
+    """``tf2_msgs/msg/TFMessage`` of ``(parent, child, translation xyz, quaternion xyzw)``
+    transforms."""
+    make = make or rosbags_factory()
+    out = []
+    for parent, child, (tx, ty, tz), q in transforms:
+        transform = make("geometry_msgs/msg/Transform",
+                         translation=make("geometry_msgs/msg/Vector3", x=float(tx),
+                                          y=float(ty), z=float(tz)),
+                         rotation=_quaternion(make, q))
+        out.append(make("geometry_msgs/msg/TransformStamped",
+                        header=_header(make, stamp_ns, parent), child_frame_id=child,
+                        transform=transform))
+    return make("tf2_msgs/msg/TFMessage", transforms=out)
+
+
 def cloud_message(points: np.ndarray, stamp_ns: int, make: Factory | None = None,
                   frame_id: str = ROBOT_FRAME):
     """``sensor_msgs/msg/PointCloud2`` of ``points`` ``(P, 3)`` metres ``(x, y, z)`` in
@@ -194,42 +284,16 @@ def cloud_points(msg) -> np.ndarray:
                      for k in "xyz"], axis=1).astype(np.float32)
 
 
-def yaw_of(q) -> float:
-    """The yaw (rad, about z) of a ``geometry_msgs/Quaternion``."""
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
-def stamp_ns_of(msg) -> int:
-    """A stamped message's ``header.stamp`` in nanoseconds."""
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-
-
-def odometry_pose(msg) -> tuple[int, float, float, float]:
-    """``(stamp_ns, x, y, yaw)`` of a ``nav_msgs/Odometry`` (its pose in its own frame)."""
-    p = msg.pose.pose
-    return stamp_ns_of(msg), float(p.position.x), float(p.position.y), yaw_of(p.orientation)
-
-
-def tf_poses(msg, parent: str, child: str) -> list[tuple[int, float, float, float]]:
-    """``(stamp_ns, x, y, yaw)`` of each transform ``parent`` → ``child`` in a
-    ``tf2_msgs/TFMessage`` (direct transforms only, leading ``/`` ignored)."""
-    out = []
-    for t in msg.transforms:
-        if (t.header.frame_id.lstrip("/"), t.child_frame_id.lstrip("/")) == (
-                parent.lstrip("/"), child.lstrip("/")):
-            tr = t.transform
-            out.append((stamp_ns_of(t), float(tr.translation.x), float(tr.translation.y),
-                        yaw_of(tr.rotation)))
-    return out
-
-
 class PlanBagWriter:
     """Writes plans as a ROS 2 bag (folder ``path``, must not exist): per frame a Path, a
-    Twist and, when given, the overlay Image and the costmap clouds, on :data:`TOPICS`.
-    A context manager."""
+    Twist and, when given, the overlay Image and the costmap clouds, on :data:`TOPICS`;
+    with ``sensors`` also what a robot's camera, odometry and TF publish
+    (:data:`SENSOR_TOPICS`, :meth:`write_sensors`), so the bag is a recording ``run
+    --source`` and the node read. A context manager."""
 
     def __init__(self, path: str | Path, rule: TwistRule | None = None,
-                 robot_frame: str = ROBOT_FRAME, camera_frame: str = CAMERA_FRAME) -> None:
+                 robot_frame: str = ROBOT_FRAME, camera_frame: str = CAMERA_FRAME,
+                 sensors: bool = False) -> None:
         from rosbags.rosbag2 import Writer
         from rosbags.typesys import Stores, get_typestore
 
@@ -240,37 +304,74 @@ class PlanBagWriter:
         self.typestore = get_typestore(Stores.ROS2_HUMBLE)
         self.make = rosbags_factory(self.typestore)
         self.rule, self.robot_frame, self.camera_frame = rule, robot_frame, camera_frame
+        self.sensors = bool(sensors)
+        if self.sensors:
+            self.camera_frame = OPTICAL_FRAME
         self.writer = Writer(self.path, version=9)
         self.connections: dict = {}
         self.count = 0
+        self._static = False
 
     def __enter__(self) -> PlanBagWriter:
         try:
             self.writer.open()
         except Exception as e:
             raise InputError(f"--out-bag {self.path}: cannot write: {e}") from None
-        for key, topic in TOPICS.items():
-            self.connections[key] = self.writer.add_connection(topic, TYPES[key],
+        topics = [(k, t, TYPES[k]) for k, t in TOPICS.items()]
+        if self.sensors:
+            topics += [(k, t, SENSOR_TYPES[k]) for k, t in SENSOR_TOPICS.items()]
+        for key, topic, msgtype in topics:
+            self.connections[key] = self.writer.add_connection(topic, msgtype,
                                                                typestore=self.typestore)
         return self
 
     def __exit__(self, *exc) -> None:
         self.writer.close()
 
+    def _write(self, key: str, msg, stamp_ns: int) -> None:
+        msgtype = TYPES.get(key) or SENSOR_TYPES[key]
+        self.writer.write(self.connections[key], int(stamp_ns),
+                          self.typestore.serialize_cdr(msg, msgtype))
+
     def write(self, plan: Plan, stamp_ns: int, overlay: np.ndarray | None = None,
-              cloud=None) -> None:
+              cloud=None, command: tuple[float, float] | None = None) -> None:
         """One frame's messages, stamped (header and bag time) ``stamp_ns``; ``cloud`` a
-        :class:`~smallobstacle.geometry.cloud.Cloud` (robot frame) or None."""
-        messages = {"path": path_message(plan, stamp_ns, self.make, self.robot_frame),
-                    "cmd_vel": twist_message(plan, self.rule, self.make)}
+        :class:`~smallobstacle.geometry.cloud.Cloud` (robot frame) or None; ``command``
+        the ``(v, w)`` the robot was given (default: the plan's Twist rule)."""
+        make = self.make
+        messages = {"path": path_message(plan, stamp_ns, make, self.robot_frame),
+                    "cmd_vel": (twist_message(plan, self.rule, make) if command is None
+                                else velocity_message(*command, make))}
         if overlay is not None:
-            messages["overlay"] = image_message(overlay, stamp_ns, self.make,
-                                                self.camera_frame)
+            messages["overlay"] = image_message(overlay, stamp_ns, make, self.camera_frame)
         if cloud is not None:
             for key in ("obstacles", "free"):
-                messages[key] = cloud_message(getattr(cloud, key), stamp_ns, self.make,
+                messages[key] = cloud_message(getattr(cloud, key), stamp_ns, make,
                                               self.robot_frame)
         for key, msg in messages.items():
-            self.writer.write(self.connections[key], int(stamp_ns),
-                              self.typestore.serialize_cdr(msg, TYPES[key]))
+            self._write(key, msg, stamp_ns)
         self.count += 1
+
+    def write_sensors(self, frame: Frame, pose, command: tuple[float, float],
+                      stamp_ns: int) -> None:
+        """What the robot's sensors published for ``frame``: ``/tf_static`` once (the
+        mounting, :func:`~smallobstacle.sources.odometry.mounting_transform`), ``/tf``
+        and ``/odom`` at ``pose`` ``(x, y, yaw)`` driving ``command`` ``(v, w)``, the
+        camera info, colour (``rgb8``) and depth (``32FC1``), all stamped ``stamp_ns``."""
+        from smallobstacle.sources.odometry import mounting_transform
+
+        make = self.make
+        if not self._static:
+            mount = mounting_transform(frame.camera_height_m, frame.camera_pitch_deg)
+            self._write("tf_static", tf_message(
+                [(self.robot_frame, OPTICAL_FRAME, *mount)], stamp_ns, make), stamp_ns)
+            self._static = True
+        x, y, yaw = (float(v) for v in pose)
+        self._write("tf", tf_message([(ODOM_FRAME, self.robot_frame, (x, y, 0.0),
+                                       _yaw_quaternion(yaw))], stamp_ns, make), stamp_ns)
+        self._write("odom", odometry_message(pose, command, stamp_ns, make,
+                                             robot_frame=self.robot_frame), stamp_ns)
+        self._write("info", camera_info_message(frame.intrinsics, frame.width, frame.height,
+                                                stamp_ns, make), stamp_ns)
+        self._write("rgb", image_message(frame.rgb, stamp_ns, make, OPTICAL_FRAME), stamp_ns)
+        self._write("depth", depth_message(frame.depth, stamp_ns, make), stamp_ns)

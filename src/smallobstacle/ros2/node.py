@@ -26,7 +26,7 @@ the robot with :class:`~smallobstacle.planning.control.Driver`: the plan's comma
 the memory's guard, which turns a motion that would touch a remembered obstacle (one the
 camera no longer shows, 1.5 m ahead and nearer) into a detour, a turn or a stop. A frame
 with no pose within 0.2 s plans without the memory (counted, said once); odometry that
-jumps (a reset) clears the memory, with a warning (:mod:`smallobstacle.ros2.odometry`).
+jumps (a reset) clears the memory, with a warning (:mod:`smallobstacle.sources.odometry`).
 ``--odometry none``, or no odometry arriving: the plan's Twist rule alone.
 
 ``rclpy`` is not on PyPI: it comes with a ROS 2 installation (``source
@@ -67,10 +67,10 @@ from smallobstacle.ros2.messages import (
     cloud_message,
     image_message,
     path_message,
-    stamp_ns_of,
     twist_message,
     velocity_message,
 )
+from smallobstacle.sources.odometry import stamp_ns_of
 
 log = logging.getLogger(__name__)
 
@@ -102,10 +102,10 @@ class StreamPlanner:
         camera: the user's camera flags (intrinsics until a CameraInfo arrives, mounting).
         rule, robot_frame, camera_frame, overlay: as the outputs need.
         cloud: publish the costmap clouds (a bool, or a callable asked every frame).
-        odometry: a :class:`~smallobstacle.ros2.odometry.PoseHistory` fed by
+        odometry: a :class:`~smallobstacle.sources.odometry.PoseHistory` fed by
             :meth:`odom` / :meth:`tf`, with ``driver`` the
-            :class:`~smallobstacle.planning.control.Driver` (module docstring: the obstacle
-            memory); None: no memory, the Twist rule alone.
+            :class:`~smallobstacle.planning.control.GuardedDriver` (module docstring: the
+            obstacle memory); None: no memory, the Twist rule alone.
     """
 
     def __init__(self, pipeline, make: Factory, camera=None, rule: TwistRule | None = None,
@@ -122,7 +122,6 @@ class StreamPlanner:
         self.odometry, self.driver = odometry, driver
         if (odometry is None) != (driver is None):
             raise InputError("StreamPlanner: odometry and driver come together")
-        self.memory = None  # an ObstacleMemory from the first posed frame with a mounting
         self.info = None
         self.frames = 0
         self.stops = 0
@@ -130,13 +129,13 @@ class StreamPlanner:
 
     def odom(self, msg) -> None:
         """Take a ``nav_msgs/Odometry`` (its pose, the odometry frame)."""
-        from smallobstacle.ros2.messages import odometry_pose
+        from smallobstacle.sources.odometry import odometry_pose
 
         self._pose(*odometry_pose(msg))
 
     def tf(self, msg, parent: str = "odom") -> None:
         """Take the ``parent`` → robot-frame transforms of a ``tf2_msgs/TFMessage``."""
-        from smallobstacle.ros2.messages import tf_poses
+        from smallobstacle.sources.odometry import tf_poses
 
         for pose in tf_poses(msg, parent, self.robot_frame):
             self._pose(*pose)
@@ -145,32 +144,26 @@ class StreamPlanner:
         if self.odometry is not None and self.odometry.add(stamp_ns, x, y, yaw):
             log.warning("smallobstacle-ros2: the odometry jumped (a reset?): obstacle "
                         "memory cleared")
-            if self.memory is not None:
-                self.memory.reset()
             self.driver.reset()
+
+    @property
+    def memory(self):
+        """The driver's :class:`~smallobstacle.planning.memory.ObstacleMemory` (None until
+        the first posed frame with a mounting, or without odometry)."""
+        return None if self.driver is None else self.driver.memory
 
     def _command(self, frame: Frame, result, stamp_ns: int) -> tuple[float, float]:
         """The driver's ``(v, w)`` for this frame, guarded by the memory when posed."""
         from smallobstacle.pipeline import ground_model
-        from smallobstacle.planning.memory import ObstacleMemory
 
-        v, w = self.driver.command(result.plan)
         pose = self.odometry.at(stamp_ns)
         if pose is None:
             if self.unposed == 0:
                 log.warning("smallobstacle-ros2: no odometry pose near frame %d's stamp: "
                             "planning without the obstacle memory (counted)", self.frames)
             self.unposed += 1
-            return v, w
-        ground = ground_model(frame)
-        if ground is not None:
-            if self.memory is None:
-                self.memory = ObstacleMemory(ground, max_height_m=self.driver.robot.height_m)
-            self.memory.set_ground(ground)
-            self.memory.update(result.seg.road, pose, stamp_ns * 1e-9, frame.depth)
-        if self.memory is None:
-            return v, w
-        return self.driver.guard(v, w, pose, self.memory, result.plan)
+        return self.driver.command(result.plan, pose, result.seg.road, frame.depth,
+                                   ground_model(frame), stamp_ns * 1e-9)
 
     def camera_info(self, msg) -> None:
         """Keep the latest calibrated ``CameraInfo``'s intrinsics."""
@@ -343,17 +336,17 @@ def _planner(args: argparse.Namespace) -> StreamPlanner:
 
 
 def memory_driver(plan_cfg, robot_length_m: float = 0.5, rule: TwistRule | None = None):
-    """The node's ``(PoseHistory, Driver)``: the robot ``robot_length_m`` x
+    """The node's ``(PoseHistory, GuardedDriver)``: the robot ``robot_length_m`` x
     ``planning.robot_width_m``, the Twist rule's speed, yaw-rate limit and look-ahead, its
     recovery turn over ``rotate_time_s`` (the driver's step), ``planning.rotate_deg``."""
-    from smallobstacle.planning.control import Driver, Robot
-    from smallobstacle.ros2.odometry import PoseHistory
+    from smallobstacle.planning.control import Driver, GuardedDriver, Robot
+    from smallobstacle.sources.odometry import PoseHistory
 
     rule = rule or TwistRule()
     robot = Robot(length_m=robot_length_m, width_m=plan_cfg.robot_width_m,
                   max_speed_mps=rule.speed_mps, max_yaw_rate=rule.max_yaw_rate)
-    return PoseHistory(), Driver(robot, rule.rotate_time_s, rule.lookahead_m,
-                                 rotate_deg=plan_cfg.rotate_deg)
+    return PoseHistory(), GuardedDriver(Driver(robot, rule.rotate_time_s, rule.lookahead_m,
+                                               rotate_deg=plan_cfg.rotate_deg))
 
 
 if __name__ == "__main__":

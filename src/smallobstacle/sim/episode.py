@@ -64,9 +64,16 @@ from smallobstacle import labels
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import Plan, stop_plan
-from smallobstacle.planning.memory import ObstacleMemory
+from smallobstacle.planning.control import (
+    CONTROL_HZ,
+    LOOKAHEAD_MARGIN_M,
+    MEMORY_KEEP_M,
+    GuardedDriver,
+    camera_driver,
+    nearest_ground_m,
+)
 from smallobstacle.sim.camera import CameraModel
-from smallobstacle.sim.drive import Collider, Driver, Robot, arc, sweep_times
+from smallobstacle.sim.drive import Collider, Robot, arc, sweep_times
 from smallobstacle.sim.scenes import (
     SCENARIOS,
     SPLITS,
@@ -101,18 +108,18 @@ class EpisodeConfig:
     goal_m: tuple[float, float] = (10.0, 20.0)
     obstacles: tuple[int, int] = (3, 10)
     small_only_fraction: float = 1 / 3
-    control_hz: float = 4.0
+    control_hz: float = CONTROL_HZ
     blur: bool = True
     exposure_s: float = 0.03
     max_blur_renders: int = 5
     time_limit_factor: float = 2.0
     stuck_s: float = 20.0             # no 0.25 m of progress along the route for this long
-    lookahead_margin_m: float = 0.5   # pure pursuit looks this far past the nearest ground seen
+    lookahead_margin_m: float = LOOKAHEAD_MARGIN_M  # pure pursuit: this past the nearest ground
     passage_margin_m: float = 0.2     # free passage: the robot's width plus this on each side
     partial: str = "follow"           # plans not reached: "follow" their free steps or "turn"
     heading_limit_deg: float | None = 90.0  # recovery turns stay this close to the goal's side
     memory: bool = True               # guard commands with the blind zone's obstacle memory
-    memory_keep_m: float = 2.0        # ... holding obstacle points this close to the robot
+    memory_keep_m: float = MEMORY_KEEP_M  # ... holding obstacle points this close to the robot
     robot: Robot = field(default_factory=Robot)
 
     def __post_init__(self) -> None:
@@ -366,7 +373,7 @@ def _fusion_counts(added: np.ndarray, label: np.ndarray) -> tuple[int, int, int]
     return false, int((blobs[:, labels.OBSTACLE] > 0).sum()), int(blobs[:, labels.ROAD].sum())
 
 
-StepHook = Callable[[Frame, object, Plan, np.ndarray], None]
+StepHook = Callable[[Frame, object, Plan, np.ndarray, tuple[float, float]], None]
 
 
 def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig | None = None,
@@ -374,19 +381,20 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
     """Drive ``spec`` with ``pipeline`` (a :class:`~smallobstacle.pipeline.Pipeline`; its
     ``reset`` is called first) until the goal, a collision or the time limit (module
     docstring). ``perception`` names the mode in the result; ``on_step(frame, result,
-    plan, state)`` sees every step (``result`` None when the pipeline failed)."""
+    plan, state, command)`` sees every step: the robot's ``state`` ``(x, y, yaw)`` when
+    the frame was taken and the ``(v, w)`` it then drove (``result`` None when the
+    pipeline failed)."""
     cfg = cfg or EpisodeConfig()
     robot, dt = cfg.robot, cfg.dt
     camera = cfg.camera(spec.scenario)
     ground = GroundModel(camera.intrinsics, camera.height_m, camera.pitch_deg)
-    nearest_x = float(ground.pixel_to_ground(camera.height - 1, camera.width // 2)[0])
+    nearest_x = nearest_ground_m(ground, camera.width, camera.height)  # for the blur
     nearest_depth = nearest_x * math.cos(math.radians(camera.pitch_deg)) \
         + camera.height_m * math.sin(math.radians(camera.pitch_deg))
-    driver = Driver(robot, dt, nearest_x + cfg.lookahead_margin_m, partial=cfg.partial,
-                    heading_limit_deg=cfg.heading_limit_deg)
-    memory = (ObstacleMemory(ground, keep_m=cfg.memory_keep_m, max_height_m=robot.height_m)
-              if cfg.memory else None)
-    guarded = 0
+    driver = GuardedDriver(camera_driver(ground, camera.width, camera.height, robot, dt,
+                                         cfg.lookahead_margin_m, partial=cfg.partial,
+                                         heading_limit_deg=cfg.heading_limit_deg),
+                           keep_m=cfg.memory_keep_m, memory=cfg.memory)
     time_limit = cfg.time_limit_factor * spec.goal_x / robot.max_speed_mps + 10.0
     started = time.perf_counter()
     pipeline.reset()
@@ -435,13 +443,10 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
                 fusion += _fusion_counts(added, obs.label)
                 fusion_frames += 1
             statuses[plan.status] += 1
-            v, w = driver.command(plan, heading=float(state[2]))  # the goal lies along +x
-            if memory is not None:
-                if result is not None:  # what the segmenter saw, before the morphology
-                    memory.update(result.seg.road, state, t, frame.depth)
-                safe = driver.guard(v, w, state, memory, plan)
-                guarded += safe != (v, w)
-                v, w = safe
+            # what the segmenter saw, before the morphology; the goal lies along +x
+            v, w = driver.command(plan, state, None if result is None else result.seg.road,
+                                  frame.depth, ground, t, heading=float(state[2]))
+            at_frame = state
             times = sweep_times(v, w, dt)
             states = arc(state, v, w, times)
             hit = collider.sweep(states)
@@ -465,7 +470,7 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
             ms["perception"] += (t2 - t1) * 1e3
             ms["control"] += (t3 - t2) * 1e3
             if on_step is not None:
-                on_step(frame, result, plan, state)
+                on_step(frame, result, plan, at_frame, (v, w))
             if state[0] >= progress_x + PROGRESS_M:
                 progress_x, progress_t = float(state[0]), t
             if outcome != "timeout":
@@ -483,7 +488,7 @@ def run_episode(spec: EpisodeSpec, pipeline, perception: str, cfg: EpisodeConfig
                          len(spec.obstacles), spec.small_only, t, distance, steps,
                          dict(statuses), failures, collision, per_step,
                          renders / max(steps, 1), np.asarray(trajectory), stuck, fusion_json,
-                         time.perf_counter() - started, guarded)
+                         time.perf_counter() - started, driver.guarded)
 
 
 def _describe_hit(spec: EpisodeSpec, parts: list[int], state, t: float,

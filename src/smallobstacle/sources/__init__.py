@@ -99,7 +99,9 @@ def _stream_source(spec: str, limit: int | None, options: StreamOptions) -> Fram
 
     return RosBag.from_spec(spec, limit, rgb_topic=options.rgb_topic,
                             depth_topic=options.depth_topic, info_topic=options.info_topic,
-                            camera=options.camera, max_time_diff_s=options.max_time_diff_s)
+                            camera=options.camera, max_time_diff_s=options.max_time_diff_s,
+                            odom_topic=options.odom_topic, odom_frame=options.odom_frame,
+                            robot_frame=options.robot_frame)
 
 
 @dataclass

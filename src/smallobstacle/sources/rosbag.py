@@ -25,10 +25,21 @@ without a depth image close enough, an undecodable image or an unsupported encod
 skipped with a warning and counted (:attr:`RosBag.skip_log`). When colour and depth
 differ in size the colour image is resized to the depth image's (notice once).
 
+Odometry and mounting (a robot's recording; :mod:`smallobstacle.sources.odometry`): the
+poses of a ``nav_msgs/Odometry`` topic (``odom_topic``, default the bag's only one), else
+of the ``odom_frame`` → ``robot_frame`` transforms on ``/tf``, are read in a first pass
+over those topics; each frame carries the pose nearest its stamp within
+:data:`POSE_MAX_AGE_S` as ``extras["odometry"]`` ``[x, y, yaw]`` (absent without one).
+The camera's mounting comes from the transform ``robot_frame`` → the colour image's
+``frame_id`` on ``/tf_static`` (or ``/tf``), composed along the tree: the frame's
+``camera_height_m`` / ``camera_pitch_deg`` (``mounting`` ``source``), else unknown
+(flags or the ground-plane estimate, :mod:`smallobstacle.geometry.camera`). Which
+topics gave them is logged once.
+
 Each frame: ``timestamp`` (seconds), ``extras``: ``stamp_ns`` (the colour stamp,
 nanoseconds, to stamp outputs exactly), ``sequence`` (the bag's name), ``rgb_topic``,
-``depth_topic``, ``depth_time_diff_s``. Spec: a ``.bag`` file or a ROS 2 bag folder
-(holding ``metadata.yaml``).
+``depth_topic``, ``depth_time_diff_s`` and ``odometry`` where known. Spec: a ``.bag``
+file or a ROS 2 bag folder (holding ``metadata.yaml``).
 """
 
 from __future__ import annotations
@@ -46,6 +57,12 @@ import numpy as np
 
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.geometry.camera import CameraFlags, intrinsics_notice, resolve_intrinsics
+from smallobstacle.sources.odometry import (
+    TransformTree,
+    mounting_of,
+    odometry_pose,
+    tf_poses,
+)
 from smallobstacle.sources.stream import MAX_TIME_DIFF_S, SkipLog
 
 log = logging.getLogger(__name__)
@@ -53,9 +70,12 @@ log = logging.getLogger(__name__)
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+ODOMETRY = "nav_msgs/msg/Odometry"
+TF = "tf2_msgs/msg/TFMessage"
 IMAGE_TYPES = (IMAGE, COMPRESSED)
 TRANSPORTS = ("compressed", "compressedDepth")
 DEPTH_LAG_S = 1.0  # a colour image waits at most this long for its depth image
+POSE_MAX_AGE_S = 0.2  # a frame's odometry pose lies at most this far from its stamp
 
 
 class _Skip(Exception):
@@ -194,7 +214,9 @@ class RosBag:
     def __init__(self, path: str | Path, *, rgb_topic: str | None = None,
                  depth_topic: str | None = None, info_topic: str | None = None,
                  camera: CameraFlags | None = None, max_time_diff_s: float = MAX_TIME_DIFF_S,
-                 limit: int | None = None, name: str | None = None) -> None:
+                 limit: int | None = None, name: str | None = None,
+                 odom_topic: str | None = None, odom_frame: str = "odom",
+                 robot_frame: str = "base_link") -> None:
         self.path = Path(path)
         if not self.path.exists():
             raise InputError(f"bag {self.path}: no such file or folder")
@@ -207,10 +229,13 @@ class RosBag:
         self.camera, self.limit = camera, limit
         self.max_time_diff_ns = int(round(max_time_diff_s * 1e9))
         self.skip_log = SkipLog(self.name)
+        self.odom_frame, self.robot_frame = odom_frame, robot_frame
         with self._reader() as reader:
             self._choose_topics(reader, rgb_topic, depth_topic, info_topic)
             self.info = self._read_info(reader)
+            self._read_poses(reader, odom_topic)
         self._noticed = False
+        self._mountings: dict[str, tuple[float, float] | None] = {}
 
     @classmethod
     def from_spec(cls, spec: str, limit: int | None = None, **options) -> RosBag:
@@ -297,6 +322,69 @@ class RosBag:
         log.warning("%s: %s holds no message", self.name, self.info_topic)
         return None
 
+    def _read_poses(self, reader, odom_topic: str | None) -> None:
+        """The first pass (module docstring): ``self.pose_stamps`` ``(N,)`` int64 ns and
+        ``self.poses`` ``(N, 3)`` float64 ``(x, y, yaw)`` by stamp, ``self.tree`` the
+        TF tree, ``self.odometry_source`` what gave the poses (None: nothing)."""
+        by_topic = {c.topic: c for c in reader.connections}
+        odometry = sorted(t for t, c in by_topic.items() if c.msgtype == ODOMETRY)
+        if odom_topic is not None and by_topic.get(odom_topic) is None:
+            raise InputError(f"bag {self.path}: no odometry topic {odom_topic!r} "
+                             f"(nav_msgs/Odometry topics: {', '.join(odometry) or 'none'})")
+        if odom_topic is not None and by_topic[odom_topic].msgtype != ODOMETRY:
+            raise InputError(f"bag {self.path}: topic {odom_topic!r} is a "
+                             f"{by_topic[odom_topic].msgtype}, not a {ODOMETRY}")
+        if odom_topic is None and len(odometry) == 1:
+            odom_topic = odometry[0]
+        conns = [c for c in reader.connections if c.msgtype == TF
+                 or c.topic == odom_topic]
+        poses, tf, self.tree = [], [], TransformTree()
+        for conn, _, raw in reader.messages(connections=conns) if conns else ():
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+            except Exception as e:
+                self.skip_log.add(f"{conn.topic}", "corrupt message", str(e))
+                continue
+            if conn.topic == odom_topic:
+                poses.append(odometry_pose(msg))
+            else:
+                self.tree.add(msg)
+                tf += tf_poses(msg, self.odom_frame, self.robot_frame)
+        self.odometry_source = None
+        if poses:
+            self.odometry_source = f"odometry {odom_topic}"
+        elif tf:
+            poses, self.odometry_source = tf, f"tf {self.odom_frame} -> {self.robot_frame}"
+        poses.sort(key=lambda p: p[0])
+        self.pose_stamps = np.array([p[0] for p in poses], np.int64)
+        self.poses = np.array([p[1:] for p in poses], np.float64).reshape(-1, 3)
+        if self.odometry_source:
+            log.warning("%s: robot poses from %s (%d)", self.name, self.odometry_source,
+                        len(poses))
+
+    def pose_at(self, stamp_ns: int) -> np.ndarray | None:
+        """The ``(x, y, yaw)`` pose nearest ``stamp_ns`` within :data:`POSE_MAX_AGE_S`."""
+        if not len(self.pose_stamps):
+            return None
+        k = int(np.searchsorted(self.pose_stamps, stamp_ns))
+        near = [j for j in (k - 1, k) if 0 <= j < len(self.pose_stamps)]
+        j = min(near, key=lambda j: abs(int(self.pose_stamps[j]) - stamp_ns))
+        if abs(int(self.pose_stamps[j]) - stamp_ns) > POSE_MAX_AGE_S * 1e9:
+            return None
+        return self.poses[j]
+
+    def mounting(self, frame_id: str) -> tuple[float, float] | None:
+        """``(height m, pitch deg)`` of the camera frame ``frame_id`` below the robot frame
+        on the TF tree, or None (logged once per frame id)."""
+        if frame_id not in self._mountings:
+            m = self.tree.lookup(self.robot_frame, frame_id) if frame_id else None
+            self._mountings[frame_id] = None if m is None else mounting_of(m)
+            if m is not None:
+                h, p = self._mountings[frame_id]
+                log.warning("%s: camera mounting from TF %s -> %s: %.3f m, pitch %.2f deg",
+                            self.name, self.robot_frame, frame_id, h, p)
+        return self._mountings[frame_id]
+
     # -------------------------------------------------------------------- reading
     def __iter__(self) -> Iterator[Frame]:
         self.skip_log.clear()
@@ -374,7 +462,12 @@ class RosBag:
         if not self._noticed:
             intrinsics_notice(self.name, origin, intrinsics, self.camera)
             self._noticed = True
+        extras = {"stamp_ns": stamp, "sequence": self.path.stem,
+                  "rgb_topic": self.rgb_topic, "depth_topic": self.depth_topic,
+                  "depth_time_diff_s": (depth_stamp - stamp) * 1e-9}
+        pose = self.pose_at(stamp)
+        if pose is not None:
+            extras["odometry"] = [float(v) for v in pose]
+        height, pitch = self.mounting(msg.header.frame_id) or (None, None)
         return Frame(rgb, depth, intrinsics, timestamp=stamp * 1e-9, name=name,
-                     extras={"stamp_ns": stamp, "sequence": self.path.stem,
-                             "rgb_topic": self.rgb_topic, "depth_topic": self.depth_topic,
-                             "depth_time_diff_s": (depth_stamp - stamp) * 1e-9})
+                     camera_height_m=height, camera_pitch_deg=pitch, extras=extras)

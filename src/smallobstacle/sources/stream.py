@@ -27,7 +27,10 @@ class StreamOptions:
     """What the user may say about a recorded or live stream (``run`` flags): the camera
     (its intrinsics are used where the source has none), the bag topics and the
     colour-depth matching limit in seconds, and the depth units per metre of a TUM
-    folder's PNGs (5000 in the benchmark; 1000 for recordings in millimetres)."""
+    folder's PNGs (5000 in the benchmark; 1000 for recordings in millimetres); a bag's
+    odometry (``odom_topic``: a ``nav_msgs/Odometry`` topic, default the bag's only one,
+    else the ``odom_frame`` → ``robot_frame`` transforms on ``/tf``) and the robot frame
+    its camera's mounting hangs below on ``/tf_static``."""
 
     camera: CameraFlags | None = None
     rgb_topic: str | None = None
@@ -35,6 +38,9 @@ class StreamOptions:
     info_topic: str | None = None
     max_time_diff_s: float = MAX_TIME_DIFF_S
     tum_depth_scale: float = 5000.0
+    odom_topic: str | None = None
+    odom_frame: str = "odom"
+    robot_frame: str = "base_link"
 
 
 @dataclass(frozen=True)

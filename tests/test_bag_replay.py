@@ -1,0 +1,146 @@
+"""A robot's recording without a robot (issue 21, item 4): ``simulate --out-bag`` records an
+episode as a robot would (colour, depth, camera info, odometry, TF), and ``run --source
+BAG`` replays it through the same pipeline and driver with the same plans and commands;
+the TF mounting and the odometry the bag reader takes from it (sources/odometry.py)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from smallobstacle.cli import main
+from smallobstacle.frame import InputError
+from smallobstacle.ros2.messages import rosbags_factory, tf_message
+from smallobstacle.sources.odometry import TransformTree, mounting_of, mounting_transform
+from smallobstacle.sources.rosbag import RosBag
+
+TS = get_typestore(Stores.ROS2_HUMBLE)
+
+
+def _messages(bag: Path, topic: str) -> dict[int, object]:
+    with AnyReader([bag], default_typestore=TS) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return {t: reader.deserialize(raw, c.msgtype)
+                for c, t, raw in reader.messages(connections=conns)}
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """Indoor episode 0 (5-8 obstacles, goal 4 m, 160x120) driven by the range baseline
+    with the memory, recorded; and ``run``'s replay of it."""
+    root = tmp_path_factory.mktemp("replay")
+    bag, out, replay = root / "episode", root / "run", root / "replay"
+    assert main(["simulate", "--scenario", "indoor", "--episodes", "1", "--perception",
+                 "range", "--size", "160x120", "--goal-m", "4", "--obstacles", "5,8",
+                 "--out-bag", str(bag), "--out", str(root / "sim")]) == 0
+    episode = json.loads((root / "sim" / "episodes.jsonl").read_text().splitlines()[0])
+    assert main(["run", "--source", str(bag), "--segmenter", "range", "--out", str(out),
+                 "--out-bag", str(replay), "--no-images", "--json"]) == 0
+    return bag, out, replay, episode
+
+
+def test_simulate_records_what_a_robot_publishes(recording):
+    bag, _, _, episode = recording
+    source = RosBag(bag)
+    frames = list(source)
+    assert len(frames) == episode["steps"] == 53 and episode["outcome"] == "goal"
+    assert source.odometry_source == "odometry /odom"
+    first, last = frames[0], frames[-1]
+    assert (first.width, first.height) == (160, 120)
+    assert first.camera_height_m == pytest.approx(1.2, abs=1e-12)
+    assert first.camera_pitch_deg == pytest.approx(15.0, abs=1e-9)
+    assert first.extras["odometry"] == [0.0, 0.0, 0.0]
+    # each frame's pose is where the simulated robot stood when it was taken
+    trajectory = np.array(episode["trajectory"])
+    poses = np.array([f.extras["odometry"] for f in frames])
+    np.testing.assert_allclose(poses, trajectory[:-1], atol=5e-5)  # the JSON keeps 4 digits
+    assert first.extras["stamp_ns"] == 1_000_000_000  # BAG_START_NS, then 0.25 s apart
+    assert frames[1].extras["stamp_ns"] - first.extras["stamp_ns"] == 250_000_000
+    assert last.extras["odometry"][0] < 4.0 <= trajectory[-1][0]  # crossed the goal line
+    tf = _messages(bag, "/tf_static")
+    assert len(tf) == 1
+    (edge,) = next(iter(tf.values())).transforms
+    assert (edge.header.frame_id, edge.child_frame_id) == ("base_link",
+                                                           "camera_color_optical_frame")
+
+
+def test_run_on_the_recording_gives_simulates_plans_and_commands(recording):
+    bag, out, replay, episode = recording
+    recorded = _messages(bag, "/smallobstacle/cmd_vel")
+    replayed = _messages(replay, "/smallobstacle/cmd_vel")
+    assert sorted(recorded) == sorted(replayed) and len(recorded) == 53
+    v = np.array([[m.linear.x, m.angular.z] for _, m in sorted(recorded.items())])
+    v2 = np.array([[m.linear.x, m.angular.z] for _, m in sorted(replayed.items())])
+    np.testing.assert_allclose(v2, v, atol=1e-9)
+    # the memory's guard acted on this episode: the replay reproduces its detours too
+    assert episode["guarded"] == 20
+    report = [json.loads(line) for line in (out / "plans.jsonl").read_text().splitlines()]
+    assert [r["status"] for r in report].count("blocked") == episode["statuses"]["blocked"]
+    np.testing.assert_allclose([r["command"] for r in report], v, atol=1e-6)
+    paths, paths2 = (_messages(b, "/smallobstacle/path") for b in (bag, replay))
+    for stamp, path in paths.items():
+        a = [(p.pose.position.x, p.pose.position.y) for p in path.poses]
+        b = [(p.pose.position.x, p.pose.position.y) for p in paths2[stamp].poses]
+        assert len(a) == len(b)
+        np.testing.assert_allclose(np.reshape(b, (-1, 2)), np.reshape(a, (-1, 2)), atol=1e-9)
+
+
+def test_the_mounting_comes_off_a_tf_chain():
+    make = rosbags_factory(TS)
+    tree = TransformTree()
+    # base_link -> camera_link 0.1 m ahead, 1.0 m up, pitched 10 deg down; then the
+    # optical frame's fixed rotation (REP 103: z forward, x right, y down)
+    link = mounting_transform(1.0, 10.0)
+    from scipy.spatial.transform import Rotation
+
+    body = Rotation.from_euler("y", 10.0, degrees=True).as_quat()
+    optical = Rotation.from_euler("y", 10.0, degrees=True).inv() * Rotation.from_quat(link[1])
+    tree.add(tf_message([("base_link", "camera_link", (0.1, 0.0, 1.0), body),
+                         ("camera_link", "camera_optical", (0.0, 0.0, 0.0),
+                          optical.as_quat())], 5, make))
+    m = tree.lookup("base_link", "camera_optical")
+    height, pitch = mounting_of(m)
+    assert height == pytest.approx(1.0) and pitch == pytest.approx(10.0)
+    np.testing.assert_allclose(m[:3, 3], [0.1, 0.0, 1.0])
+    # the optical axis points ahead and down, its x axis to the robot's right
+    np.testing.assert_allclose(m[:3, 2], [math.cos(math.radians(10)), 0,
+                                          -math.sin(math.radians(10))], atol=1e-12)
+    np.testing.assert_allclose(m[:3, 0], [0, -1, 0], atol=1e-12)
+    assert tree.lookup("odom", "camera_optical") is None
+    assert mounting_of(tree.lookup("base_link", "camera_link"))[1] == pytest.approx(-80.0)
+
+
+def test_odometry_that_jumps_clears_runs_memory(recording, tmp_path, caplog, capsys):
+    """A bag whose odometry restarts from the origin half-way (a reset): the memory is
+    cleared, said once, counted in the summary's driving."""
+    from rosbags.rosbag2 import Reader, Writer
+
+    bag = recording[0]
+    jumped = tmp_path / "jumped"
+    with Reader(bag) as reader, Writer(jumped, version=9) as writer:
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=TS)
+                 for c in reader.connections}
+        for c, t, raw in reader.messages():
+            if c.topic == "/odom" and t >= 1_000_000_000 + 5_000_000_000:
+                msg = TS.deserialize_cdr(raw, c.msgtype)
+                msg.pose.pose.position.x -= 2.0
+                raw = TS.serialize_cdr(msg, c.msgtype)
+            writer.write(conns[c.id], t, raw)
+    caplog.set_level(logging.WARNING)
+    assert main(["run", "--source", str(jumped), "--segmenter", "range", "--out",
+                 str(tmp_path / "run"), "--no-images", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["driving"]["jumps"] == 1 and summary["driving"]["frames"] == 53
+    assert caplog.text.count("the odometry jumped") == 1
+
+
+def test_a_missing_odometry_topic_is_one_line(recording):
+    with pytest.raises(InputError, match="no odometry topic '/wheel_odom'.*/odom"):
+        RosBag(recording[0], odom_topic="/wheel_odom")
