@@ -8,13 +8,13 @@
 #   one-stage      --one-stage (stage 1's road alone; enclosed non-road = obstacle)
 #   min-height     --obstacle-min-height-m 0.02 (obstacle pixels within 2 cm of the
 #                  ground plane become road; beyond the paper)
-#   abl-ref, abl-noblur, abl-depth   the equal-budget training runs of
+#   abl-ref, abl-noblur, abl-depth, abl-s1flow, abl-s1noflow   the equal-budget training runs of
 #                  docs/scripts/ablation-and-recipes.sh (runs/NAME/model.safetensors)
 # ROWS="..." picks rows; SPLITS="..." picks splits.
 set -e
 source .venv/bin/activate
 mkdir -p runs/ablation
-for row in ${ROWS:-shipped whole-frame no-propagation one-stage min-height abl-ref abl-noblur abl-depth}; do
+for row in ${ROWS:-shipped whole-frame no-propagation one-stage min-height abl-ref abl-noblur abl-depth abl-s1flow abl-s1noflow}; do
   case $row in
     shipped)        args=() ;;
     whole-frame)    args=(--roi-crop none) ;;
