@@ -334,3 +334,23 @@ def test_resume_refuses_a_run_with_other_settings(tmp_path, capsys):
     assert "was run with seed = 0" in capsys.readouterr().err
     assert main([*TINY_RUN, "--episodes", "1", "--resume"]) == 2
     assert "--resume continues the run in --out" in capsys.readouterr().err
+
+
+def test_the_report_judges_issue_21s_targets():
+    from smallobstacle.commands.simulate import _targets
+
+    def mode(success, small, hits=0):
+        return {"success_rate": success, "small_only_success_rate": small,
+                "collisions_by_kind": {"obstacle>=10cm": hits} if hits else {}}
+
+    report = _targets({"indoor": {"oracle": mode(0.99, 1.0), "ours": mode(0.97, 0.96),
+                                  "fused": mode(0.96, 0.98, hits=1)},
+                       "outdoor": {"range": mode(0.5, None)}})
+    indoor = report["indoor"]
+    assert (indoor["oracle_success_ge_99"], indoor["ours_success_ge_97"],
+            indoor["fused_success_ge_97"]) == (True, True, False)
+    assert indoor["small_only_ours_minus_oracle_pp"] == pytest.approx(-4.0)
+    assert indoor["small_only_ours_within_3pp"] is False
+    assert indoor["hits_ge_10cm"] == {"oracle": 0, "ours": 0, "fused": 1}
+    outdoor = report["outdoor"]
+    assert outdoor["oracle_success_ge_99"] is None and outdoor["small_only_ours_within_3pp"] is None

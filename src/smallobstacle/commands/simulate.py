@@ -200,19 +200,26 @@ def overlay(frame, result, plan, state, mode: str) -> np.ndarray:
 
 
 def _targets(summaries: dict) -> dict:
-    """The issue's targets where the modes they compare were run (None where not)."""
+    """Issue 21's closed-loop targets where the modes they compare were run (None where
+    not): ``oracle`` >= 99 % success, ``ours`` and ``fused`` >= 97 %, on the small-only
+    episodes ``ours`` within 3 points of ``oracle``, no mode hitting an obstacle >= 10 cm."""
+    def rate(modes: dict, mode: str, at_least: float) -> bool | None:
+        return None if mode not in modes else modes[mode]["success_rate"] >= at_least
+
     out = {}
     for scenario, modes in summaries.items():
-        ours, fused, rng = modes.get("ours"), modes.get("fused"), modes.get("range")
+        ours, oracle = modes.get("ours"), modes.get("oracle")
         small_gap = None
-        if ours and rng and ours["small_only_success_rate"] is not None \
-                and rng["small_only_success_rate"] is not None:
-            small_gap = 100.0 * (ours["small_only_success_rate"] - rng["small_only_success_rate"])
+        if ours and oracle and ours["small_only_success_rate"] is not None \
+                and oracle["small_only_success_rate"] is not None:
+            small_gap = 100.0 * (ours["small_only_success_rate"]
+                                 - oracle["small_only_success_rate"])
         out[scenario] = {
-            "ours_success_ge_95": None if not ours else ours["success_rate"] >= 0.95,
-            "fused_ge_ours": (None if not (ours and fused)
-                              else fused["success_rate"] >= ours["success_rate"]),
-            "small_only_ours_minus_range_pp": small_gap,
+            "oracle_success_ge_99": rate(modes, "oracle", 0.99),
+            "ours_success_ge_97": rate(modes, "ours", 0.97),
+            "fused_success_ge_97": rate(modes, "fused", 0.97),
+            "small_only_ours_minus_oracle_pp": small_gap,
+            "small_only_ours_within_3pp": None if small_gap is None else small_gap >= -3.0,
             "hits_ge_10cm": {m: s["collisions_by_kind"].get("obstacle>=10cm", 0)
                              for m, s in modes.items()},
         }
