@@ -141,6 +141,32 @@ def test_odometry_that_jumps_clears_runs_memory(recording, tmp_path, caplog, cap
     assert caplog.text.count("the odometry jumped") == 1
 
 
+def test_frames_without_a_pose_plan_without_the_memory_counted(recording, tmp_path, capsys,
+                                                                caplog):
+    """Odometry missing for 1 s (TF or the driver dropped out): those frames are
+    commanded without the memory, said once and counted; the rest drive as before."""
+    from rosbags.rosbag2 import Reader, Writer
+
+    bag, gap = recording[0], tmp_path / "gap"
+    start, end = 1_000_000_000 + 3_000_000_000, 1_000_000_000 + 4_000_000_000
+    with Reader(bag) as reader, Writer(gap, version=9) as writer:
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=TS)
+                 for c in reader.connections}
+        for c, t, raw in reader.messages():
+            if not (c.topic in ("/odom", "/tf") and start <= t < end):
+                writer.write(conns[c.id], t, raw)
+    caplog.set_level(logging.WARNING)
+    assert main(["run", "--source", str(gap), "--segmenter", "range", "--out",
+                 str(tmp_path / "run"), "--no-images", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["driving"]["unposed"] == 4 and summary["driving"]["frames"] == 53
+    assert caplog.text.count("no odometry pose within 0.2 s") == 1
+    records = [json.loads(x) for x in (tmp_path / "run" / "plans.jsonl").read_text()
+               .splitlines()]
+    assert [r["frame"] for r in records if r["odometry"] is None] == [12, 13, 14, 15]
+    assert all("command" in r for r in records)
+
+
 def test_a_missing_odometry_topic_is_one_line(recording):
     with pytest.raises(InputError, match="no odometry topic '/wheel_odom'.*/odom"):
         RosBag(recording[0], odom_topic="/wheel_odom")

@@ -28,7 +28,9 @@ command the robot would be given, as ``simulate`` drives its robot
 in the odometry frame, and with ``--memory``, the default, the obstacle memory's guard
 and detour). The record carries ``command`` ``[v, w]`` (m/s, rad/s) and ``odometry``
 ``[x, y, yaw]``, the bag's ``/smallobstacle/cmd_vel`` the same command; odometry that
-jumps (a reset) clears the memory (said, counted in ``driving.jumps``). A bag recorded
+jumps (a reset) clears the memory (said, counted in ``driving.jumps``); a frame with no
+pose within 0.2 s of its stamp, once driving has begun, is commanded without the memory
+(said once, counted in ``driving.unposed``; its record's ``odometry`` is null). A bag recorded
 by ``simulate --out-bag`` thus gives the plans and commands ``simulate`` drove (the
 segmenter's plane tracker starting as there: ``--segmenter range`` on an episode of
 ``--seed 0``, the network on a run's first episode). Without odometry, ``command`` is
@@ -173,7 +175,7 @@ class _Drive:
         self.goal_yaw = math.radians(args.goal_yaw_deg)
         self.driver = None
         self.history = PoseHistory()  # for its jumps
-        self.frames = self.jumps = 0
+        self.frames = self.jumps = self.unposed = 0
 
     def reset(self) -> None:
         """A new sequence: forget the memory, the recovery and the poses."""
@@ -190,6 +192,13 @@ class _Drive:
 
         pose = frame.extras.get("odometry")
         ground = ground_model(frame)
+        if pose is None and self.driver is not None:  # driving, but no pose near the frame
+            if self.unposed == 0:
+                log.warning("run: frame %s: no odometry pose within 0.2 s: planning without "
+                            "the obstacle memory (counted in driving.unposed)", frame.name)
+            self.unposed += 1
+            self.frames += 1
+            return self.driver.command(result.plan)
         if pose is None or (self.driver is None and ground is None):
             return None
         if self.driver is None:
@@ -207,7 +216,8 @@ class _Drive:
 
     def to_json(self) -> dict:
         return {"frames": self.frames, "guarded": 0 if self.driver is None
-                else self.driver.guarded, "jumps": self.jumps, "memory": self.memory}
+                else self.driver.guarded, "jumps": self.jumps, "unposed": self.unposed,
+                "memory": self.memory}
 
 
 
@@ -329,7 +339,7 @@ def run(args: argparse.Namespace) -> int:
                 record["ground_plane"] = frame.extras["ground_plane"]
             if command is not None:
                 record["command"] = [round(c, 6) for c in command]
-                record["odometry"] = frame.extras["odometry"]
+                record["odometry"] = frame.extras.get("odometry")
             distance = path_distance_m(frame, result.plan, args.path_range_m)
             if distance is not None:
                 record["hausdorff_m"] = round(distance, 4)
