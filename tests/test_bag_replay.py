@@ -170,3 +170,46 @@ def test_frames_without_a_pose_plan_without_the_memory_counted(recording, tmp_pa
 def test_a_missing_odometry_topic_is_one_line(recording):
     with pytest.raises(InputError, match="no odometry topic '/wheel_odom'.*/odom"):
         RosBag(recording[0], odom_topic="/wheel_odom")
+
+
+def test_the_node_replays_the_recording_to_simulates_commands(recording):
+    """The ROS 2 node's work (StreamPlanner, without rclpy) fed the recording's messages
+    as `ros2 bag play` would: camera info, /tf_static (the mounting), /odom, then each
+    colour / depth pair; with simulate's driver (camera_driver at 4 Hz, the goal along
+    the odometry frame's +x) its Twist is the command simulate drove, to 1e-9."""
+    from smallobstacle.config import load_config, planning_config, postprocess_config
+    from smallobstacle.geometry.ground import GroundModel
+    from smallobstacle.pipeline import Pipeline
+    from smallobstacle.planning.backhalf import BackHalf
+    from smallobstacle.planning.control import GuardedDriver, camera_driver
+    from smallobstacle.ros2.node import StreamPlanner
+    from smallobstacle.segmenters.range import RangeSegmenter
+    from smallobstacle.sources.odometry import PoseHistory
+
+    bag = recording[0]
+    cfg = load_config("compact")
+    pipeline = Pipeline(RangeSegmenter(), BackHalf(postprocess_config(cfg),
+                                                   planning_config(cfg)))
+    first = next(iter(RosBag(bag)))
+    ground = GroundModel(first.intrinsics, 1.2, 15.0)
+    driver = GuardedDriver(camera_driver(ground, first.width, first.height))
+    node = StreamPlanner(pipeline, rosbags_factory(TS), overlay=False, cloud=False,
+                         odometry=PoseHistory(), driver=driver, goal_yaw=0.0)
+    by_stamp: dict[int, dict[str, object]] = {}
+    with AnyReader([bag], default_typestore=TS) as reader:
+        for c, t, raw in reader.messages():
+            by_stamp.setdefault(t, {})[c.topic] = reader.deserialize(raw, c.msgtype)
+    commands = []
+    for _, msgs in sorted(by_stamp.items()):
+        node.camera_info(msgs["/camera/color/camera_info"])
+        if "/tf_static" in msgs:
+            node.tf_static(msgs["/tf_static"])
+        node.odom(msgs["/odom"])
+        out = node.step(msgs["/camera/color/image_raw"],
+                        msgs["/camera/aligned_depth_to_color/image_raw"])
+        commands.append((out["cmd_vel"].linear.x, out["cmd_vel"].angular.z))
+    recorded = [(m["/smallobstacle/cmd_vel"].linear.x, m["/smallobstacle/cmd_vel"].angular.z)
+                for _, m in sorted(by_stamp.items())]
+    assert node.stops == 0 and node.unposed == 0 and len(commands) == 53
+    np.testing.assert_allclose(commands, recorded, atol=1e-9)
+    assert node.driver.guarded == 20

@@ -14,7 +14,9 @@ defaults), runs the pipeline on each pair, and publishes, stamped like the colou
   (:mod:`smallobstacle.geometry.cloud`; README's Nav2 block), when the mounting is known
   (given or estimated); a cloud nobody subscribes to is not built.
 
-The mounting comes from ``--camera-height-m`` / ``--camera-pitch-deg``, else the
+The mounting comes from ``--camera-height-m`` / ``--camera-pitch-deg``, else the TF
+tree (``/tf_static`` and ``/tf``: the transform ``--robot-frame`` → the colour image's
+``frame_id``, :func:`~smallobstacle.sources.odometry.mounting_of`), else the
 ground-plane tracker estimates it from the depth. A pair that cannot be decoded or
 segmented publishes a ``stop`` plan (zero Twist, empty Path) and the node goes on.
 
@@ -52,6 +54,7 @@ import argparse
 import array
 import importlib
 import logging
+import math
 import sys
 
 import numpy as np
@@ -70,7 +73,7 @@ from smallobstacle.ros2.messages import (
     twist_message,
     velocity_message,
 )
-from smallobstacle.sources.odometry import stamp_ns_of
+from smallobstacle.sources.odometry import mounting_of, stamp_ns_of
 
 log = logging.getLogger(__name__)
 
@@ -106,12 +109,16 @@ class StreamPlanner:
             :meth:`odom` / :meth:`tf`, with ``driver`` the
             :class:`~smallobstacle.planning.control.GuardedDriver` (module docstring: the
             obstacle memory); None: no memory, the Twist rule alone.
+        goal_yaw: the goal's direction in the odometry frame (rad): recovery turns and
+            detours stay within the driver's heading limit of it; None: no limit.
     """
 
     def __init__(self, pipeline, make: Factory, camera=None, rule: TwistRule | None = None,
                  robot_frame: str = ROBOT_FRAME, camera_frame: str = CAMERA_FRAME,
-                 overlay: bool = True, cloud=True, odometry=None, driver=None) -> None:
+                 overlay: bool = True, cloud=True, odometry=None, driver=None,
+                 goal_yaw: float | None = None) -> None:
         from smallobstacle.geometry.camera import CameraFlags, CameraGeometry
+        from smallobstacle.sources.odometry import TransformTree
 
         self.pipeline, self.make = pipeline, make
         self.camera = camera or CameraFlags()
@@ -119,7 +126,8 @@ class StreamPlanner:
         self.rule, self.robot_frame, self.camera_frame = rule, robot_frame, camera_frame
         self.overlay = overlay
         self.cloud = cloud  # bool, or a callable saying whether anyone subscribes now
-        self.odometry, self.driver = odometry, driver
+        self.odometry, self.driver, self.goal_yaw = odometry, driver, goal_yaw
+        self.tree = TransformTree()  # /tf_static and /tf: the camera's mounting
         if (odometry is None) != (driver is None):
             raise InputError("StreamPlanner: odometry and driver come together")
         self.info = None
@@ -134,11 +142,17 @@ class StreamPlanner:
         self._pose(*odometry_pose(msg))
 
     def tf(self, msg, parent: str = "odom") -> None:
-        """Take the ``parent`` → robot-frame transforms of a ``tf2_msgs/TFMessage``."""
+        """Take a ``tf2_msgs/TFMessage`` from ``/tf``: its ``parent`` → robot-frame
+        transforms as poses, every transform into the tree (the mounting)."""
         from smallobstacle.sources.odometry import tf_poses
 
+        self.tree.add(msg)
         for pose in tf_poses(msg, parent, self.robot_frame):
             self._pose(*pose)
+
+    def tf_static(self, msg) -> None:
+        """Take a ``tf2_msgs/TFMessage`` from ``/tf_static`` (the camera's mounting)."""
+        self.tree.add(msg)
 
     def _pose(self, stamp_ns: int, x: float, y: float, yaw: float) -> None:
         if self.odometry is not None and self.odometry.add(stamp_ns, x, y, yaw):
@@ -162,8 +176,11 @@ class StreamPlanner:
                 log.warning("smallobstacle-ros2: no odometry pose near frame %d's stamp: "
                             "planning without the obstacle memory (counted)", self.frames)
             self.unposed += 1
+        heading = None
+        if pose is not None and self.goal_yaw is not None:
+            heading = math.remainder(pose[2] - self.goal_yaw, 2 * math.pi)
         return self.driver.command(result.plan, pose, result.seg.road, frame.depth,
-                                   ground_model(frame), stamp_ns * 1e-9)
+                                   ground_model(frame), stamp_ns * 1e-9, heading=heading)
 
     def camera_info(self, msg) -> None:
         """Keep the latest calibrated ``CameraInfo``'s intrinsics."""
@@ -191,7 +208,10 @@ class StreamPlanner:
             found = found.scaled(w / iw, h / ih) if (iw, ih) != (w, h) and iw and ih else found
         intrinsics, _ = resolve_intrinsics(found, self.camera, w, h)
         stamp_ns = stamp_ns_of(colour_msg)
+        mounting = self.tree.lookup(self.robot_frame, colour_msg.header.frame_id)
+        height, pitch = (None, None) if mounting is None else mounting_of(mounting)
         return Frame(rgb, depth, intrinsics, timestamp=stamp_ns * 1e-9,
+                     camera_height_m=height, camera_pitch_deg=pitch,
                      name=f"ros2/{self.frames:06d}", extras={"stamp_ns": stamp_ns})
 
     def step(self, colour_msg, depth_msg, colour_type: str = "sensor_msgs/msg/Image",
@@ -249,6 +269,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--robot-length-m", type=float, default=0.5,
                    help="the footprint's length for the memory's guard (its width is the "
                         "config's planning.robot_width_m)")
+    p.add_argument("--goal-yaw-deg", type=float, default=None,
+                   help="the goal's direction in the odometry frame: recovery turns and "
+                        "detours stay within 90 deg of it (default: no limit)")
     p.add_argument("--no-overlay", action="store_true")
     for flag in ("--fx", "--fy", "--cx", "--cy", "--camera-height-m", "--camera-pitch-deg"):
         p.add_argument(flag, type=float, default=None)
@@ -290,11 +313,14 @@ def main(argv: list[str] | None = None) -> int:
         from nav_msgs.msg import Odometry
 
         node.create_subscription(Odometry, args.odom_topic, planner.odom, 50)
-    elif args.odometry == "tf":
-        from tf2_msgs.msg import TFMessage
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    from tf2_msgs.msg import TFMessage
 
-        node.create_subscription(TFMessage, "/tf",
-                                 lambda msg: planner.tf(msg, args.odom_frame), 50)
+    latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    node.create_subscription(TFMessage, "/tf_static", planner.tf_static, latched)
+    node.create_subscription(TFMessage, "/tf",  # the mounting, and with --odometry tf poses
+                             lambda msg: planner.tf(msg, args.odom_frame)
+                             if args.odometry == "tf" else planner.tf_static(msg), 50)
     subs = [message_filters.Subscriber(node, Image, t) for t in (args.rgb_topic,
                                                                   args.depth_topic)]
     sync = message_filters.ApproximateTimeSynchronizer(subs, 10, args.max_time_diff)
@@ -331,8 +357,10 @@ def _planner(args: argparse.Namespace) -> StreamPlanner:
     odometry = driver = None
     if args.odometry != "none":
         odometry, driver = memory_driver(plan_cfg, args.robot_length_m)
+    goal_yaw = None if args.goal_yaw_deg is None else math.radians(args.goal_yaw_deg)
     return StreamPlanner(pipeline, rclpy_factory(), camera, robot_frame=args.robot_frame,
-                         overlay=not args.no_overlay, odometry=odometry, driver=driver)
+                         overlay=not args.no_overlay, odometry=odometry, driver=driver,
+                         goal_yaw=goal_yaw)
 
 
 def memory_driver(plan_cfg, robot_length_m: float = 0.5, rule: TwistRule | None = None):
