@@ -24,6 +24,21 @@ from smallobstacle.sources.rosbag import RosBag
 TS = get_typestore(Stores.ROS2_HUMBLE)
 
 
+def _rewritten(bag: Path, out: Path, edit) -> Path:
+    """A copy of ``bag`` at ``out`` with each message ``edit(topic, time_ns, raw)``
+    returns (raw CDR bytes; None drops the message)."""
+    from rosbags.rosbag2 import Reader, Writer
+
+    with Reader(bag) as reader, Writer(out, version=9) as writer:
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=TS)
+                 for c in reader.connections}
+        for c, t, raw in reader.messages():
+            raw = edit(c.topic, t, raw)
+            if raw is not None:
+                writer.write(conns[c.id], t, raw)
+    return out
+
+
 def _messages(bag: Path, topic: str) -> dict[int, object]:
     with AnyReader([bag], default_typestore=TS) as reader:
         conns = [c for c in reader.connections if c.topic == topic]
@@ -120,19 +135,14 @@ def test_the_mounting_comes_off_a_tf_chain():
 def test_odometry_that_jumps_clears_runs_memory(recording, tmp_path, caplog, capsys):
     """A bag whose odometry restarts from the origin half-way (a reset): the memory is
     cleared, said once, counted in the summary's driving."""
-    from rosbags.rosbag2 import Reader, Writer
+    def jump(topic: str, t: int, raw):
+        if topic == "/odom" and t >= 1_000_000_000 + 5_000_000_000:
+            msg = TS.deserialize_cdr(raw, "nav_msgs/msg/Odometry")
+            msg.pose.pose.position.x -= 2.0
+            raw = TS.serialize_cdr(msg, "nav_msgs/msg/Odometry")
+        return raw
 
-    bag = recording[0]
-    jumped = tmp_path / "jumped"
-    with Reader(bag) as reader, Writer(jumped, version=9) as writer:
-        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=TS)
-                 for c in reader.connections}
-        for c, t, raw in reader.messages():
-            if c.topic == "/odom" and t >= 1_000_000_000 + 5_000_000_000:
-                msg = TS.deserialize_cdr(raw, c.msgtype)
-                msg.pose.pose.position.x -= 2.0
-                raw = TS.serialize_cdr(msg, c.msgtype)
-            writer.write(conns[c.id], t, raw)
+    jumped = _rewritten(recording[0], tmp_path / "jumped", jump)
     caplog.set_level(logging.WARNING)
     assert main(["run", "--source", str(jumped), "--segmenter", "range", "--out",
                  str(tmp_path / "run"), "--no-images", "--json"]) == 0
@@ -145,16 +155,9 @@ def test_frames_without_a_pose_plan_without_the_memory_counted(recording, tmp_pa
                                                                 caplog):
     """Odometry missing for 1 s (TF or the driver dropped out): those frames are
     commanded without the memory, said once and counted; the rest drive as before."""
-    from rosbags.rosbag2 import Reader, Writer
-
-    bag, gap = recording[0], tmp_path / "gap"
     start, end = 1_000_000_000 + 3_000_000_000, 1_000_000_000 + 4_000_000_000
-    with Reader(bag) as reader, Writer(gap, version=9) as writer:
-        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=TS)
-                 for c in reader.connections}
-        for c, t, raw in reader.messages():
-            if not (c.topic in ("/odom", "/tf") and start <= t < end):
-                writer.write(conns[c.id], t, raw)
+    gap = _rewritten(recording[0], tmp_path / "gap", lambda topic, t, raw: None if (
+        topic in ("/odom", "/tf") and start <= t < end) else raw)
     caplog.set_level(logging.WARNING)
     assert main(["run", "--source", str(gap), "--segmenter", "range", "--out",
                  str(tmp_path / "run"), "--no-images", "--json"]) == 0

@@ -175,13 +175,13 @@ class _Drive:
         self.goal_yaw = math.radians(args.goal_yaw_deg)
         self.driver = None
         self.history = PoseHistory()  # for its jumps
-        self.frames = self.jumps = self.unposed = 0
+        self.frames = self.jumps = 0
 
     def reset(self) -> None:
         """A new sequence: forget the memory, the recovery and the poses."""
         if self.driver is not None:
             self.driver.reset()
-        self.history.poses.clear()
+        self.history.reset()
 
     def command(self, frame, result) -> tuple[float, float] | None:
         """The ``(v, w)`` the robot is given for this frame, or None without a pose or a
@@ -193,10 +193,9 @@ class _Drive:
         pose = frame.extras.get("odometry")
         ground = ground_model(frame)
         if pose is None and self.driver is not None:  # driving, but no pose near the frame
-            if self.unposed == 0:
+            if self.driver.unposed == 0:
                 log.warning("run: frame %s: no odometry pose within 0.2 s: planning without "
                             "the obstacle memory (counted in driving.unposed)", frame.name)
-            self.unposed += 1
             self.frames += 1
             return self.driver.command(result.plan)
         if pose is None or (self.driver is None and ground is None):
@@ -215,8 +214,9 @@ class _Drive:
                                    frame.timestamp, heading=heading)
 
     def to_json(self) -> dict:
-        return {"frames": self.frames, "guarded": 0 if self.driver is None
-                else self.driver.guarded, "jumps": self.jumps, "unposed": self.unposed,
+        driver = self.driver
+        return {"frames": self.frames, "guarded": 0 if driver is None else driver.guarded,
+                "jumps": self.jumps, "unposed": 0 if driver is None else driver.unposed,
                 "memory": self.memory}
 
 

@@ -373,13 +373,13 @@ class GuardedDriver:
     with a ``ground`` model, its ground replaced by each later frame's) and
     :meth:`Driver.guard` checks the command against it; without a pose, or before any
     frame had a ground model, the plan's command alone. ``guarded`` counts the commands
-    the guard changed."""
+    the guard changed, ``unposed`` those given without a pose."""
 
     def __init__(self, driver: Driver, keep_m: float = MEMORY_KEEP_M,
                  memory: bool = True) -> None:
         self.driver, self.keep_m, self.use_memory = driver, float(keep_m), bool(memory)
         self.memory: ObstacleMemory | None = None
-        self.guarded = 0
+        self.guarded = self.unposed = 0
 
     def reset(self) -> None:
         """A new stream or episode: forget the memory and any recovery under way."""
@@ -396,6 +396,7 @@ class GuardedDriver:
         segmented), ``t`` its time (s), ``heading`` the robot's yaw from the goal's
         direction (rad, if known)."""
         v, w = self.driver.command(plan, heading=heading)
+        self.unposed += pose is None
         if pose is None or not self.use_memory:
             return v, w
         if ground is not None and road is not None:

@@ -153,12 +153,9 @@ def path_message(plan: Plan, stamp_ns: int, make: Factory | None = None,
     make = make or rosbags_factory()
     poses = []
     for x, y, yaw in path_poses(plan):
-        pose = make("geometry_msgs/msg/Pose",
-                    position=make("geometry_msgs/msg/Point", x=float(x), y=float(y), z=0.0),
-                    orientation=make("geometry_msgs/msg/Quaternion", x=0.0, y=0.0,
-                                     z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
         poses.append(make("geometry_msgs/msg/PoseStamped",
-                          header=_header(make, stamp_ns, frame_id), pose=pose))
+                          header=_header(make, stamp_ns, frame_id),
+                          pose=_planar_pose(make, x, y, yaw)))
     return make("nav_msgs/msg/Path", header=_header(make, stamp_ns, frame_id), poses=poses)
 
 
@@ -220,18 +217,22 @@ def _yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
     return 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)
 
 
+def _planar_pose(make: Factory, x: float, y: float, yaw: float):
+    """``geometry_msgs/msg/Pose`` at ``(x, y, 0)`` facing ``yaw`` about z."""
+    return make("geometry_msgs/msg/Pose",
+                position=make("geometry_msgs/msg/Point", x=float(x), y=float(y), z=0.0),
+                orientation=_quaternion(make, _yaw_quaternion(yaw)))
+
+
 def odometry_message(pose, command: tuple[float, float], stamp_ns: int,
                      make: Factory | None = None, odom_frame: str = ODOM_FRAME,
                      robot_frame: str = ROBOT_FRAME):
     """``nav_msgs/msg/Odometry``: ``pose`` ``(x, y, yaw)`` in ``odom_frame``, the twist
     ``command`` ``(v, w)`` in ``robot_frame`` (covariances zero: exact, as simulated)."""
     make = make or rosbags_factory()
-    x, y, yaw = (float(v) for v in pose)
     v, w = (float(c) for c in command)
     vector = "geometry_msgs/msg/Vector3"
-    pose_msg = make("geometry_msgs/msg/Pose",
-                    position=make("geometry_msgs/msg/Point", x=x, y=y, z=0.0),
-                    orientation=_quaternion(make, _yaw_quaternion(yaw)))
+    pose_msg = _planar_pose(make, *pose)
     twist = make("geometry_msgs/msg/Twist", linear=make(vector, x=v, y=0.0, z=0.0),
                  angular=make(vector, x=0.0, y=0.0, z=w))
     return make("nav_msgs/msg/Odometry", header=_header(make, stamp_ns, odom_frame),

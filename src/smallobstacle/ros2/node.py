@@ -133,7 +133,6 @@ class StreamPlanner:
         self.info = None
         self.frames = 0
         self.stops = 0
-        self.unposed = 0  # frames planned without the memory: no pose near their stamp
 
     def odom(self, msg) -> None:
         """Take a ``nav_msgs/Odometry`` (its pose, the odometry frame)."""
@@ -161,6 +160,11 @@ class StreamPlanner:
             self.driver.reset()
 
     @property
+    def unposed(self) -> int:
+        """Frames planned without the memory: no pose near their stamp."""
+        return 0 if self.driver is None else self.driver.unposed
+
+    @property
     def memory(self):
         """The driver's :class:`~smallobstacle.planning.memory.ObstacleMemory` (None until
         the first posed frame with a mounting, or without odometry)."""
@@ -171,11 +175,9 @@ class StreamPlanner:
         from smallobstacle.pipeline import ground_model
 
         pose = self.odometry.at(stamp_ns)
-        if pose is None:
-            if self.unposed == 0:
-                log.warning("smallobstacle-ros2: no odometry pose near frame %d's stamp: "
-                            "planning without the obstacle memory (counted)", self.frames)
-            self.unposed += 1
+        if pose is None and self.unposed == 0:
+            log.warning("smallobstacle-ros2: no odometry pose near frame %d's stamp: "
+                        "planning without the obstacle memory (counted)", self.frames)
         heading = None
         if pose is not None and self.goal_yaw is not None:
             heading = math.remainder(pose[2] - self.goal_yaw, 2 * math.pi)

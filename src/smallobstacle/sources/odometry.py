@@ -44,6 +44,10 @@ class PoseHistory:
         self.poses: deque[tuple[int, Pose]] = deque(maxlen=int(size))
         self.jumps = 0
 
+    def reset(self) -> None:
+        """Forget the poses (a new stream); the jumps stay counted."""
+        self.poses.clear()
+
     def add(self, stamp_ns: int, x: float, y: float, yaw: float) -> bool:
         """Take one pose; True when it is a jump (the history restarts from it)."""
         jump = False
@@ -51,7 +55,7 @@ class PoseHistory:
             last_ns, (lx, ly, _) = self.poses[-1]
             jump = stamp_ns < last_ns or math.hypot(x - lx, y - ly) > self.jump_m
         if jump:
-            self.poses.clear()
+            self.reset()
             self.jumps += 1
         self.poses.append((int(stamp_ns), (float(x), float(y), float(yaw))))
         return jump
