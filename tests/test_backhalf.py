@@ -6,15 +6,23 @@ import pytest
 from smallobstacle.config import PlanningConfig
 from smallobstacle.frame import CameraIntrinsics, InputError
 from smallobstacle.geometry.ground import GroundModel
-from smallobstacle.planning.backhalf import STEPS, BackHalf, validate_road
+from smallobstacle.planning.backhalf import (
+    STEPS,
+    BackHalf,
+    _any_share,
+    plan_shape,
+    validate_road,
+)
 from smallobstacle.planning.destination import local_destination
 from smallobstacle.planning.morphology import refine_road
 from smallobstacle.samples import road_mask
 
+FULL = PlanningConfig(plan_width_px=None)  # plan at the mask's own 640x480
+
 
 def test_run_returns_plan_refined_road_and_step_timings():
     raw = road_mask("scattered", seed=2)
-    plan, road, timings = BackHalf().run(raw)
+    plan, road, timings = BackHalf(plan_cfg=FULL).run(raw)
     np.testing.assert_array_equal(road, refine_road(raw))
     assert plan.destination == local_destination(road) == (187, 316)
     # a wide floor with small obstacles: the APF gets there in 36 steps, no rotation
@@ -27,7 +35,7 @@ def test_run_returns_plan_refined_road_and_step_timings():
 
 
 def test_all_road_reaches_a_destination_at_the_top():
-    plan, road, _ = BackHalf().run(np.ones((480, 640), np.uint8))
+    plan, road, _ = BackHalf(plan_cfg=FULL).run(np.ones((480, 640), np.uint8))
     assert road.all()
     assert plan.destination == (0, 319) and plan.status == "reached" and plan.rotate_deg == 0
     np.testing.assert_allclose(plan.path_px[0], [479, 320])
@@ -61,8 +69,10 @@ def test_destination_rule_comes_from_the_config():
     raw = np.zeros((480, 640), np.uint8)
     raw[300:, 280:360] = 1
     raw[50:, 20:120] = 1  # wide road beyond a wall (see test_destination)
-    reachable, _, _ = BackHalf(plan_cfg=PlanningConfig(destination="reachable")).run(raw)
-    paper, _, _ = BackHalf(plan_cfg=PlanningConfig(destination="paper")).run(raw)
+    reachable, _, _ = BackHalf(plan_cfg=PlanningConfig(destination="reachable",
+                                                       plan_width_px=None)).run(raw)
+    paper, _, _ = BackHalf(plan_cfg=PlanningConfig(destination="paper",
+                                                   plan_width_px=None)).run(raw)
     assert reachable.destination == (302, 319)  # the closing/erosion moved the edge by 2 px
     assert paper.destination[0] < 100 and paper.destination[1] < 120
     with pytest.raises(InputError, match="destination"):
@@ -89,3 +99,49 @@ def test_bad_masks_are_input_errors(bad, problem):
         validate_road(bad)
     with pytest.raises(InputError, match=problem):
         BackHalf().run(bad)
+
+
+# Planning resolution (planning.plan_width_px, 320 by default; planning/backhalf.py).
+
+def test_plan_shape_keeps_the_aspect_and_never_enlarges():
+    assert plan_shape((480, 640), 320) == (240, 320)
+    assert plan_shape((480, 848), 320) == (181, 320)  # RealSense 848x480: 0.377
+    assert plan_shape((240, 320), 320) == (240, 320) == plan_shape((240, 320), 640)
+    assert plan_shape((480, 640), None) == (480, 640)
+    with pytest.raises(InputError, match="plan_width_px"):
+        PlanningConfig(plan_width_px=8)
+
+
+def test_a_640_mask_plans_as_its_320_half_and_comes_back_in_its_own_pixels():
+    half = road_mask("scattered", 320, 240, seed=4)
+    full = half.repeat(2, axis=0).repeat(2, axis=1)  # every 2x2 block one value
+    ground = GroundModel(CameraIntrinsics.default(), 1.2, 15.0)
+    small, small_road, _ = BackHalf(plan_cfg=FULL).run(
+        half, GroundModel(CameraIntrinsics.default(320, 240), 1.2, 15.0))
+    plan, road, timings = BackHalf().run(full, ground)
+    assert road.shape == (480, 640)
+    np.testing.assert_array_equal(road, small_road.repeat(2, axis=0).repeat(2, axis=1))
+    assert (plan.status, plan.iterations) == (small.status, small.iterations)
+    np.testing.assert_allclose(plan.path_px, (small.path_px + 0.5) * 2 - 0.5, atol=1e-9)
+    np.testing.assert_allclose(plan.path_m, small.path_m, atol=1e-9)  # the same metres
+    assert plan.destination == (2 * small.destination[0], 2 * small.destination[1])
+    assert timings["total"] == pytest.approx(
+        timings["morphology"] + timings["destination"] + timings["apf"], rel=1e-6)
+
+
+def test_shrinking_keeps_every_obstacle_pixel():
+    # One non-road pixel (and one obstacle pixel) anywhere in a 2x2 block makes the
+    # planning pixel non-road, also at a ratio that is not a whole number (848 -> 320).
+    for shape, pixel in (((480, 640), (301, 203)), ((480, 848), (300, 500))):
+        raw = np.ones(shape, np.uint8)
+        raw[pixel] = 0
+        obstacles = raw == 0
+        small = plan_shape(shape, 320)
+        road = ~_any_share(raw == 0, small)
+        kept = _any_share(obstacles, small)
+        s = small[1] / shape[1]
+        at = (int(pixel[0] * small[0] / shape[0]), int(pixel[1] * s))
+        assert not road[at] and kept[at]
+        assert int((~road).sum()) <= 4 and kept.sum() == (~road).sum()
+        plan, refined, _ = BackHalf().run(raw, obstacles=obstacles)
+        assert refined.shape == shape

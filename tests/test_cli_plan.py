@@ -14,7 +14,7 @@ from smallobstacle.cli import main
 from smallobstacle.config import PlanningConfig, PostprocessConfig, load_config
 from smallobstacle.samples import road_mask
 
-KEYS = ["width", "height", "sizes", "destination", "status", "rotate_deg", "path_px", "path_m",
+KEYS = ["width", "height", "planned_at", "sizes", "destination", "status", "rotate_deg", "path_px", "path_m",
         "latency_ms"]
 META = {"format": "smallobstacle-v1", "width": 640, "height": 480,
         "intrinsics": {"fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5},
@@ -37,10 +37,13 @@ def test_json_has_exactly_the_contract_keys(tmp_path, capsys):
     png = write_png(tmp_path / "road.png", np.ones((480, 640), np.uint8) * 255)
     code, result, _ = plan(capsys, "--road-mask", png)
     assert code == 0 and list(result) == KEYS
-    assert (result["width"], result["height"], result["sizes"]) == (640, 480, [7, 11, 7])
-    assert result["destination"] == [0, 319] and result["status"] == "reached"
+    # planned at 320x240 (planning.plan_width_px), with that size's elements; the path
+    # in the mask's own pixels: the robot's pixel (239, 160) is (478.5, 320.5) here
+    assert (result["width"], result["height"], result["planned_at"]) == (640, 480, [320, 240])
+    assert result["sizes"] == [3, 5, 3]
+    assert result["destination"] == [0, 318] and result["status"] == "reached"
     assert result["rotate_deg"] == 0 and result["path_m"] is None
-    assert result["path_px"][0] == [479.0, 320.0] and result["path_px"][-1] == [0.0, 319.0]
+    assert result["path_px"][0] == [478.5, 320.5] and result["path_px"][-1] == [0.5, 318.5]
     assert list(result["latency_ms"]) == ["morphology", "destination", "apf", "total"]
 
 
@@ -104,7 +107,7 @@ def test_config_option_selects_the_paper_rule(tmp_path, capsys):
     cfg.write_text("planning:\n  destination: paper\n")
     _, reachable, _ = plan(capsys, "--road-mask", png)
     _, paper, _ = plan(capsys, "--road-mask", png, "--config", str(cfg))
-    assert reachable["destination"] == [302, 319] and paper["destination"][0] < 100
+    assert reachable["destination"] == [302, 318] and paper["destination"][0] < 100
 
 
 def bad_inputs(tmp_path):

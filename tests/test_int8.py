@@ -11,7 +11,13 @@ from tinydata import tiny_dataset
 from smallobstacle.cli import main
 from smallobstacle.export import net_fingerprint
 from smallobstacle.frame import InputError
-from smallobstacle.quantize import calibration_pairs
+from smallobstacle.quantize import (
+    MAX_FLOAT_GROUPS,
+    TARGET_SQNR_DB,
+    calibration_pairs,
+    module_group,
+    output_sqnr_db,
+)
 from smallobstacle.segmenters.network import NetworkSegmenter, build_two_stage, save_weights
 from smallobstacle.sources import open_source
 
@@ -52,6 +58,13 @@ def test_int8_manifest_keeps_the_float_fingerprint_and_names_what_stayed_float(i
         seg.net, SIZE, SIZE)
     assert manifest["float"]["graphs"] == ["flow"]
     assert manifest["calibration_frames"] == 4
+    kept = manifest["float"]
+    assert set(kept["groups"]) == set(kept["sqnr_db"]) == {"stage1_encoder", "stage1_decoder",
+                                                            "stage2"}
+    for name, sqnr in kept["sqnr_db"].items():  # good enough, or as many groups as allowed
+        assert sqnr >= TARGET_SQNR_DB or len(kept["groups"][name]) == MAX_FLOAT_GROUPS, name
+        assert all(module_group(n) in kept["groups"][name] or n.split("/")[-1].startswith(
+            ("Resize", "GridSample")) for n in kept["nodes"][name]), name
     assert sorted(p.name for p in out.iterdir()) == sorted(
         ["stage1_encoder.onnx", "flow.onnx", "stage1_decoder.onnx", "stage2.onnx",
          "manifest.json"])
@@ -165,3 +178,24 @@ def test_bench_model_times_float_and_int8_in_one_run(int8_export, capsys):
     assert main(["bench", "model", "--config", str(config), "--weights", str(weights),
                  "--precision", "int8", "--onnx-dir", str(out), "--runs", "1"]) == 2
     assert "add --backend onnxruntime" in capsys.readouterr().err
+
+
+def test_module_groups_and_the_output_sqnr():
+    assert module_group("/agant.3/agant.3.0/Conv") == "agant"
+    assert module_group("/blocks.10_1/depthwise/Conv") == "blocks"
+    assert module_group("/final_up/ConvTranspose") == "final_up"
+    assert module_group("Add_2") == "Add"
+
+    class Fixed:  # an onnxruntime session stand-in: the same outputs for every feed
+        def __init__(self, *outputs):
+            self.outputs = [np.asarray(o, np.float32) for o in outputs]
+
+        def run(self, names, feed):
+            return self.outputs
+
+    x = np.ones(100)
+    # 10 log10(100 / (100 * 0.1^2)) = 20 dB; the worse of two outputs counts
+    assert output_sqnr_db(Fixed(x), Fixed(x + 0.1), [{}, {}]) == pytest.approx(20.0, abs=1e-4)
+    assert output_sqnr_db(Fixed(x, x), Fixed(x + 0.1, x + 1.0), [{}]) == pytest.approx(
+        0.0, abs=1e-4)
+    assert output_sqnr_db(Fixed(x), Fixed(x), [{}]) == float("inf")

@@ -71,9 +71,11 @@ def test_run_command_on_the_simulated_world_writes_one_plan_per_frame(tmp_path, 
     # the planner falls back on the least-cost route round it (planning/route.py). The
     # compact config's keep_obstacles morphology keeps only components of at least 25 px,
     # so here it plans as the paper's closing does (keeping every component, the
-    # destinations were [116, 281], [115, 285], [112, 292]).
+    # destinations were [116, 281], [115, 285], [112, 292]). The 640x480 frames are
+    # planned at 320x240 (planning.plan_width_px; at 640x480 the destinations were
+    # [116, 277], [115, 276], [112, 284]).
     assert [(p["status"], p["rotate_deg"]) for p in plans] == [("reached", 0.0)] * 3
-    assert [p["destination"] for p in plans] == [[116, 277], [115, 276], [112, 284]]
+    assert [p["destination"] for p in plans] == [[120, 270], [118, 274], [114, 282]]
     assert all(p["path_m"] is not None for p in plans)  # the sim knows its mounting
     assert sorted(q.name for q in out.glob("overlay_*.png")) == [
         "overlay_000000.png", "overlay_000001.png", "overlay_000002.png"]

@@ -131,6 +131,11 @@ class PlanningConfig:
     rotate_deg: float = 15.0       # recovery rotation when blocked (Sec. 3.4.2)
     fallback: str = "route"        # APF failed: "route" (planning/route.py) or "none" (paper)
     route_cell_px: int = 4         # the route's search grid: cells of this many pixels a side
+    # The back half plans on the road image shrunk to at most this many columns (the
+    # compact network's 320; planning/backhalf.py): every pixel value above (step_px,
+    # route_cell_px, postprocess.keep_min_area_px) counts pixels of that image. None:
+    # plan at the image's own resolution (the paper's).
+    plan_width_px: int | None = 320
 
     def __post_init__(self) -> None:
         check_number("planning.alpha", self.alpha, 0, 1, high_inclusive=True)
@@ -147,6 +152,9 @@ class PlanningConfig:
         check_number("planning.rotate_deg", self.rotate_deg, 0, 180, high_inclusive=True)
         check_number("planning.route_cell_px", self.route_cell_px, 1, 32, low_inclusive=True,
                      high_inclusive=True, integer=True)
+        if self.plan_width_px is not None:
+            check_number("planning.plan_width_px", self.plan_width_px, 16, low_inclusive=True,
+                         integer=True)
 
 
 def load_config(name_or_path: str | Path = DEFAULT_CONFIG) -> dict:

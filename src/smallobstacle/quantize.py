@@ -17,7 +17,18 @@ parts to ``out_dir``:
 3. **What stays in float**: the flow graph (:data:`FLOAT_GRAPHS`: its bilinear
    ``GridSample`` warp moves features by sub-pixel amounts that 8 bits would round
    away), copied unchanged; ``Resize`` and ``GridSample`` nodes are left out of every
-   quantised graph (:data:`FLOAT_OPS`). Both lists go into the manifest and the report.
+   quantised graph (:data:`FLOAT_OPS`). Then **the layers whose quantisation costs
+   accuracy** (:func:`quantize_graph`): a graph whose outputs, INT8 against float on
+   (up to 8 of) the calibration inputs, keep a signal-to-quantisation-noise ratio of at
+   least :data:`TARGET_SQNR_DB` is kept whole; else its module groups (a node name's
+   first path component without indices, e.g. ``agant`` for ``/agant.3/agant.3.0/Conv``)
+   go back to float one at a time (groups of at most a quarter of the nodes), each round
+   the group whose return helps most, until it does or :data:`MAX_FLOAT_GROUPS` are back.
+   On the shipped model this finds the stage-1 decoder's ``agant`` convolutions, the
+   1x1 layers that read the encoder's fused features and skips: with them in INT8 the
+   decoder's logits fell to 2 dB (a third of the pixels changed class), with them in
+   float 36 dB (docs/benchmarks.md).
+   Every list goes into the manifest and the report.
 
 The manifest is the float export's with ``"precision": "int8"``, the new files' SHA-256,
 ``"float_fingerprint"`` (the float network's :func:`~smallobstacle.export.net_fingerprint`,
@@ -29,6 +40,7 @@ and op types.
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import tempfile
 from collections.abc import Iterable
@@ -41,6 +53,13 @@ from smallobstacle.sources.base import with_sequence_starts
 
 FLOAT_GRAPHS = ("flow",)
 FLOAT_OPS = ("Resize", "GridSample")
+# Outputs at least this close to float keep a graph whole. On the shipped model the
+# stage-1 encoder's five outputs keep 15-24 dB, which the decoder (its agant in float)
+# turns into logits at 30 dB, 99 % of pixels the same class; the decoder without that
+# fix fell to 2 dB. So the bar is set between: 12 dB.
+TARGET_SQNR_DB = 12.0
+MAX_FLOAT_GROUPS = 3    # module groups a graph may give back to float
+SQNR_FEEDS = 8          # calibration inputs the SQNR is measured on
 
 
 def record_feeds(segmenter, frames: Iterable[Frame]) -> dict[str, list[dict[str, np.ndarray]]]:
@@ -109,16 +128,43 @@ class _Reader:
         pass
 
 
-def _float_nodes(model_path: Path) -> list[str]:
+def module_group(node: str) -> str:
+    """A node's module group: the first component of its ONNX name without indices
+    (``/agant.3/agant.3.0/Conv`` -> ``agant``, ``/blocks.10_1/...`` -> ``blocks``,
+    ``Add_2`` -> ``Add``)."""
+    head = node.strip("/").split("/")[0]
+    return re.sub(r"([._]\d+)+$", "", head) or head
+
+
+def output_sqnr_db(float_session, int8_session, feeds: list[dict[str, np.ndarray]]) -> float:
+    """The smallest, over a graph's outputs, of ``10 log10(sum x^2 / sum (x - y)^2)``
+    between the float outputs ``x`` and the INT8 outputs ``y`` on ``feeds``; ``inf``
+    when they are equal."""
+    signal = noise = None
+    for feed in feeds:
+        a, b = float_session.run(None, feed), int8_session.run(None, feed)
+        s = np.array([float(np.square(x, dtype=np.float64).sum()) for x in a])
+        n = np.array([float(np.square(x - y, dtype=np.float64).sum()) for x, y in zip(
+            a, b, strict=True)])
+        signal, noise = (s, n) if signal is None else (signal + s, noise + n)
+    with np.errstate(divide="ignore"):
+        return float(np.min(10 * np.log10(signal / noise)))
+
+
+def _session(path: Path):
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]]) -> dict:
+    """One graph ``src`` → INT8 QDQ ``dst``, calibrated on ``feeds``, with the module
+    groups that cost accuracy kept in float (module docstring). Returns ``{"nodes":
+    names left in float, "groups": the groups given back, "sqnr_db": the outputs' SQNR
+    in the end, "tried": {group: SQNR with it in float} of the last search round}``."""
     import onnx
-
-    model = onnx.load(str(model_path))
-    return [n.name for n in model.graph.node if n.op_type in FLOAT_OPS]
-
-
-def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]]) -> list[str]:
-    """One graph ``src`` → INT8 QDQ ``dst``, calibrated on ``feeds``. Returns the names of
-    the nodes left in float (:data:`FLOAT_OPS`)."""
     from onnxruntime.quantization import (
         CalibrationDataReader,
         CalibrationMethod,
@@ -130,16 +176,42 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]]) -> 
 
     if not feeds:
         raise InputError(f"{src.name}: no calibration inputs were recorded for it")
-    reader = type("Reader", (_Reader, CalibrationDataReader), {})(feeds)
     with tempfile.TemporaryDirectory(prefix="smallobstacle-int8-") as tmp:
         pre = Path(tmp) / src.name
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
-        excluded = _float_nodes(pre)
-        quantize_static(str(pre), str(dst), reader, quant_format=QuantFormat.QDQ,
-                        per_channel=True, activation_type=QuantType.QUInt8,
-                        weight_type=QuantType.QInt8, calibrate_method=CalibrationMethod.MinMax,
-                        nodes_to_exclude=excluded)
-    return excluded
+        nodes = [(n.name, n.op_type) for n in onnx.load(str(pre)).graph.node]
+        reference, measured = _session(pre), feeds[:SQNR_FEEDS]
+
+        def quantized(groups: list[str], path: Path) -> float:
+            excluded = [n for n, op in nodes if op in FLOAT_OPS or module_group(n) in groups]
+            reader = type("Reader", (_Reader, CalibrationDataReader), {})(feeds)
+            quantize_static(str(pre), str(path), reader, quant_format=QuantFormat.QDQ,
+                            per_channel=True, activation_type=QuantType.QUInt8,
+                            weight_type=QuantType.QInt8,
+                            calibrate_method=CalibrationMethod.MinMax,
+                            nodes_to_exclude=excluded)
+            return output_sqnr_db(reference, _session(path), measured)
+
+        groups: list[str] = []
+        sqnr, tried = quantized(groups, dst), {}
+        sizes: dict[str, int] = {}
+        for n, op in nodes:
+            if op not in FLOAT_OPS:
+                sizes[module_group(n)] = sizes.get(module_group(n), 0) + 1
+        # A group of more than a quarter of the nodes (a whole backbone) is no layer to
+        # keep in float: INT8 would then run little of the graph.
+        candidates = [g for g, k in sizes.items() if 4 * k <= len(nodes)]
+        while sqnr < TARGET_SQNR_DB and len(groups) < MAX_FLOAT_GROUPS:
+            trial = Path(tmp) / "trial.onnx"
+            tried = {g: quantized([*groups, g], trial) for g in candidates if g not in groups}
+            best = max(tried, key=tried.get, default=None)
+            if best is None or tried[best] <= sqnr:
+                break  # no group helps
+            groups.append(best)
+            sqnr = quantized(groups, dst)
+        return {"nodes": [n for n, op in nodes if op in FLOAT_OPS or module_group(n) in groups],
+                "groups": groups, "sqnr_db": round(sqnr, 2),
+                "tried": {g: round(v, 2) for g, v in tried.items()}}
 
 
 def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
@@ -160,14 +232,18 @@ def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
     manifest = {**json.loads(json.dumps(float_manifest)), "precision": "int8",
                 "float_fingerprint": float_manifest["fingerprint"],
                 "calibration_frames": len(feeds.get("stage1_encoder", [])),
-                "float": {"graphs": [], "ops": list(FLOAT_OPS), "nodes": {}}}
+                "float": {"graphs": [], "ops": list(FLOAT_OPS), "nodes": {}, "groups": {},
+                          "sqnr_db": {}, "target_sqnr_db": TARGET_SQNR_DB}}
     for name, graph in float_manifest["graphs"].items():
         src, dst = backend.dir / graph["file"], out / graph["file"]
         if name in FLOAT_GRAPHS:
             shutil.copyfile(src, dst)
             manifest["float"]["graphs"].append(name)
         else:
-            manifest["float"]["nodes"][name] = quantize_graph(src, dst, feeds[name])
+            kept = quantize_graph(src, dst, feeds[name])
+            manifest["float"]["nodes"][name] = kept["nodes"]
+            manifest["float"]["groups"][name] = kept["groups"]
+            manifest["float"]["sqnr_db"][name] = kept["sqnr_db"]
         manifest["graphs"][name]["sha256"] = _sha256(dst)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return manifest

@@ -52,7 +52,11 @@ the configured ``route_cell_px`` and at full resolution (``route_cell_px: 1``), 
 ``demo`` (with ``--demo DIR``, a ``smallobstacle demo --out DIR`` folder): the back half
 of the config on the demo's own frames, the network's stage-2 output and the true
 labels (``DIR/masks``), each with its frame's camera model (the metric footprint):
-``median_ms`` per step and ``statuses`` per source over ``--demo-runs`` passes.
+``median_ms`` per step and ``statuses`` per source over ``--demo-runs`` passes, planned
+as the config plans (``planned_at``: ``planning.plan_width_px``, 320 wide in the
+compact config), and in ``full_resolution`` the same at the frames' own resolution.
+Everything above ``demo`` times the algorithms against their literal twins at 640x480
+itself (``plan_width_px: null``), where the reference is defined.
 Timings are wall-clock on whatever else the machine is running:
 ``load_average_1min`` says how busy it was.
 """
@@ -159,33 +163,45 @@ def _demo_masks(folder: str) -> list[tuple[dict, dict[str, np.ndarray]]]:
 
 def _demo_block(folder: str, post_cfg, plan_cfg, runs: int) -> dict:
     """The ``demo`` block of the report (module docstring)."""
+    from dataclasses import replace
+
     from smallobstacle.frame import CameraIntrinsics
     from smallobstacle.geometry.ground import GroundModel
     from smallobstacle.labels import OBSTACLE, ROAD
-    from smallobstacle.planning.backhalf import STEPS, BackHalf
+    from smallobstacle.planning.backhalf import STEPS, BackHalf, plan_shape
 
-    back_half = BackHalf(post_cfg, plan_cfg)
     frames = _demo_masks(folder)
-    out = {}
-    for source in ("network", "ground_truth"):
-        timings, statuses = [], {}
-        for i in range(WARMUP + runs):
-            for camera, classes in frames:
-                ground = None if camera.get("camera_height_m") is None else GroundModel(
-                    CameraIntrinsics.from_dict(camera["intrinsics"]),
-                    float(camera["camera_height_m"]), float(camera["camera_pitch_deg"]))
-                c = classes[source]
-                plan, _, t = back_half.run((c == ROAD).view(np.uint8), ground, c == OBSTACLE)
-                if i >= WARMUP:
-                    timings.append(t)
-                    statuses[plan.status] = statuses.get(plan.status, 0) + 1
-        out[source] = {"median_ms": {step: _median([t[step] for t in timings])
-                                     for step in STEPS},
-                       "p90_total_ms": round(float(np.percentile(
-                           [t["total"] for t in timings], 90)), 4),
-                       "statuses": dict(sorted(statuses.items()))}
-    return {"folder": str(folder), "frames": len(frames), "runs": runs,
-            "morphology_mode": post_cfg.mode, **out}
+
+    def timed(back_half: BackHalf) -> dict:
+        out = {}
+        for source in ("network", "ground_truth"):
+            timings, statuses = [], {}
+            for i in range(WARMUP + runs):
+                for camera, classes in frames:
+                    ground = None if camera.get("camera_height_m") is None else GroundModel(
+                        CameraIntrinsics.from_dict(camera["intrinsics"]),
+                        float(camera["camera_height_m"]), float(camera["camera_pitch_deg"]))
+                    c = classes[source]
+                    plan, _, t = back_half.run((c == ROAD).view(np.uint8), ground, c == OBSTACLE)
+                    if i >= WARMUP:
+                        timings.append(t)
+                        statuses[plan.status] = statuses.get(plan.status, 0) + 1
+            out[source] = {"median_ms": {step: _median([t[step] for t in timings])
+                                         for step in STEPS},
+                           "p90_total_ms": round(float(np.percentile(
+                               [t["total"] for t in timings], 90)), 4),
+                           "statuses": dict(sorted(statuses.items()))}
+        return out
+
+    shape = frames[0][1]["network"].shape
+    planned = plan_shape(shape, plan_cfg.plan_width_px)
+    block = {"folder": str(folder), "frames": len(frames), "runs": runs,
+             "morphology_mode": post_cfg.mode, "resolution": [shape[1], shape[0]],
+             "planned_at": [planned[1], planned[0]], **timed(BackHalf(post_cfg, plan_cfg))}
+    if planned != shape:
+        block["full_resolution"] = timed(BackHalf(post_cfg, replace(plan_cfg,
+                                                                     plan_width_px=None)))
+    return block
 
 
 def _route_block(post_cfg, plan_cfg, ground, seed: int) -> dict:
@@ -240,7 +256,8 @@ def run(args: argparse.Namespace) -> dict:
     if args.demo is not None:
         _demo_masks(args.demo)  # a bad folder fails before any timing
     cfg = load_config(args.config)
-    post_cfg, plan_cfg = postprocess_config(cfg), planning_config(cfg)
+    post_cfg, configured = postprocess_config(cfg), planning_config(cfg)
+    plan_cfg = replace(configured, plan_width_px=None)  # the algorithms, at 640x480
     paper_cfg = replace(plan_cfg, destination="paper")
     masks = {kind: [road_mask(kind, WIDTH, HEIGHT, args.seed + i) for i in range(MASKS_PER_KIND)]
              for kind in KINDS}
@@ -285,7 +302,7 @@ def run(args: argparse.Namespace) -> dict:
             metric_ref.append(t)
             progress.update()
     route = _route_block(post_cfg, plan_cfg, ground, args.seed)
-    demo = None if args.demo is None else _demo_block(args.demo, post_cfg, plan_cfg,
+    demo = None if args.demo is None else _demo_block(args.demo, post_cfg, configured,
                                                       args.demo_runs)
     progress.close()
 

@@ -6,9 +6,14 @@ or draws one of the bundled sample masks with ``--sample KIND [--seed N]``
 planning.backhalf.BackHalf` with the config's parameters and prints one JSON object as
 the last stdout line::
 
-    {"width", "height", "sizes": [a1, a2, a3], "destination": [row, col] | null,
-     "status", "rotate_deg", "path_px": [[row, col], ...], "path_m": [[x, y], ...] | null,
+    {"width", "height", "planned_at": [w, h], "sizes": [a1, a2, a3],
+     "destination": [row, col] | null, "status", "rotate_deg",
+     "path_px": [[row, col], ...], "path_m": [[x, y], ...] | null,
      "latency_ms": {"morphology", "destination", "apf", "total"}}
+
+``planned_at`` is the size the back half planned at (``planning.plan_width_px``,
+planning/backhalf.py), ``sizes`` the morphology's elements there; ``destination`` and
+``path_px`` are in the mask's own pixels.
 
 ``--meta`` takes a dataset ``meta.json`` (docs/dataset-format.md) whose intrinsics,
 ``camera_height_m`` and ``camera_pitch_deg`` give the metric path ``path_m``
@@ -159,7 +164,7 @@ def write_overlay(path: str | Path, raw_road: np.ndarray, road: np.ndarray, plan
 
 
 def run(args: argparse.Namespace) -> int:
-    from smallobstacle.planning.backhalf import BackHalf
+    from smallobstacle.planning.backhalf import BackHalf, plan_shape
     from smallobstacle.planning.morphology import element_sizes
 
     cfg = load_config(args.config)
@@ -178,8 +183,9 @@ def run(args: argparse.Namespace) -> int:
         write_overlay(args.out, raw, road, plan, resolved_config(cfg, post_cfg, plan_cfg),
                       config_source=args.config if Path(args.config).is_file() else None)
     height, width = raw.shape
-    result = {"width": width, "height": height,
-              "sizes": list(element_sizes(width, height, post_cfg)), **plan.to_json(),
+    planned = plan_shape(raw.shape, plan_cfg.plan_width_px)
+    result = {"width": width, "height": height, "planned_at": [planned[1], planned[0]],
+              "sizes": list(element_sizes(planned[1], planned[0], post_cfg)), **plan.to_json(),
               "latency_ms": {k: round(v, 4) for k, v in timings.items()}}
     emit(result, args.json)
     return 0

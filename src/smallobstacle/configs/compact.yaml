@@ -17,6 +17,7 @@ planning:
   rotate_deg: 15.0
   fallback: route  # APF failed: least-cost route on the inflated map (beyond the paper)
   route_cell_px: 4  # the route's search cells (planning/route.py; 1 = every pixel)
+  plan_width_px: 320  # plan on the road image shrunk to 320 wide, the network's (planning/backhalf.py)
 # Network (Sec. 3.1, 4.1) sized for two CPU cores: one model for indoors and outdoors
 # (13 stage-1 classes), MobileNetV3-Small stage 1 (it only has to find the road), an
 # ImageNet-pretrained EfficientNet-Lite0 stage 2 (the small obstacles), narrow decoders,

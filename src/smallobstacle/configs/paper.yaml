@@ -14,6 +14,7 @@ planning:
   robot_width_fraction: 0.03125  # 1/32 of w (20 px at 640) < alpha, see PlanningConfig
   rotate_deg: 15.0
   fallback: none  # the APF alone: the robot turns 15 deg when it fails
+  plan_width_px: null  # plan at the image's own resolution
 # Network (Sec. 3.1, 4.1): ResNet-50 stage 1, ResNet-34 stage 2, original RedNet decoder,
 # 640x480 input. Typed by smallobstacle.models.config.model_config.
 model:

@@ -104,6 +104,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import cv2
+import numba
 import numpy as np
 from scipy.ndimage import maximum_filter1d
 
@@ -286,45 +287,48 @@ def attractive_force(position: tuple[float, float], destination: tuple[float, fl
     return scale * dr, scale * dc
 
 
+@numba.njit(cache=True, nogil=True)
+def _nearest_points_force(q_row: np.ndarray, q_col: np.ndarray, starts: np.ndarray,
+                          z_row: float, z_col: float) -> tuple[float, float, float]:
+    """Eq. 13's sum without ``mu_r``, compiled: for each obstacle (its boundary points
+    ``q_row[starts[i]:starts[i + 1]]``, ``q_col[...]``, row-major) the nearest point
+    to ``(z_row, z_col)`` (the first on ties), ``(q - z) / max(d, 1)^3`` summed over the
+    obstacles as ``(f_row, f_col)``, and the smallest squared distance of all."""
+    size, n = q_row.size, starts.size
+    f_row = f_col = 0.0
+    nearest2 = np.inf
+    for i in range(n):
+        end = starts[i + 1] if i + 1 < n else size
+        best, k = np.inf, starts[i]
+        for j in range(starts[i], end):
+            dr, dc = q_row[j] - z_row, q_col[j] - z_col
+            d2 = dc * dc + dr * dr
+            if d2 < best:  # strictly: the first in row-major order on ties
+                best, k = d2, j
+        weight = max(best, 1.0) ** -1.5  # 1 / d_i^3, d_i clamped to >= 1 px
+        f_row += weight * (q_row[k] - z_row)
+        f_col += weight * (q_col[k] - z_col)
+        nearest2 = min(nearest2, best)
+    return f_row, f_col, nearest2
+
+
 def _repulsion(points: np.ndarray, starts: np.ndarray, mu_r: float):
     """``force(z) -> (F_r, clearance2)``: Eq. 13 at ``z = col + 1j * row`` as the complex
     ``F_col + 1j * F_row``, over the obstacles of :func:`obstacle_boundaries` (``points``,
     ``starts``), and the squared distance to the nearest obstacle pixel of all.
 
-    Per call: the squared distance to every boundary point, each obstacle's smallest
-    one (``np.minimum.reduceat``) and the point at that distance (the first in
-    row-major order when there are ties), then the sum of ``(q_i - z) / d_i^3``.
-    All in buffers allocated once per plan.
+    Per call one pass over the boundary points (:func:`_nearest_points_force`, compiled
+    by numba: a plan makes some 30-60 calls over a thousand points, where a dozen numpy
+    calls each cost more than the arithmetic).
     """
-    size, n = len(points), starts.size
-    if n == 0:
+    if starts.size == 0:
         return lambda z: (0j, math.inf)
-    counts = np.diff(starts, append=size)
     q_row, q_col = points.T.copy()
-    to_obstacle = np.empty((2, size))  # per-call buffers: (row, col) from the robot, ...
-    d_row, d_col = to_obstacle
-    d2, square = np.empty((2, size))  # ... the squared distance
-    at_min = np.empty(size, bool)
+    starts = np.ascontiguousarray(starts, np.int64)
 
     def force(z: complex) -> tuple[complex, float]:
-        np.subtract(q_row, z.imag, out=d_row)
-        np.subtract(q_col, z.real, out=d_col)
-        np.multiply(d_col, d_col, out=d2)
-        np.multiply(d_row, d_row, out=square)
-        np.add(d2, square, out=d2)
-        if n == 1:
-            nearest = int(d2.argmin())
-            d2_1 = float(d2[nearest])
-            weight = mu_r * max(d2_1, 1.0) ** -1.5  # mu_r / d_1^3, d_1 clamped to >= 1 px
-            return complex(weight * d_col[nearest], weight * d_row[nearest]), d2_1
-        d2_i = np.minimum.reduceat(d2, starts)
-        np.equal(d2, d2_i.repeat(counts), out=at_min)
-        nearest = at_min.nonzero()[0]
-        if nearest.size != n:  # ties: the first point of each obstacle at its minimum
-            nearest = np.minimum.reduceat(np.where(at_min, np.arange(size), size), starts)
-        weight = np.maximum(d2_i, 1.0) ** -1.5  # 1 / d_i^3, d_i clamped to >= 1 px
-        f_row, f_col = (to_obstacle.take(nearest, axis=1) @ weight).tolist()
-        return complex(mu_r * f_col, mu_r * f_row), float(np.minimum.reduce(d2_i))
+        f_row, f_col, clearance2 = _nearest_points_force(q_row, q_col, starts, z.imag, z.real)
+        return complex(mu_r * f_col, mu_r * f_row), clearance2
 
     return force
 
@@ -343,6 +347,7 @@ _DEFLECTIONS_DEG = np.array([15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0,
 # The turns of _DEFLECTIONS_DEG on complex col + 1j * row steps: +15 turns left (towards
 # decreasing column when moving up the image), which is clockwise in these coordinates.
 _TURNS = np.exp(-1j * np.radians(_DEFLECTIONS_DEG))
+_TURN_PAIRS = _TURNS.reshape(-1, 2)  # (+15, -15), (+30, -30), ...
 
 
 class _Layout(NamedTuple):
@@ -398,6 +403,21 @@ def _footprint(shape: tuple[int, int], cfg: PlanningConfig, ground: GroundModel 
                       _layout(shape[1], g_rows, g_cols, span))
 
 
+@numba.njit(cache=True, nogil=True)
+def _footprints_hit(table: np.ndarray, corners: np.ndarray, width: int,
+                    samples: np.ndarray) -> np.ndarray:
+    """``(m,)`` bool, compiled: does the rectangle of each complex sample's row
+    (``corners``: ``(H, 4)`` flat offsets, :class:`_Layout`) around its nearest pixel sum
+    to more than 0 in the flattened integral image ``table`` (``width`` per row)?"""
+    out = np.empty(samples.size, np.bool_)
+    for m in range(samples.size):
+        col, row = np.rint(samples[m].real), np.rint(samples[m].imag)
+        centre, c = int(col + row * width), corners[int(row)]
+        out[m] = (table[centre + c[0]] - table[centre + c[1]] - table[centre + c[2]]
+                  + table[centre + c[3]]) > 0
+    return out
+
+
 def _collision_test(obstacle: np.ndarray, g_rows: np.ndarray, g_cols: np.ndarray):
     """``collides`` of :func:`_collision_tests` for the grown half-sides ``(H,)``."""
     return _collision_tests(obstacle, _layout(obstacle.shape[1], g_rows, g_cols, 1))[0]
@@ -415,9 +435,9 @@ def _collision_tests(obstacle: np.ndarray, layout: _Layout):
 
     The map is padded with non-obstacle so that no query needs clipping, and flattened.
     A small footprint that is the same on every row (the image plane) is gathered
-    whole, pixel by pixel; any other is summed from an integral image, one gather of
-    its four corners (``box_free``: four look-ups, with the largest half-sides of the
-    rows within ``span``).
+    whole, pixel by pixel; any other is summed from an integral image, four look-ups
+    per sample (:func:`_footprints_hit`, compiled; ``box_free``: four look-ups, with the
+    largest half-sides of the rows within ``span``).
     """
     pad, width, window, corners, m_rows, m_cols = layout
     padded = cv2.copyMakeBorder(obstacle, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
@@ -435,13 +455,9 @@ def _collision_tests(obstacle: np.ndarray, layout: _Layout):
 
     integral = cv2.integral(padded)
     table, look = integral.ravel(), integral.item
-    sign = np.array([1, -1, -1, 1])
 
     def collides(samples: np.ndarray) -> np.ndarray:
-        pixels = np.rint(samples)
-        centre = (pixels.view(np.float64).reshape(-1, 2) @ flat).astype(np.intp)
-        rows = pixels.imag.astype(np.intp)
-        return table[centre[:, None] + corners[rows]] @ sign > 0
+        return _footprints_hit(table, corners, width, samples)
 
     def box_free(z: complex, z_next: complex) -> bool:
         # Samples round to rows floor(min) .. ceil(max), likewise columns.
@@ -550,12 +566,14 @@ def _deflected_step(z: complex, z_next: complex, goal: complex, h: int, w: int,
     obstacle: turn the step by the smallest multiple of 15 deg (up to 90) that is free,
     of the two sides the one ending nearer the goal (the left one, ``+``, on a tie).
     ``None`` when no turn is free."""
-    ends = z + (z_next - z) * _TURNS
-    ok = (ends.imag >= 0) & (ends.imag <= h - 1) & (ends.real >= 0) & (ends.real <= w - 1)
-    samples = z + (np.where(ok, ends, z) - z)[:, None] * t  # outside ends: not tested
-    ok &= ~collides(samples.ravel()).reshape(samples.shape).any(axis=1)
-    if not ok.any():
-        return None
-    turn = np.abs(_DEFLECTIONS_DEG)
-    smallest = ok & (turn == turn[ok].min())
-    return complex(ends[np.flatnonzero(smallest)[np.argmin(np.abs(goal - ends[smallest]))]])
+    step = z_next - z
+    for turns in _TURN_PAIRS:  # the smallest turn first: both sides of it, then the next
+        ends = z + step * turns
+        ok = (ends.imag >= 0) & (ends.imag <= h - 1) & (ends.real >= 0) & (ends.real <= w - 1)
+        samples = z + (np.where(ok, ends, z) - z)[:, None] * t  # outside ends: not tested
+        ok &= ~collides(samples.ravel()).reshape(samples.shape).any(axis=1)
+        if ok.all():
+            return complex(ends[int(abs(goal - ends[1]) < abs(goal - ends[0]))])
+        if ok.any():
+            return complex(ends[int(ok[1])])
+    return None

@@ -14,13 +14,29 @@ although there is a destination is replaced by the least-cost route towards it o
 the inflated map when that gets nearer (``planning.route``; its time counts as
 ``"apf"``).
 
+**Planning resolution** (ours; ``plan_cfg.plan_width_px``, 320 by default, ``None``
+in the paper's config): a road image wider than that is planned at that width (height
+in proportion, :func:`plan_shape`). The network sees 320x240 (stage 1) and the
+simulated closed loop plans at 320x240 already; at 640x480 the same plan costs about
+twice as long (the APF's steps are as many, over twice the boundary points, and the
+morphology and scan see four times the pixels). The shrinking never loses an obstacle:
+a planning pixel is road only when every camera pixel it covers is road
+(``cv2.resize`` with ``INTER_AREA`` of the non-road image, any share counts), and one
+that covers any obstacle pixel is obstacle. The ground model is the same camera's
+(:meth:`CameraIntrinsics.scaled`), so the footprint and ``path_m`` are the same metres;
+``path_px`` and the destination come back in the input's pixels (pixel centres mapped
+as ``(p + 0.5) / s - 0.5``), the refined road is enlarged back (nearest), so callers
+see the input's shape. Both resizings count as morphology time.
+
 Each step is timed with ``time.perf_counter``; the timings are milliseconds.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
+import cv2
 import numpy as np
 
 from smallobstacle.config import PlanningConfig, PostprocessConfig
@@ -48,6 +64,33 @@ def validate_road(road: np.ndarray, what: str = "road mask") -> np.ndarray:
     return road
 
 
+def plan_shape(shape: tuple[int, int], plan_width_px: int | None) -> tuple[int, int]:
+    """The ``(h, w)`` the back half plans an ``(H, W)`` road image at: ``shape`` itself
+    unless ``W > plan_width_px``, then ``(max(1, round(H * s)), plan_width_px)`` with
+    ``s = plan_width_px / W``."""
+    height, width = shape
+    if plan_width_px is None or width <= plan_width_px:
+        return height, width
+    return max(1, round(height * plan_width_px / width)), plan_width_px
+
+
+def _any_share(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """``(h, w)`` bool: the pixels of ``mask`` (``(H, W)``, nonzero = set) resized to
+    ``shape`` that cover any set pixel (area resampling of the 0/255 image)."""
+    full = cv2.compare(mask.view(np.uint8), 0, cv2.CMP_NE)  # 255 where set
+    return cv2.resize(full, shape[::-1], interpolation=cv2.INTER_AREA) > 0
+
+
+def _in_input_pixels(plan: Plan, sy: float, sx: float) -> Plan:
+    """``plan`` (made on an image resized by ``(sy, sx)``) with ``path_px`` and the
+    destination in the input image's pixels."""
+    path = (plan.path_px + 0.5) / np.array([sy, sx]) - 0.5
+    dest = plan.destination
+    if dest is not None:
+        dest = (round((dest[0] + 0.5) / sy - 0.5), round((dest[1] + 0.5) / sx - 0.5))
+    return dataclasses.replace(plan, path_px=path, destination=dest)
+
+
 class BackHalf:
     """Morphology, local destination and APF on one binary road image, with timings."""
 
@@ -70,6 +113,15 @@ class BackHalf:
         validate_road(raw_road)
         cfg = self.plan_cfg
         t0 = time.perf_counter()
+        full = raw_road.shape
+        shape = plan_shape(full, cfg.plan_width_px)
+        resized = shape != full
+        if resized:  # module docstring: no obstacle pixel is lost
+            sy, sx = shape[0] / full[0], shape[1] / full[1]
+            raw_road = ~_any_share(np.equal(raw_road, 0), shape)
+            obstacles = None if obstacles is None else _any_share(obstacles, shape)
+            ground = None if ground is None else dataclasses.replace(
+                ground, intrinsics=ground.intrinsics.scaled(sx, sy))
         road = refine_road(raw_road, self.post_cfg, ground, obstacles)
         t1 = time.perf_counter()
         destination = local_destination(road, cfg.alpha, cfg.destination)
@@ -77,6 +129,10 @@ class BackHalf:
         plan = plan_path(road, destination, cfg, ground)  # blocked_plan when None
         plan = with_fallback(plan, road, destination, cfg, ground)
         t3 = time.perf_counter()
-        timings = {"morphology": (t1 - t0) * 1e3, "destination": (t2 - t1) * 1e3,
-                   "apf": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3}
+        if resized:
+            plan = _in_input_pixels(plan, sy, sx)
+            road = cv2.resize(road, full[::-1], interpolation=cv2.INTER_NEAREST)
+        t4 = time.perf_counter()
+        timings = {"morphology": (t1 - t0 + t4 - t3) * 1e3, "destination": (t2 - t1) * 1e3,
+                   "apf": (t3 - t2) * 1e3, "total": (t4 - t0) * 1e3}
         return plan, road, timings
