@@ -336,9 +336,14 @@ def test_reference_agrees_in_every_status_and_when_sliding(monkeypatch):
     from smallobstacle.planning import apf
 
     slides = []
-    deflected_step = apf._deflected_step
-    monkeypatch.setattr(apf, "_deflected_step",
-                        lambda *a: slides.append(1) or deflected_step(*a))
+    apf_steps = apf._apf_steps  # the compiled loop; its last result counts the slides
+
+    def counted(*args):
+        result = apf_steps(*args)
+        slides.append(result[-1])
+        return result
+
+    monkeypatch.setattr(apf, "_apf_steps", counted)
     rng = np.random.default_rng(11)
     statuses = set()
     for _ in range(60):
@@ -352,4 +357,4 @@ def test_reference_agrees_in_every_status_and_when_sliding(monkeypatch):
         same_plan(plan, plan_path_reference(road, destination, cfg))
         statuses.add(plan.status)
     assert statuses == {"reached", "blocked", "oscillating"}
-    assert len(slides) >= 10
+    assert sum(slides) >= 10

@@ -1,5 +1,7 @@
 """BackHalf: morphology -> destination -> APF on one mask, with timings and the recovery."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -113,15 +115,19 @@ def test_plan_shape_keeps_the_aspect_and_never_enlarges():
 
 
 def test_a_640_mask_plans_as_its_320_half_and_comes_back_in_its_own_pixels():
-    half = road_mask("scattered", 320, 240, seed=4)
+    half = road_mask("corridor", 320, 240, seed=4)
     full = half.repeat(2, axis=0).repeat(2, axis=1)  # every 2x2 block one value
     ground = GroundModel(CameraIntrinsics.default(), 1.2, 15.0)
-    small, small_road, _ = BackHalf(plan_cfg=FULL).run(
+    # The step is a length in the input's pixels: 8 px at 640 wide are 4 px at 320.
+    small, small_road, _ = BackHalf(plan_cfg=dataclasses.replace(FULL, step_px=4.0)).run(
         half, GroundModel(CameraIntrinsics.default(320, 240), 1.2, 15.0))
     plan, road, timings = BackHalf().run(full, ground)
     assert road.shape == (480, 640)
     np.testing.assert_array_equal(road, small_road.repeat(2, axis=0).repeat(2, axis=1))
-    assert (plan.status, plan.iterations) == (small.status, small.iterations)
+    assert (plan.status, plan.iterations) == (small.status, small.iterations) == (
+        "oscillating", 42)
+    steps = np.hypot(*np.diff(plan.path_px, axis=0).T)
+    assert steps.max() == pytest.approx(8.0) and (steps <= 8.0 + 1e-9).all()
     np.testing.assert_allclose(plan.path_px, (small.path_px + 0.5) * 2 - 0.5, atol=1e-9)
     np.testing.assert_allclose(plan.path_m, small.path_m, atol=1e-9)  # the same metres
     assert plan.destination == (2 * small.destination[0], 2 * small.destination[1])

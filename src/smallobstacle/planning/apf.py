@@ -64,6 +64,11 @@ What the paper leaves open, fixed here:
   first, over a rectangle holding all the step's footprints, often frees it too.
   The footprint's tables depend only on the image shape, the config and the ground
   model, and are kept for the next plan.
+* **Compiled**: the loop (:func:`_apf_steps`: Eq. 13's pass over the boundary points,
+  Eq. 15, the collision tests and the sliding) is compiled by numba, ``cache=True``
+  (compiled on a machine's first plan, then loaded). A plan makes 30-60 steps; in
+  Python each cost 40-50 us of interpreter and numpy-call overhead, several times the
+  arithmetic, so the loop in Python took most of the back half's time.
 * **Sliding** (ours): when the step along ``F`` would collide, the step turns by
   the smallest multiple of 15 deg, up to 90 deg, that is free (of the two sides,
   the one ending nearer the destination). It is rare with the default gains
@@ -348,6 +353,10 @@ _DEFLECTIONS_DEG = np.array([15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0,
 # decreasing column when moving up the image), which is clockwise in these coordinates.
 _TURNS = np.exp(-1j * np.radians(_DEFLECTIONS_DEG))
 _TURN_PAIRS = _TURNS.reshape(-1, 2)  # (+15, -15), (+30, -30), ...
+# The tables a collision test does not use (numba wants arrays of one type throughout).
+_NO_WINDOW = np.zeros(0, np.int64)
+_NO_CORNERS = np.zeros((1, 4), np.int64)
+_NO_ROWS = np.zeros(1, np.int64)
 
 
 class _Layout(NamedTuple):
@@ -357,8 +366,8 @@ class _Layout(NamedTuple):
     width: int          # row length of the flattened table (padded map or integral image)
     window: np.ndarray | None   # image plane: flat offsets of the footprint's pixels
     corners: np.ndarray | None  # otherwise: (H, 4) flat offsets of each row's corners
-    m_rows: list | None  # and the largest grown half-sides within span rows (box_free)
-    m_cols: list | None
+    m_rows: np.ndarray  # and (H,) the largest grown half-sides within span rows (box_free;
+    m_cols: np.ndarray  # (1,) zeros on the image plane)
 
 
 def _layout(width: int, g_rows: np.ndarray, g_cols: np.ndarray, span: int) -> _Layout:
@@ -369,15 +378,17 @@ def _layout(width: int, g_rows: np.ndarray, g_cols: np.ndarray, span: int) -> _L
         width += 2 * pad
         window = (np.arange(-kr, kr + 1)[:, None] * width + np.arange(-kc, kc + 1)).ravel()
         window.setflags(write=False)
-        return _Layout(pad, width, window, None, None, None)
+        return _Layout(pad, width, window, None, _NO_ROWS, _NO_ROWS)
     width += 2 * pad + 1
     top, bottom = pad - g_rows, pad + g_rows + 1
     left, right = pad - g_cols, pad + g_cols + 1
     corners = np.stack([bottom * width + right, top * width + right,
                         bottom * width + left, top * width + left], axis=1)  # (h, 4)
     corners.setflags(write=False)
-    m_rows = maximum_filter1d(g_rows, 2 * span + 1, mode="nearest").tolist()
-    m_cols = maximum_filter1d(g_cols, 2 * span + 1, mode="nearest").tolist()
+    m_rows = maximum_filter1d(g_rows, 2 * span + 1, mode="nearest")
+    m_cols = maximum_filter1d(g_cols, 2 * span + 1, mode="nearest")
+    m_rows.setflags(write=False)
+    m_cols.setflags(write=False)
     return _Layout(pad, width, None, corners, m_rows, m_cols)
 
 
@@ -386,7 +397,7 @@ class _Footprint(NamedTuple):
 
     k_rows: np.ndarray  # (H,) int64, footprint_half_sides (read-only)
     k_cols: np.ndarray
-    reach2: list        # (H,) float, _reach2 of the grown half-sides
+    reach2: np.ndarray  # (H,) float64, _reach2 of the grown half-sides (read-only)
     layout: _Layout
 
 
@@ -397,25 +408,78 @@ def _footprint(shape: tuple[int, int], cfg: PlanningConfig, ground: GroundModel 
     after frame with the same ones (``span``: see :func:`_collision_tests`)."""
     k_rows, k_cols = footprint_half_sides(shape, cfg, ground)
     g_rows, g_cols = grown_half_sides(k_rows), grown_half_sides(k_cols)
-    k_rows.setflags(write=False)
-    k_cols.setflags(write=False)
-    return _Footprint(k_rows, k_cols, _reach2(g_rows, g_cols, float(cfg.step_px)).tolist(),
-                      _layout(shape[1], g_rows, g_cols, span))
+    reach2 = _reach2(g_rows, g_cols, float(cfg.step_px))
+    for table in (k_rows, k_cols, reach2):
+        table.setflags(write=False)
+    return _Footprint(k_rows, k_cols, reach2, _layout(shape[1], g_rows, g_cols, span))
 
 
 @numba.njit(cache=True, nogil=True)
-def _footprints_hit(table: np.ndarray, corners: np.ndarray, width: int,
-                    samples: np.ndarray) -> np.ndarray:
-    """``(m,)`` bool, compiled: does the rectangle of each complex sample's row
-    (``corners``: ``(H, 4)`` flat offsets, :class:`_Layout`) around its nearest pixel sum
-    to more than 0 in the flattened integral image ``table`` (``width`` per row)?"""
+def _hits(table: np.ndarray, window: np.ndarray, corners: np.ndarray, origin: int,
+          width: int, sample: complex) -> bool:
+    """Compiled: does the grown footprint of the complex ``sample``'s row around its nearest
+    pixel hold an obstacle pixel? ``table``, ``window``, ``corners``, ``origin``: see
+    :func:`_collision_table` (``width`` per row of the flattened ``table``)."""
+    row = np.rint(sample.imag)
+    centre = int(np.rint(sample.real) + row * width) + origin
+    if window.size:  # the padded map, gathered pixel by pixel
+        for offset in window:
+            if table[centre + offset]:
+                return True
+        return False
+    c = corners[int(row)]  # the integral image, four look-ups
+    return (table[centre + c[0]] - table[centre + c[1]] - table[centre + c[2]]
+            + table[centre + c[3]]) > 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _samples_hit(table, window, corners, origin, width, samples: np.ndarray) -> np.ndarray:
+    """``(m,)`` bool: :func:`_hits` of each of the ``(m,)`` complex ``samples``."""
     out = np.empty(samples.size, np.bool_)
     for m in range(samples.size):
-        col, row = np.rint(samples[m].real), np.rint(samples[m].imag)
-        centre, c = int(col + row * width), corners[int(row)]
-        out[m] = (table[centre + c[0]] - table[centre + c[1]] - table[centre + c[2]]
-                  + table[centre + c[3]]) > 0
+        out[m] = _hits(table, window, corners, origin, width, samples[m])
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _box_free(table: np.ndarray, width: int, pad: int, m_rows: np.ndarray,
+              m_cols: np.ndarray, z: complex, z_next: complex) -> bool:
+    """Compiled ``box_free`` of :func:`_collision_tests` (``table``: the flattened integral
+    image of the padded map, ``width`` per row)."""
+    # Samples round to rows floor(min) .. ceil(max), likewise columns.
+    row = int(z.imag)
+    kr, kc = m_rows[row], m_cols[row]
+    r0 = math.floor(min(z.imag, z_next.imag)) - kr + pad
+    r1 = math.ceil(max(z.imag, z_next.imag)) + kr + pad + 1
+    c0 = math.floor(min(z.real, z_next.real)) - kc + pad
+    c1 = math.ceil(max(z.real, z_next.real)) + kc + pad + 1
+    return (table[r1 * width + c1] - table[r0 * width + c1] - table[r1 * width + c0]
+            + table[r0 * width + c0]) == 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _segment_hits(table, window, corners, origin, width, z: complex, z_next: complex,
+                  t: np.ndarray) -> bool:
+    """Does any sample ``z + (z_next - z) * t`` of the step hit (:func:`_hits`)?"""
+    d = z_next - z
+    for k in range(t.size):
+        if _hits(table, window, corners, origin, width, z + d * t[k]):
+            return True
+    return False
+
+
+def _collision_table(obstacle: np.ndarray, layout: _Layout):
+    """``(table, window, corners, origin)`` for :func:`_hits` on the ``(H, W)`` uint8 map
+    ``obstacle`` (1 = non-road): padded with non-obstacle so that no query needs clipping,
+    and flattened. A small footprint that is the same on every row (the image plane,
+    ``layout.window``) is gathered whole from the padded map (``corners`` empty); any
+    other is summed from its integral image, four look-ups per sample (``window``
+    empty)."""
+    pad, width, window, corners, _, _ = layout
+    padded = cv2.copyMakeBorder(obstacle, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    if window is not None:
+        return padded.ravel(), window, _NO_CORNERS, pad * width + pad
+    return cv2.integral(padded).ravel(), _NO_WINDOW, corners, 0
 
 
 def _collision_test(obstacle: np.ndarray, g_rows: np.ndarray, g_cols: np.ndarray):
@@ -424,52 +488,96 @@ def _collision_test(obstacle: np.ndarray, g_rows: np.ndarray, g_cols: np.ndarray
 
 
 def _collision_tests(obstacle: np.ndarray, layout: _Layout):
-    """``(collides, box_free)``. ``collides(samples) -> (m,) bool`` for ``(m,)`` complex
-    pixel positions ``col + 1j * row`` inside the image: does the footprint of the grown
-    half-sides (:func:`grown_half_sides`) of the sample's row around its nearest pixel
-    hold a pixel of ``obstacle`` (``(H, W)`` uint8, 1 = non-road)?
+    """``(collides, box_free)``, the planner's collision tests as Python functions (the
+    loop calls their compiled kernels). ``collides(samples) -> (m,) bool`` for ``(m,)``
+    complex pixel positions ``col + 1j * row`` inside the image: does the footprint of
+    the grown half-sides (:func:`grown_half_sides`) of the sample's row around its
+    nearest pixel hold a pixel of ``obstacle`` (``(H, W)`` uint8, 1 = non-road)?
     ``box_free(z, z_next) -> bool``, for a step whose rows lie within ``span`` rows of
     ``int(z.imag)`` (:func:`_layout`): True when no obstacle pixel lies in one
     rectangle that holds every footprint ``collides`` would test on the step's samples
     (then none collides); always False on the image plane.
-
-    The map is padded with non-obstacle so that no query needs clipping, and flattened.
-    A small footprint that is the same on every row (the image plane) is gathered
-    whole, pixel by pixel; any other is summed from an integral image, four look-ups
-    per sample (:func:`_footprints_hit`, compiled; ``box_free``: four look-ups, with the
-    largest half-sides of the rows within ``span``).
     """
-    pad, width, window, corners, m_rows, m_cols = layout
-    padded = cv2.copyMakeBorder(obstacle, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
-    flat = np.array([1.0, width])  # (col, row) -> row * width + col
-    if window is not None:
-        table = padded.ravel()
-        origin = pad * width + pad
-
-        def collides(samples: np.ndarray) -> np.ndarray:
-            pixels = np.rint(samples)
-            centre = (pixels.view(np.float64).reshape(-1, 2) @ flat).astype(np.intp) + origin
-            return table[centre[:, None] + window].any(axis=1)
-
-        return collides, lambda z, z_next: False
-
-    integral = cv2.integral(padded)
-    table, look = integral.ravel(), integral.item
+    table, window, corners, origin = _collision_table(obstacle, layout)
+    width = layout.width
 
     def collides(samples: np.ndarray) -> np.ndarray:
-        return _footprints_hit(table, corners, width, samples)
+        return _samples_hit(table, window, corners, origin, width,
+                            np.ascontiguousarray(samples, np.complex128).ravel())
 
-    def box_free(z: complex, z_next: complex) -> bool:
-        # Samples round to rows floor(min) .. ceil(max), likewise columns.
-        row = int(z.imag)
-        kr, kc = m_rows[row], m_cols[row]
-        r0 = math.floor(min(z.imag, z_next.imag)) - kr + pad
-        r1 = math.ceil(max(z.imag, z_next.imag)) + kr + pad + 1
-        c0 = math.floor(min(z.real, z_next.real)) - kc + pad
-        c1 = math.ceil(max(z.real, z_next.real)) + kc + pad + 1
-        return look(r1, c1) - look(r0, c1) - look(r1, c0) + look(r0, c0) == 0
+    if layout.window is not None:
+        return collides, lambda z, z_next: False
+    return collides, lambda z, z_next: bool(
+        _box_free(table, width, layout.pad, layout.m_rows, layout.m_cols, z, z_next))
 
-    return collides, box_free
+
+_REACHED, _BLOCKED, _OSCILLATING = 0, 1, 2
+
+
+@numba.njit(cache=True, nogil=True)
+def _apf_steps(q_row, q_col, starts, table, window, corners, origin, width, pad, m_rows,
+               m_cols, reach2, h: int, w: int, z: complex, goal: complex, mu_a: float,
+               mu_r: float, step: float, max_iters: int, window_steps: int,
+               t: np.ndarray, turn_pairs: np.ndarray):
+    """The APF loop of :func:`plan_path`, compiled (every rule in the module docstring):
+    ``(path, n, status, iterations, slides)``, the first ``n`` entries of the complex
+    ``path`` (``col + 1j * row``) from ``z``, ``_REACHED`` / ``_BLOCKED`` /
+    ``_OSCILLATING``, the steps taken and how many of them slid."""
+    box = window.size == 0
+
+    def free(z, z_next, clearance2):
+        """Is the step ``z -> z_next`` collision-free, the nearest obstacle pixel
+        ``sqrt(clearance2)`` px from ``z``?"""
+        if not (0 <= z_next.imag <= h - 1 and 0 <= z_next.real <= w - 1):
+            return False
+        if clearance2 > reach2[int(z.imag)]:
+            return True
+        if box and _box_free(table, width, pad, m_rows, m_cols, z, z_next):
+            return True
+        return not _segment_hits(table, window, corners, origin, width, z, z_next, t)
+
+    path = np.empty(max_iters + 2, np.complex128)
+    path[0] = z
+    n, status, iterations, slides = 1, _OSCILLATING, 0, 0
+    while iterations < max_iters:
+        to_goal = goal - z
+        d_g = abs(to_goal)
+        if d_g <= step:
+            if d_g > 0 and free(z, goal, 0.0):
+                path[n] = goal
+                n += 1
+            status = _REACHED
+            break
+        iterations += 1
+        f_row, f_col, clearance2 = _nearest_points_force(q_row, q_col, starts, z.imag, z.real)
+        force_r = complex(mu_r * f_col, mu_r * f_row)  # Eq. 13
+        force = mu_a / max(d_g, 1.0) ** 3.0 * to_goal - force_r  # Eq. 15, F_a of Eq. 14
+        if force == 0:
+            break
+        z_next = z + step / abs(force) * force
+        if not free(z, z_next, clearance2):
+            # Sliding: the smallest turn first, both sides of it, then the next.
+            slides += 1
+            d, found = z_next - z, False
+            for p in range(turn_pairs.shape[0]):
+                ends = (z + d * turn_pairs[p, 0], z + d * turn_pairs[p, 1])
+                ok = [0 <= e.imag <= h - 1 and 0 <= e.real <= w - 1
+                      and not _segment_hits(table, window, corners, origin, width, z, e, t)
+                      for e in ends]
+                if ok[0] or ok[1]:
+                    z_next = ends[1] if ok[1] and (
+                        not ok[0] or abs(goal - ends[1]) < abs(goal - ends[0])) else ends[0]
+                    found = True
+                    break
+            if not found:
+                status = _BLOCKED
+                break
+        z = z_next
+        path[n] = z
+        n += 1
+        if n > window_steps and abs(z - path[n - 1 - window_steps]) < step:
+            break  # oscillating: less than one step of progress in `window` steps
+    return path, n, status, iterations, slides
 
 
 def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: PlanningConfig,
@@ -479,7 +587,8 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
     ``road``: ``(H, W)`` ``uint8``, 1 = road. ``destination``: ``(row, col)`` or ``None``
     (then :func:`blocked_plan`). ``cfg``: gains ``mu_r``, ``mu_a``, ``step_px``,
     ``max_iters``, robot width, ``rotate_deg``. ``ground``: for the robot's footprint in
-    metres and for ``path_m``. See the module docstring for every rule.
+    metres and for ``path_m``. See the module docstring for every rule; the loop itself
+    is :func:`_apf_steps`, compiled.
     """
     if destination is None:
         return blocked_plan(road, cfg, ground)
@@ -493,50 +602,20 @@ def plan_path(road: np.ndarray, destination: tuple[int, int] | None, cfg: Planni
     if not road[max(r0 - kr, 0):r0 + kr + 1, max(c0 - kc, 0):c0 + kc + 1].all():
         return blocked_plan(road, cfg, ground, destination)  # the start's footprint collides
     obstacle = np.equal(road, 0).view(np.uint8)
-    repulsive = _repulsion(*_boundaries(obstacle), cfg.mu_r)
-    collides, box_free = _collision_tests(obstacle, footprint.layout)
+    points, starts = _boundaries(obstacle)
+    table, offsets, corners, origin = _collision_table(obstacle, footprint.layout)
     samples = int(math.ceil(step))
     t = np.arange(samples + 1) * (1.0 / samples)  # samples <= 1 px apart (np.linspace)
     t[-1] = 1.0
-    reach2 = footprint.reach2
-
-    def free(z: complex, z_next: complex, clearance2: float = 0.0) -> bool:
-        """Is the step ``z -> z_next`` (complex ``col + 1j * row``) collision-free, with the
-        nearest obstacle pixel ``sqrt(clearance2)`` px from ``z``?"""
-        return (0 <= z_next.imag <= h - 1 and 0 <= z_next.real <= w - 1
-                and (clearance2 > reach2[int(z.imag)] or box_free(z, z_next)
-                     or not collides(z + (z_next - z) * t).any()))
-
-    goal = complex(destination[1], destination[0])
-    mu_a, max_iters = float(cfg.mu_a), cfg.max_iters
-    z = complex(c0, r0)
-    path = [z]
-    status = "oscillating"  # unless reached or blocked within max_iters
-    iterations = 0
-    while iterations < max_iters:
-        to_goal = goal - z
-        d_g = abs(to_goal)
-        if d_g <= step:
-            if d_g > 0 and free(z, goal):
-                path.append(goal)
-            status = "reached"
-            break
-        iterations += 1
-        force_r, clearance2 = repulsive(z)  # Eq. 13
-        force = mu_a / max(d_g, 1.0) ** 3 * to_goal - force_r  # Eq. 15, F_a of Eq. 14
-        if force == 0:
-            break
-        z_next = z + step / abs(force) * force
-        if not free(z, z_next, clearance2):
-            z_next = _deflected_step(z, z_next, goal, h, w, t, collides)
-            if z_next is None:
-                status = "blocked"
-                break
-        z = z_next
-        path.append(z)
-        if len(path) > window and abs(z - path[-1 - window]) < step:
-            break  # oscillating: less than one step of progress in `window` steps
-    path_c = np.asarray(path, np.complex128)
+    layout = footprint.layout
+    path, n, code, iterations, _ = _apf_steps(
+        np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1]), starts,
+        table, offsets, corners, origin, layout.width, layout.pad, layout.m_rows,
+        layout.m_cols, footprint.reach2, h, w, complex(c0, r0),
+        complex(destination[1], destination[0]), float(cfg.mu_a), float(cfg.mu_r), step,
+        int(cfg.max_iters), window, t, _TURN_PAIRS)
+    status = ("reached", "blocked", "oscillating")[code]
+    path_c = path[:n]
     path_px = np.stack([path_c.imag, path_c.real], axis=1)
     path_m = None
     if ground is not None:
@@ -558,22 +637,3 @@ def _reach2(g_rows: np.ndarray, g_cols: np.ndarray, step: float) -> np.ndarray:
     reach = step + np.hypot(maximum_filter1d(g_rows, size, mode="nearest") + 0.5,
                             maximum_filter1d(g_cols, size, mode="nearest") + 0.5)
     return reach * reach
-
-
-def _deflected_step(z: complex, z_next: complex, goal: complex, h: int, w: int,
-                    t: np.ndarray, collides) -> complex | None:
-    """Ours (not in the paper): when the step along ``F`` collides, slide along the
-    obstacle: turn the step by the smallest multiple of 15 deg (up to 90) that is free,
-    of the two sides the one ending nearer the goal (the left one, ``+``, on a tie).
-    ``None`` when no turn is free."""
-    step = z_next - z
-    for turns in _TURN_PAIRS:  # the smallest turn first: both sides of it, then the next
-        ends = z + step * turns
-        ok = (ends.imag >= 0) & (ends.imag <= h - 1) & (ends.real >= 0) & (ends.real <= w - 1)
-        samples = z + (np.where(ok, ends, z) - z)[:, None] * t  # outside ends: not tested
-        ok &= ~collides(samples.ravel()).reshape(samples.shape).any(axis=1)
-        if ok.all():
-            return complex(ends[int(abs(goal - ends[1]) < abs(goal - ends[0]))])
-        if ok.any():
-            return complex(ends[int(ok[1])])
-    return None

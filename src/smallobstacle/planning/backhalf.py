@@ -26,7 +26,13 @@ that covers any obstacle pixel is obstacle. The ground model is the same camera'
 (:meth:`CameraIntrinsics.scaled`), so the footprint and ``path_m`` are the same metres;
 ``path_px`` and the destination come back in the input's pixels (pixel centres mapped
 as ``(p + 0.5) / s - 0.5``), the refined road is enlarged back (nearest), so callers
-see the input's shape. Both resizings count as morphology time.
+see the input's shape. Both resizings count as morphology time. ``step_px`` is a
+length along the path and counts the input's pixels: the planner steps
+``step_px * s`` on the smaller image, so a plan keeps its metric step and its Hausdorff
+distance to the true route (with 8 px steps at 320 wide, twice the metres, the median
+on ``sim-indoor-test`` rose from 0.24 to 0.32 m; with 4 px, 0.23 m: docs/results.md).
+``route_cell_px`` and ``postprocess.keep_min_area_px`` are cells and areas of the
+planning image itself.
 
 Each step is timed with ``time.perf_counter``; the timings are milliseconds.
 """
@@ -98,6 +104,15 @@ class BackHalf:
                  plan_cfg: PlanningConfig | None = None) -> None:
         self.post_cfg = post_cfg or PostprocessConfig()
         self.plan_cfg = plan_cfg or PlanningConfig()  # its values checked on construction
+        self._scaled: dict[float, PlanningConfig] = {}
+
+    def _scaled_step(self, sx: float) -> PlanningConfig:
+        """``plan_cfg`` with ``step_px`` in the pixels of an image resized by ``sx`` (kept:
+        the planner's tables are cached per config)."""
+        if sx not in self._scaled:
+            self._scaled[sx] = dataclasses.replace(self.plan_cfg,
+                                                   step_px=self.plan_cfg.step_px * sx)
+        return self._scaled[sx]
 
     def run(self, raw_road: np.ndarray, ground: GroundModel | None = None,
             obstacles: np.ndarray | None = None) -> tuple[Plan, np.ndarray, dict[str, float]]:
@@ -122,6 +137,7 @@ class BackHalf:
             obstacles = None if obstacles is None else _any_share(obstacles, shape)
             ground = None if ground is None else dataclasses.replace(
                 ground, intrinsics=ground.intrinsics.scaled(sx, sy))
+            cfg = self._scaled_step(sx)
         road = refine_road(raw_road, self.post_cfg, ground, obstacles)
         t1 = time.perf_counter()
         destination = local_destination(road, cfg.alpha, cfg.destination)
