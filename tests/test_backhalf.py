@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from smallobstacle.config import PlanningConfig
+from smallobstacle.config import PlanningConfig, PostprocessConfig
 from smallobstacle.frame import CameraIntrinsics, InputError
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.backhalf import (
@@ -151,3 +151,16 @@ def test_shrinking_keeps_every_obstacle_pixel():
         assert int((~road).sum()) <= 4 and kept.sum() == (~road).sum()
         plan, refined, _ = BackHalf().run(raw, obstacles=obstacles)
         assert refined.shape == shape
+
+
+@pytest.mark.parametrize("keep, kept", [(12, True), (16, True), (20, False)])
+def test_the_kept_area_counts_the_inputs_pixels_at_any_planning_width(keep, kept):
+    # A 4x4 px obstacle (16 camera pixels, 4 at 320 wide): the closing fills it at
+    # either width unless keep_obstacles keeps it, which it does up to 16 px at both.
+    raw = np.ones((480, 640), np.uint8)
+    raw[300:304, 400:404] = 0
+    post = PostprocessConfig(mode="keep_obstacles", keep_min_area_px=keep)
+    for plan_cfg in (PlanningConfig(), FULL):
+        _, road, _ = BackHalf(post, plan_cfg).run(raw, None, raw == 0)
+        assert (road[300:304, 400:404] == 0).all() == kept
+        assert int((road == 0).sum()) == (64 if kept else 0)  # grown by the erosion

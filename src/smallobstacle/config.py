@@ -132,10 +132,10 @@ class PlanningConfig:
     fallback: str = "route"        # APF failed: "route" (planning/route.py) or "none" (paper)
     route_cell_px: int = 4         # the route's search grid: cells of this many pixels a side
     # The back half plans on the road image shrunk to at most this many columns (the
-    # compact network's 320; planning/backhalf.py): step_px stays a length in the input
-    # image's pixels (scaled with it), route_cell_px and postprocess.keep_min_area_px
-    # count pixels of the smaller image. None: plan at the image's own resolution (the
-    # paper's).
+    # compact network's 320; planning/backhalf.py): step_px and
+    # postprocess.keep_min_area_px stay in the input image's pixels (scaled with it),
+    # route_cell_px counts pixels of the smaller image. None: plan at the image's own
+    # resolution (the paper's).
     plan_width_px: int | None = 320
 
     def __post_init__(self) -> None:

@@ -26,13 +26,14 @@ that covers any obstacle pixel is obstacle. The ground model is the same camera'
 (:meth:`CameraIntrinsics.scaled`), so the footprint and ``path_m`` are the same metres;
 ``path_px`` and the destination come back in the input's pixels (pixel centres mapped
 as ``(p + 0.5) / s - 0.5``), the refined road is enlarged back (nearest), so callers
-see the input's shape. Both resizings count as morphology time. ``step_px`` is a
-length along the path and counts the input's pixels: the planner steps
-``step_px * s`` on the smaller image, so a plan keeps its metric step and its Hausdorff
-distance to the true route (with 8 px steps at 320 wide, twice the metres, the median
-on ``sim-indoor-test`` rose from 0.24 to 0.32 m; with 4 px, 0.23 m: docs/results.md).
-``route_cell_px`` and ``postprocess.keep_min_area_px`` are cells and areas of the
-planning image itself.
+see the input's shape. Both resizings count as morphology time. The configs' pixel
+values count the input's pixels and are scaled with it: ``step_px`` (times ``s``: a
+plan keeps its metric step and its Hausdorff distance to the true route; 8 px steps at
+320 wide, twice the metres, raised the median on ``sim-indoor-test`` from 0.24 to
+0.32 m, docs/results.md) and ``postprocess.keep_min_area_px`` (times ``s^2``, rounded:
+25 px kept at 320 wide would drop obstacles of up to 100 camera pixels, and the share
+of true obstacles kept off the road outdoors fell from 94.0 to 92.7 %). Only
+``route_cell_px`` is a cell of the planning image itself (the route's search grid).
 
 Each step is timed with ``time.perf_counter``; the timings are milliseconds.
 """
@@ -104,15 +105,18 @@ class BackHalf:
                  plan_cfg: PlanningConfig | None = None) -> None:
         self.post_cfg = post_cfg or PostprocessConfig()
         self.plan_cfg = plan_cfg or PlanningConfig()  # its values checked on construction
-        self._scaled: dict[float, PlanningConfig] = {}
+        self._resized: dict[tuple[float, float], tuple[PostprocessConfig, PlanningConfig]] = {}
 
-    def _scaled_step(self, sx: float) -> PlanningConfig:
-        """``plan_cfg`` with ``step_px`` in the pixels of an image resized by ``sx`` (kept:
-        the planner's tables are cached per config)."""
-        if sx not in self._scaled:
-            self._scaled[sx] = dataclasses.replace(self.plan_cfg,
-                                                   step_px=self.plan_cfg.step_px * sx)
-        return self._scaled[sx]
+    def _scaled(self, sy: float, sx: float) -> tuple[PostprocessConfig, PlanningConfig]:
+        """``(post_cfg, plan_cfg)`` with ``keep_min_area_px`` and ``step_px`` in the pixels
+        of an image resized by ``(sy, sx)`` (module docstring; kept, as the planner's
+        tables are cached per config)."""
+        if (sy, sx) not in self._resized:
+            post, plan = self.post_cfg, self.plan_cfg
+            self._resized[sy, sx] = (
+                dataclasses.replace(post, keep_min_area_px=round(post.keep_min_area_px * sx * sy)),
+                dataclasses.replace(plan, step_px=plan.step_px * sx))
+        return self._resized[sy, sx]
 
     def run(self, raw_road: np.ndarray, ground: GroundModel | None = None,
             obstacles: np.ndarray | None = None) -> tuple[Plan, np.ndarray, dict[str, float]]:
@@ -126,7 +130,7 @@ class BackHalf:
         nonzero where stage 2 said obstacle, is what mode ``"keep_obstacles"`` keeps.
         """
         validate_road(raw_road)
-        cfg = self.plan_cfg
+        post_cfg, cfg = self.post_cfg, self.plan_cfg
         t0 = time.perf_counter()
         full = raw_road.shape
         shape = plan_shape(full, cfg.plan_width_px)
@@ -137,8 +141,8 @@ class BackHalf:
             obstacles = None if obstacles is None else _any_share(obstacles, shape)
             ground = None if ground is None else dataclasses.replace(
                 ground, intrinsics=ground.intrinsics.scaled(sx, sy))
-            cfg = self._scaled_step(sx)
-        road = refine_road(raw_road, self.post_cfg, ground, obstacles)
+            post_cfg, cfg = self._scaled(sy, sx)
+        road = refine_road(raw_road, post_cfg, ground, obstacles)
         t1 = time.perf_counter()
         destination = local_destination(road, cfg.alpha, cfg.destination)
         t2 = time.perf_counter()
