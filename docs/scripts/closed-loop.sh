@@ -3,10 +3,21 @@
 # episodes per scenario and perception mode (800 in all) with the shipped model, the
 # defaults (obstacle memory with volumes, detour, spin-detour rule), onnxruntime, two
 # worker processes (one thread each). Resumable: run it again and the finished episodes
-# in runs/sim-v5/episodes.jsonl are kept (--resume). About 2 h 47 min on two cores.
+# in runs/sim-v5/episodes.jsonl are kept (--resume). About 3 h on two cores, so it spans
+# sessions: a session that stops before the end copies runs/sim-v5 to docs/data/sim-v5
+# (SAVE=1 bash docs/scripts/closed-loop.sh) and commits it; a fresh checkout resumes
+# from that copy.
 set -e
 source .venv/bin/activate
-R=""; [ -f runs/sim-v5/run.json ] && R=--resume
+RUN=runs/sim-v5 SAVED=docs/data/sim-v5
+if [ -n "$SAVE" ]; then
+  mkdir -p "$SAVED" && cp "$RUN"/{run.json,config.yaml,episodes.jsonl} "$SAVED"/
+  echo "saved $(wc -l < "$SAVED/episodes.jsonl") episodes to $SAVED"; exit 0
+fi
+if [ ! -f "$RUN/run.json" ] && [ -f "$SAVED/run.json" ]; then
+  mkdir -p "$RUN" && cp "$SAVED"/{run.json,config.yaml,episodes.jsonl} "$RUN"/
+fi
+R=""; [ -f "$RUN/run.json" ] && R=--resume
 smallobstacle simulate --scenario indoor,outdoor --episodes "${EPISODES:-100}" \
   --perception oracle,range,ours,fused --backend onnxruntime --workers "${WORKERS:-2}" \
-  --json --out runs/sim-v5 $R
+  --json --out "$RUN" $R
