@@ -14,8 +14,8 @@ from smallobstacle.cli import main
 from smallobstacle.config import PlanningConfig, PostprocessConfig, load_config
 from smallobstacle.samples import road_mask
 
-KEYS = ["width", "height", "planned_at", "sizes", "destination", "status", "rotate_deg", "path_px", "path_m",
-        "latency_ms"]
+KEYS = ["width", "height", "planned_at", "sizes", "destination", "status", "rotate_deg",
+        "path_px", "path_m", "latency_ms"]
 META = {"format": "smallobstacle-v1", "width": 640, "height": 480,
         "intrinsics": {"fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5},
         "camera_height_m": 1.2, "camera_pitch_deg": 15.0}

@@ -199,3 +199,22 @@ def test_module_groups_and_the_output_sqnr():
     assert output_sqnr_db(Fixed(x, x), Fixed(x + 0.1, x + 1.0), [{}]) == pytest.approx(
         0.0, abs=1e-4)
     assert output_sqnr_db(Fixed(x), Fixed(x), [{}]) == float("inf")
+
+
+def test_int8_export_bar_and_float_budget_are_options(int8_export, tmp_path, capsys):
+    root, config, weights, data, _ = int8_export
+    base = ["export", "--config", str(config), "--weights", str(weights), "--precision",
+            "int8", "--calibration", str(data), "--calibration-frames", "2"]
+    out = tmp_path / "none-float"
+    assert main([*base, "--out", str(out), "--min-sqnr-db", "1000", "--max-float-groups",
+                 "0"]) == 0
+    kept = json.loads((out / "manifest.json").read_text())["float"]
+    assert kept["target_sqnr_db"] == 1000.0 and kept["max_float_groups"] == 0
+    assert kept["groups"] == {"stage1_encoder": [], "stage1_decoder": [], "stage2": []}
+    for name, sqnr in kept["sqnr_db"].items():  # a bar no graph reaches: nothing to give
+        assert sqnr < 1000.0, name
+    capsys.readouterr()
+    assert main([*base, "--out", str(tmp_path / "o"), "--max-float-groups", "-1"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+    assert len(err) == 1 and "--max-float-groups must be at least 0, got -1" in err[0], err
+    assert not (tmp_path / "o").exists()

@@ -159,9 +159,12 @@ def _session(path: Path):
     return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
 
-def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]]) -> dict:
+def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
+                   min_sqnr_db: float = TARGET_SQNR_DB,
+                   max_float_groups: int = MAX_FLOAT_GROUPS) -> dict:
     """One graph ``src`` → INT8 QDQ ``dst``, calibrated on ``feeds``, with the module
-    groups that cost accuracy kept in float (module docstring). Returns ``{"nodes":
+    groups that cost accuracy kept in float (module docstring) until its outputs keep
+    ``min_sqnr_db`` or ``max_float_groups`` groups are back. Returns ``{"nodes":
     names left in float, "groups": the groups given back, "sqnr_db": the outputs' SQNR
     in the end, "tried": {group: SQNR with it in float} of the last search round}``."""
     import onnx
@@ -201,7 +204,7 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]]) -> 
         # A group of more than a quarter of the nodes (a whole backbone) is no layer to
         # keep in float: INT8 would then run little of the graph.
         candidates = [g for g, k in sizes.items() if 4 * k <= len(nodes)]
-        while sqnr < TARGET_SQNR_DB and len(groups) < MAX_FLOAT_GROUPS:
+        while sqnr < min_sqnr_db and len(groups) < max_float_groups:
             trial = Path(tmp) / "trial.onnx"
             tried = {g: quantized([*groups, g], trial) for g in candidates if g not in groups}
             best = max(tried, key=tried.get, default=None)
@@ -215,10 +218,12 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]]) -> 
 
 
 def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
-                    out_dir: str | Path) -> dict:
+                    out_dir: str | Path, min_sqnr_db: float = TARGET_SQNR_DB,
+                    max_float_groups: int = MAX_FLOAT_GROUPS) -> dict:
     """INT8 graphs of ``segmenter``'s float onnxruntime export, calibrated on ``feeds``
-    (:func:`record_feeds`), written to ``out_dir`` with their manifest (module docstring).
-    Returns the manifest."""
+    (:func:`record_feeds`), written to ``out_dir`` with their manifest (module docstring;
+    ``min_sqnr_db`` and ``max_float_groups`` as in :func:`quantize_graph`). Returns the
+    manifest."""
     from smallobstacle.export import _sha256
 
     backend = segmenter.backend
@@ -233,14 +238,15 @@ def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
                 "float_fingerprint": float_manifest["fingerprint"],
                 "calibration_frames": len(feeds.get("stage1_encoder", [])),
                 "float": {"graphs": [], "ops": list(FLOAT_OPS), "nodes": {}, "groups": {},
-                          "sqnr_db": {}, "target_sqnr_db": TARGET_SQNR_DB}}
+                          "sqnr_db": {}, "target_sqnr_db": min_sqnr_db,
+                          "max_float_groups": max_float_groups}}
     for name, graph in float_manifest["graphs"].items():
         src, dst = backend.dir / graph["file"], out / graph["file"]
         if name in FLOAT_GRAPHS:
             shutil.copyfile(src, dst)
             manifest["float"]["graphs"].append(name)
         else:
-            kept = quantize_graph(src, dst, feeds[name])
+            kept = quantize_graph(src, dst, feeds[name], min_sqnr_db, max_float_groups)
             manifest["float"]["nodes"][name] = kept["nodes"]
             manifest["float"]["groups"][name] = kept["groups"]
             manifest["float"]["sqnr_db"][name] = kept["sqnr_db"]

@@ -25,6 +25,7 @@ import math
 
 from smallobstacle.commands._common import add_network_arguments, emit, network_segmenter
 from smallobstacle.frame import InputError
+from smallobstacle.quantize import MAX_FLOAT_GROUPS, TARGET_SQNR_DB
 
 SCORES = ("odr", "nofp", "miou2")
 
@@ -46,6 +47,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "change of ODR, NOFP and mIoU2 from float to INT8")
     parser.add_argument("--eval-frames", type=int, default=100, metavar="N",
                         help="frames of each --eval-data (default 100)")
+    parser.add_argument("--min-sqnr-db", type=float, default=TARGET_SQNR_DB, metavar="DB",
+                        help="--precision int8: a graph whose outputs keep less than this "
+                             "signal-to-quantisation-noise ratio against float gives module "
+                             "groups back to float (default %(default)s)")
+    parser.add_argument("--max-float-groups", type=int, default=MAX_FLOAT_GROUPS, metavar="N",
+                        help="--precision int8: module groups a graph may give back to "
+                             "float (default %(default)s)")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime threads")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
 
@@ -83,6 +91,7 @@ def check_int8_arguments(args: argparse.Namespace) -> None:
     if not args.calibration:
         raise InputError("--precision int8 needs --calibration DATA (frames to calibrate on)")
     for flag, n, low in (("--calibration-frames", args.calibration_frames, 2),
+                         ("--max-float-groups", args.max_float_groups, 0),
                          ("--eval-frames", args.eval_frames, 1), ("--threads", args.threads, 1)):
         if n < low:
             raise InputError(f"{flag} must be at least {low}, got {n}")
@@ -123,7 +132,7 @@ def export_int8(seg, args: argparse.Namespace) -> dict:
         frames += calibration_pairs(source, min(share, total), total)
     frames = frames[:args.calibration_frames + args.calibration_frames % 2]
     feeds = record_feeds(fp32, frames)
-    manifest = quantize_export(fp32, feeds, args.out)
+    manifest = quantize_export(fp32, feeds, args.out, args.min_sqnr_db, args.max_float_groups)
     int8 = segmenter(onnx_dir=args.out, precision="int8")
     report = {"out": str(args.out), "precision": "int8",
               "config": seg.config.get("name", str(args.config)), "model": seg.model_sha256,
