@@ -16,6 +16,7 @@ from smallobstacle.quantize import (
     TARGET_SQNR_DB,
     calibration_pairs,
     module_group,
+    node_groups,
     output_sqnr_db,
 )
 from smallobstacle.segmenters.network import NetworkSegmenter, build_two_stage, save_weights
@@ -63,8 +64,9 @@ def test_int8_manifest_keeps_the_float_fingerprint_and_names_what_stayed_float(i
                                                             "stage2"}
     for name, sqnr in kept["sqnr_db"].items():  # good enough, or as many groups as allowed
         assert sqnr >= TARGET_SQNR_DB or len(kept["groups"][name]) == MAX_FLOAT_GROUPS, name
-        assert all(module_group(n) in kept["groups"][name] or n.split("/")[-1].startswith(
-            ("Resize", "GridSample")) for n in kept["nodes"][name]), name
+        assert all(module_group(n) in kept["groups"][name] or module_group(n, fine=True) in
+                   kept["groups"][name] or n.split("/")[-1].startswith(("Resize", "GridSample"))
+                   for n in kept["nodes"][name]), name
     assert sorted(p.name for p in out.iterdir()) == sorted(
         ["stage1_encoder.onnx", "flow.onnx", "stage1_decoder.onnx", "stage2.onnx",
          "manifest.json"])
@@ -185,6 +187,15 @@ def test_module_groups_and_the_output_sqnr():
     assert module_group("/blocks.10_1/depthwise/Conv") == "blocks"
     assert module_group("/final_up/ConvTranspose") == "final_up"
     assert module_group("Add_2") == "Add"
+    assert module_group("/blocks.10_1/depthwise/Conv", fine=True) == "blocks.10"
+    assert module_group("/features.3/Add", fine=True) == "features.3"
+    # a group of more than a quarter of the nodes is split into its layers
+    names = [f"/blocks.{i}/conv/Conv" for i in range(3)] + ["/blocks.1_1/conv/Conv",
+                                                            "/stem/Conv", "/up/Conv", "Mul_7"]
+    assert node_groups(names) == {
+        "/blocks.0/conv/Conv": "blocks.0", "/blocks.1/conv/Conv": "blocks.1",
+        "/blocks.2/conv/Conv": "blocks.2", "/blocks.1_1/conv/Conv": "blocks.1",
+        "/stem/Conv": "stem", "/up/Conv": "up", "Mul_7": "Mul"}
 
     class Fixed:  # an onnxruntime session stand-in: the same outputs for every feed
         def __init__(self, *outputs):

@@ -128,12 +128,27 @@ class _Reader:
         pass
 
 
-def module_group(node: str) -> str:
+def module_group(node: str, fine: bool = False) -> str:
     """A node's module group: the first component of its ONNX name without indices
     (``/agant.3/agant.3.0/Conv`` -> ``agant``, ``/blocks.10_1/...`` -> ``blocks``,
-    ``Add_2`` -> ``Add``)."""
+    ``Add_2`` -> ``Add``); ``fine``: with the layer's index, the second branch's twin
+    (``_1``) joined to it (``/blocks.10_1/...`` -> ``blocks.10``)."""
     head = node.strip("/").split("/")[0]
+    if fine:
+        return re.sub(r"_\d+$", "", head) or head
     return re.sub(r"([._]\d+)+$", "", head) or head
+
+
+def node_groups(names: list[str]) -> dict[str, str]:
+    """Each node's group for the float search: its :func:`module_group`, or, where that
+    group holds more than a quarter of the nodes (a whole backbone: no layer to keep in
+    float, INT8 would then run little of the graph), its fine group (one layer of it)."""
+    coarse = {n: module_group(n) for n in names}
+    sizes: dict[str, int] = {}
+    for g in coarse.values():
+        sizes[g] = sizes.get(g, 0) + 1
+    return {n: module_group(n, fine=True) if 4 * sizes[g] > len(names) else g
+            for n, g in coarse.items()}
 
 
 def output_sqnr_db(float_session, int8_session, feeds: list[dict[str, np.ndarray]]) -> float:
@@ -182,28 +197,30 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
     with tempfile.TemporaryDirectory(prefix="smallobstacle-int8-") as tmp:
         pre = Path(tmp) / src.name
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
-        nodes = [(n.name, n.op_type) for n in onnx.load(str(pre)).graph.node]
+        model = onnx.load(str(pre))
+        for i, n in enumerate(model.graph.node):  # the optimiser's own nodes (HardSwish's
+            if not n.name:                        # HardSigmoid and Mul) get names to group
+                n.name = f"{n.op_type}_{i}"
+        onnx.save(model, str(pre))
+        nodes = [(n.name, n.op_type) for n in model.graph.node]
+        group = node_groups([n for n, op in nodes if op not in FLOAT_OPS])
         reference, measured = _session(pre), feeds[:SQNR_FEEDS]
 
+        def floated(groups: list[str]) -> list[str]:
+            return [n for n, op in nodes if op in FLOAT_OPS or group[n] in groups]
+
         def quantized(groups: list[str], path: Path) -> float:
-            excluded = [n for n, op in nodes if op in FLOAT_OPS or module_group(n) in groups]
             reader = type("Reader", (_Reader, CalibrationDataReader), {})(feeds)
             quantize_static(str(pre), str(path), reader, quant_format=QuantFormat.QDQ,
                             per_channel=True, activation_type=QuantType.QUInt8,
                             weight_type=QuantType.QInt8,
                             calibrate_method=CalibrationMethod.MinMax,
-                            nodes_to_exclude=excluded)
+                            nodes_to_exclude=floated(groups))
             return output_sqnr_db(reference, _session(path), measured)
 
         groups: list[str] = []
         sqnr, tried = quantized(groups, dst), {}
-        sizes: dict[str, int] = {}
-        for n, op in nodes:
-            if op not in FLOAT_OPS:
-                sizes[module_group(n)] = sizes.get(module_group(n), 0) + 1
-        # A group of more than a quarter of the nodes (a whole backbone) is no layer to
-        # keep in float: INT8 would then run little of the graph.
-        candidates = [g for g, k in sizes.items() if 4 * k <= len(nodes)]
+        candidates = sorted(set(group.values()))
         while sqnr < min_sqnr_db and len(groups) < max_float_groups:
             trial = Path(tmp) / "trial.onnx"
             tried = {g: quantized([*groups, g], trial) for g in candidates if g not in groups}
@@ -212,7 +229,7 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
                 break  # no group helps
             groups.append(best)
             sqnr = quantized(groups, dst)
-        return {"nodes": [n for n, op in nodes if op in FLOAT_OPS or module_group(n) in groups],
+        return {"nodes": floated(groups),
                 "groups": groups, "sqnr_db": round(sqnr, 2),
                 "tried": {g: round(v, 2) for g, v in tried.items()}}
 
