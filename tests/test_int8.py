@@ -229,3 +229,23 @@ def test_int8_export_bar_and_float_budget_are_options(int8_export, tmp_path, cap
     err = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
     assert len(err) == 1 and "--max-float-groups must be at least 0, got -1" in err[0], err
     assert not (tmp_path / "o").exists()
+
+
+def test_int8_reduce_range_writes_seven_bit_weights(int8_export, tmp_path):
+    import onnx
+    from onnx import numpy_helper
+    root, config, weights, data, full = int8_export
+    out = tmp_path / "rr"
+    assert main(["export", "--config", str(config), "--weights", str(weights), "--out",
+                 str(out), "--precision", "int8", "--calibration", str(data),
+                 "--calibration-frames", "2", "--max-float-groups", "0",
+                 "--reduce-range"]) == 0
+    assert json.loads((out / "manifest.json").read_text())["reduce_range"] is True
+    assert json.loads((full / "manifest.json").read_text())["reduce_range"] is False
+
+    def widest(folder):  # the largest |INT8 weight| over the quantised stage 2
+        model = onnx.load(str(folder / "stage2.onnx"))
+        return max(int(np.abs(numpy_helper.to_array(t).astype(np.int32)).max())
+                   for t in model.graph.initializer if t.data_type == onnx.TensorProto.INT8)
+
+    assert widest(out) <= 64 < widest(full)

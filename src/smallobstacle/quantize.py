@@ -176,10 +176,13 @@ def _session(path: Path):
 
 def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
                    min_sqnr_db: float = TARGET_SQNR_DB,
-                   max_float_groups: int = MAX_FLOAT_GROUPS) -> dict:
+                   max_float_groups: int = MAX_FLOAT_GROUPS, reduce_range: bool = False
+                   ) -> dict:
     """One graph ``src`` → INT8 QDQ ``dst``, calibrated on ``feeds``, with the module
     groups that cost accuracy kept in float (module docstring) until its outputs keep
-    ``min_sqnr_db`` or ``max_float_groups`` groups are back. Returns ``{"nodes":
+    ``min_sqnr_db`` or ``max_float_groups`` groups are back. ``reduce_range``: 7-bit
+    weights (onnxruntime's advice for x86 CPUs without VNNI, whose ``U8S8`` kernels sum
+    pairs of products in 16 bits and can saturate). Returns ``{"nodes":
     names left in float, "groups": the groups given back, "sqnr_db": the outputs' SQNR
     in the end, "tried": {group: SQNR with it in float} of the last search round}``."""
     import onnx
@@ -215,7 +218,7 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
                             per_channel=True, activation_type=QuantType.QUInt8,
                             weight_type=QuantType.QInt8,
                             calibrate_method=CalibrationMethod.MinMax,
-                            nodes_to_exclude=floated(groups))
+                            nodes_to_exclude=floated(groups), reduce_range=reduce_range)
             return output_sqnr_db(reference, _session(path), measured)
 
         groups: list[str] = []
@@ -236,11 +239,12 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
 
 def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
                     out_dir: str | Path, min_sqnr_db: float = TARGET_SQNR_DB,
-                    max_float_groups: int = MAX_FLOAT_GROUPS) -> dict:
+                    max_float_groups: int = MAX_FLOAT_GROUPS, reduce_range: bool = False
+                    ) -> dict:
     """INT8 graphs of ``segmenter``'s float onnxruntime export, calibrated on ``feeds``
     (:func:`record_feeds`), written to ``out_dir`` with their manifest (module docstring;
-    ``min_sqnr_db`` and ``max_float_groups`` as in :func:`quantize_graph`). Returns the
-    manifest."""
+    ``min_sqnr_db``, ``max_float_groups`` and ``reduce_range`` as in
+    :func:`quantize_graph`). Returns the manifest."""
     from smallobstacle.export import _sha256
 
     backend = segmenter.backend
@@ -256,14 +260,16 @@ def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
                 "calibration_frames": len(feeds.get("stage1_encoder", [])),
                 "float": {"graphs": [], "ops": list(FLOAT_OPS), "nodes": {}, "groups": {},
                           "sqnr_db": {}, "target_sqnr_db": min_sqnr_db,
-                          "max_float_groups": max_float_groups}}
+                          "max_float_groups": max_float_groups},
+                "reduce_range": reduce_range}
     for name, graph in float_manifest["graphs"].items():
         src, dst = backend.dir / graph["file"], out / graph["file"]
         if name in FLOAT_GRAPHS:
             shutil.copyfile(src, dst)
             manifest["float"]["graphs"].append(name)
         else:
-            kept = quantize_graph(src, dst, feeds[name], min_sqnr_db, max_float_groups)
+            kept = quantize_graph(src, dst, feeds[name], min_sqnr_db, max_float_groups,
+                                  reduce_range)
             manifest["float"]["nodes"][name] = kept["nodes"]
             manifest["float"]["groups"][name] = kept["groups"]
             manifest["float"]["sqnr_db"][name] = kept["sqnr_db"]
