@@ -249,3 +249,27 @@ def test_int8_reduce_range_writes_seven_bit_weights(int8_export, tmp_path):
                    for t in model.graph.initializer if t.data_type == onnx.TensorProto.INT8)
 
     assert widest(out) <= 64 < widest(full)
+
+
+def test_int8_keep_float_copies_the_named_graph(int8_export, tmp_path, capsys):
+    import onnx
+    root, config, weights, data, _ = int8_export
+    out = tmp_path / "kf"
+    assert main(["export", "--config", str(config), "--weights", str(weights), "--out",
+                 str(out), "--precision", "int8", "--calibration", str(data),
+                 "--calibration-frames", "2", "--keep-float", "stage1_encoder"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["float"]["graphs"] == ["stage1_encoder", "flow"]
+    assert set(manifest["float"]["sqnr_db"]) == {"stage1_decoder", "stage2"}
+    ops = {n.op_type for n in onnx.load(str(out / "stage1_encoder.onnx")).graph.node}
+    assert "QuantizeLinear" not in ops
+    seg = NetworkSegmenter(tiny_config(), weights=weights, backend="onnxruntime",
+                           onnx_dir=out, precision="int8")
+    frame = next(iter(open_source(str(data))))
+    assert seg.step(frame).road.shape == frame.depth.shape  # runs with a float encoder
+    with pytest.raises(SystemExit) as exit_info:  # argparse's usage error
+        main(["export", "--config", str(config), "--weights", str(weights), "--out",
+              str(tmp_path / "bad"), "--precision", "int8", "--calibration", str(data),
+              "--keep-float", "stage3"])
+    assert exit_info.value.code == 2
+    assert "invalid choice: 'stage3'" in capsys.readouterr().err

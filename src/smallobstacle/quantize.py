@@ -16,18 +16,24 @@ parts to ``out_dir``:
    and graph optimisation).
 3. **What stays in float**: the flow graph (:data:`FLOAT_GRAPHS`: its bilinear
    ``GridSample`` warp moves features by sub-pixel amounts that 8 bits would round
-   away), copied unchanged; ``Resize`` and ``GridSample`` nodes are left out of every
-   quantised graph (:data:`FLOAT_OPS`). Then **the layers whose quantisation costs
-   accuracy** (:func:`quantize_graph`): a graph whose outputs, INT8 against float on
-   (up to 8 of) the calibration inputs, keep a signal-to-quantisation-noise ratio of at
-   least :data:`TARGET_SQNR_DB` is kept whole; else its module groups (a node name's
-   first path component without indices, e.g. ``agant`` for ``/agant.3/agant.3.0/Conv``)
-   go back to float one at a time (groups of at most a quarter of the nodes), each round
-   the group whose return helps most, until it does or :data:`MAX_FLOAT_GROUPS` are back.
+   away) and any graph the caller names (``export --keep-float``), copied unchanged;
+   ``Resize`` and ``GridSample`` nodes are left out of every quantised graph
+   (:data:`FLOAT_OPS`). Then **the layers whose quantisation costs accuracy**
+   (:func:`quantize_graph`): a graph whose outputs, INT8 against float on (up to 8 of)
+   the calibration inputs, keep a signal-to-quantisation-noise ratio of at least
+   ``min_sqnr_db`` (:data:`TARGET_SQNR_DB`) is kept whole; else its module groups go
+   back to float one at a time, each round the group whose return helps most, until it
+   does or ``max_float_groups`` (:data:`MAX_FLOAT_GROUPS`) are back. A group
+   (:func:`node_groups`) is a node name's first path component without indices
+   (``agant`` for ``/agant.3/agant.3.0/Conv``), or, where that would be more than a
+   quarter of the graph (a backbone's ``features``), one layer of it (``features.3``,
+   both branches); the nodes the optimiser adds without a name (HardSwish's
+   ``HardSigmoid`` and ``Mul``) are named after their op type and grouped by it.
    On the shipped model this finds the stage-1 decoder's ``agant`` convolutions, the
    1x1 layers that read the encoder's fused features and skips: with them in INT8 the
    decoder's logits fell to 2 dB (a third of the pixels changed class), with them in
-   float 36 dB (docs/benchmarks.md).
+   float 36 dB (docs/benchmarks.md). ``reduce_range`` (``export --reduce-range``)
+   quantises weights to 7 bits, onnxruntime's advice for x86 CPUs without VNNI.
    Every list goes into the manifest and the report.
 
 The manifest is the float export's with ``"precision": "int8"``, the new files' SHA-256,
@@ -239,16 +245,22 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
 
 def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
                     out_dir: str | Path, min_sqnr_db: float = TARGET_SQNR_DB,
-                    max_float_groups: int = MAX_FLOAT_GROUPS, reduce_range: bool = False
-                    ) -> dict:
+                    max_float_groups: int = MAX_FLOAT_GROUPS, reduce_range: bool = False,
+                    float_graphs: Iterable[str] = ()) -> dict:
     """INT8 graphs of ``segmenter``'s float onnxruntime export, calibrated on ``feeds``
     (:func:`record_feeds`), written to ``out_dir`` with their manifest (module docstring;
     ``min_sqnr_db``, ``max_float_groups`` and ``reduce_range`` as in
-    :func:`quantize_graph`). Returns the manifest."""
+    :func:`quantize_graph`); the graphs named in ``float_graphs`` are copied in float
+    whole, as :data:`FLOAT_GRAPHS` are. Returns the manifest."""
     from smallobstacle.export import _sha256
 
     backend = segmenter.backend
     float_manifest = backend.manifest
+    whole = {*FLOAT_GRAPHS, *float_graphs}
+    unknown = sorted(whole - set(float_manifest["graphs"]))
+    if unknown:
+        raise InputError(f"float graphs: no graph {', '.join(unknown)} (the graphs: "
+                         f"{', '.join(float_manifest['graphs'])})")
     if float_manifest.get("precision", "fp32") != "fp32":
         raise InputError(f"{backend.dir}: already quantised; calibrate from the float graphs")
     out = Path(out_dir)
@@ -264,7 +276,7 @@ def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
                 "reduce_range": reduce_range}
     for name, graph in float_manifest["graphs"].items():
         src, dst = backend.dir / graph["file"], out / graph["file"]
-        if name in FLOAT_GRAPHS:
+        if name in whole:
             shutil.copyfile(src, dst)
             manifest["float"]["graphs"].append(name)
         else:

@@ -57,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reduce-range", action="store_true",
                         help="--precision int8: 7-bit weights, for x86 CPUs without VNNI "
                              "(AVX2 only), whose 8-bit kernels can saturate")
+    parser.add_argument("--keep-float", nargs="+", default=[], metavar="GRAPH",
+                        choices=("stage1_encoder", "stage1_decoder", "stage2"),
+                        help="--precision int8: graphs to keep in float whole (the flow "
+                             "graph always is)")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime threads")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
 
@@ -136,7 +140,7 @@ def export_int8(seg, args: argparse.Namespace) -> dict:
     frames = frames[:args.calibration_frames + args.calibration_frames % 2]
     feeds = record_feeds(fp32, frames)
     manifest = quantize_export(fp32, feeds, args.out, args.min_sqnr_db, args.max_float_groups,
-                               args.reduce_range)
+                               args.reduce_range, args.keep_float)
     int8 = segmenter(onnx_dir=args.out, precision="int8")
     report = {"out": str(args.out), "precision": "int8",
               "config": seg.config.get("name", str(args.config)), "model": seg.model_sha256,
