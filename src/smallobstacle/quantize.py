@@ -49,6 +49,7 @@ import json
 import re
 import shutil
 import tempfile
+from collections import Counter
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -150,9 +151,7 @@ def node_groups(names: list[str]) -> dict[str, str]:
     group holds more than a quarter of the nodes (a whole backbone: no layer to keep in
     float, INT8 would then run little of the graph), its fine group (one layer of it)."""
     coarse = {n: module_group(n) for n in names}
-    sizes: dict[str, int] = {}
-    for g in coarse.values():
-        sizes[g] = sizes.get(g, 0) + 1
+    sizes = Counter(coarse.values())
     return {n: module_group(n, fine=True) if 4 * sizes[g] > len(names) else g
             for n, g in coarse.items()}
 

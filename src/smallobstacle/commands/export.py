@@ -25,12 +25,13 @@ import math
 
 from smallobstacle.commands._common import add_network_arguments, emit, network_segmenter
 from smallobstacle.frame import InputError
-from smallobstacle.quantize import MAX_FLOAT_GROUPS, TARGET_SQNR_DB
+from smallobstacle.quantize import FLOAT_GRAPHS, MAX_FLOAT_GROUPS, TARGET_SQNR_DB
 
 SCORES = ("odr", "nofp", "miou2")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from smallobstacle.export import GRAPHS
     add_network_arguments(parser, runtime=False)
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--precision", choices=("fp32", "int8"), default="fp32",
@@ -58,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="--precision int8: 7-bit weights, for x86 CPUs without VNNI "
                              "(AVX2 only), whose 8-bit kernels can saturate")
     parser.add_argument("--keep-float", nargs="+", default=[], metavar="GRAPH",
-                        choices=("stage1_encoder", "stage1_decoder", "stage2"),
+                        choices=[g for g in GRAPHS if g not in FLOAT_GRAPHS],
                         help="--precision int8: graphs to keep in float whole (the flow "
                              "graph always is)")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime threads")
