@@ -425,3 +425,28 @@ def test_after_eight_recovery_turns_in_a_row_the_guard_detours_towards_the_goal(
                    0.0, 3)
     driver.command(reached, heading=0.0)
     assert driver.spins == 0
+
+
+def test_a_detour_under_way_ends_only_when_the_plan_is_clear_for_longer():
+    """Outdoor seed 23 (the oracle, and fused seed 17): the detour backs off a gap the
+    plan heads into, the plan's command is clear again one step later over the guard's
+    horizon, the robot drives back in, and the two alternate until the time-out. A
+    detour under way therefore ends only when the plan's command is clear for
+    ``DETOUR_RELEASE_S`` more; with no detour under way the guard's own horizon decides."""
+    from smallobstacle.planning.control import DETOUR_RELEASE_S, GUARD_HORIZON_S
+
+    robot = Robot()
+    straight = reached([[1.45, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    # The footprint's front (0.25 m + the 3 cm margin) reaches 0.655 m over the step and
+    # the guard's horizon at 0.5 m/s, and 0.655 + 0.5 DETOUR_RELEASE_S m over the longer one.
+    reach = robot.length_m / 2 + 0.03 + robot.max_speed_mps * (0.25 + GUARD_HORIZON_S)
+    for wall_x, ends in ((reach + 0.1, False), (reach + 0.5 * DETOUR_RELEASE_S + 0.05, True)):
+        memory = ObstacleMemory(GROUND, stride=1)
+        memory.points = np.array([[wall_x, y] for y in np.linspace(-1.0, 1.0, 101)])
+        driver = Driver(robot, 0.25, 1.45)
+        v, w = driver.command(straight)
+        assert driver.guard(v, w, np.zeros(3), memory, straight) == (v, w)  # none under way
+        driver.detour_goal = (2.0, 1.0)  # a detour under way, round the wall's end
+        guarded = driver.guard(v, w, np.zeros(3), memory, straight)
+        assert (guarded == (v, w)) == ends
+        assert (driver.detour_goal is None) == ends

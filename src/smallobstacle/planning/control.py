@@ -47,6 +47,7 @@ SWEEP_STEP_RAD = math.radians(1.0)  # ... and 1 deg apart
 GUARD_HORIZON_S = 0.5               # the memory guard checks a command this far past the step
 GUARD_MARGIN_M = 0.03               # ... with the footprint grown by this on every side
 GUARD_REVERSE_MPS = 0.15            # ... and backs up this fast when no turn is safe
+DETOUR_RELEASE_S = 1.0              # a detour under way ends when the plan is clear this much longer
 GUARD_ARC_STEP = 0.15               # the detour's candidate yaw rates this far apart (rad/s)
 DETOUR_SPEEDS = (0.5, 0.25, 0.0)    # ... and forward speeds (fractions of the limit)
 DETOUR_EXTENT_M = 2.0               # the detour's grid reaches this far ahead and to the sides
@@ -212,8 +213,11 @@ class Driver:
            back towards it, and a turn on the spot against the detour's last one
            charged :data:`DETOUR_SPIN_COST` (two nearly equal turns otherwise alternate
            for ever). The goal is kept, in the odometry frame, until the robot is
-           within 0.3 m of it or a forward command is clear again and its path's point
-           is not closed off;
+           within 0.3 m of it or a forward command is clear again, over the horizon
+           and :data:`DETOUR_RELEASE_S` more, and its path's point is not closed off
+           (released at the guard's own horizon, a detour that backs off a gap the plan
+           heads into ends one step later, the plan drives back in, and the two
+           alternate until the time-out: outdoor seeds 17 and 23);
         2. otherwise a recovery turn on the spot (the recovery's direction, or away
            from the side that holds more of the points just ahead), the other turn,
            backing up, standing still.
@@ -229,7 +233,7 @@ class Driver:
         r = self.robot
         size = (r.length_m, r.width_m, GUARD_MARGIN_M)
         horizon = self.dt + GUARD_HORIZON_S
-        reach = (r.max_speed_mps * horizon
+        reach = (r.max_speed_mps * (horizon + DETOUR_RELEASE_S)
                  + math.hypot(r.length_m / 2, r.width_m / 2) + GUARD_MARGIN_M)
         points = memory.near(state, reach + 0.05)
         # Points the footprint already covers no motion avoids: the truth decides those.
@@ -244,7 +248,8 @@ class Driver:
         closed = ahead is not None and len(memory.near(odometry_frame(ahead, state)[0],
                                                        r.width_m / 2 + GUARD_MARGIN_M)) > 0
         spinning = v == 0 and w != 0 and self.spins >= SPIN_DETOUR_TURNS and held is None
-        if clear(v, w, horizon) and (held is None or (v > 0 and not closed)) and not spinning:
+        release = horizon if held is None else horizon + DETOUR_RELEASE_S
+        if clear(v, w, release) and (held is None or (v > 0 and not closed)) and not spinning:
             self.detour_goal, self.detour_spin = None, 0.0
             return v, w
         # the segmenter called road what the memory holds there: towards the goal instead
