@@ -1,15 +1,18 @@
 #!/bin/bash
 # Issue 21's closed-loop comparison (docs/results.md "Closed-loop driving"): 100 fixed-seed
 # episodes per scenario and perception mode (800 in all) with the shipped model, the
-# defaults (obstacle memory with volumes, detour, spin-detour rule), onnxruntime, two
-# worker processes (one thread each). Resumable: run it again and the finished episodes
-# in runs/sim-v5/episodes.jsonl are kept (--resume). About 3 h on two cores, so it spans
-# sessions: a session that stops before the end copies runs/sim-v5 to docs/data/sim-v5
-# (SAVE=1 bash docs/scripts/closed-loop.sh) and commits it; a fresh checkout resumes
-# from that copy.
+# defaults (obstacle memory with volumes, detour held until the plan is clear for 1 s
+# more, spin-detour rule), onnxruntime, two worker processes (one thread each).
+# Resumable: run it again and the finished episodes in runs/$NAME/episodes.jsonl are kept
+# (--resume). About 3 h on two cores, so it spans sessions: a session that stops before
+# the end copies runs/$NAME to docs/data/$NAME (SAVE=1 bash docs/scripts/closed-loop.sh)
+# and commits it; a fresh checkout resumes from that copy. NAME=sim-v6 by default (the
+# driver of 2026-12-22 evening); sim-v5, the run before the detour's hold, is kept in
+# docs/data/sim-v5.
 set -e
 source .venv/bin/activate
-RUN=runs/sim-v5 SAVED=docs/data/sim-v5
+NAME=${NAME:-sim-v6}
+RUN=runs/$NAME SAVED=docs/data/$NAME
 if [ -n "$SAVE" ]; then
   mkdir -p "$SAVED" && cp "$RUN"/{run.json,config.yaml,episodes.jsonl} "$SAVED"/
   echo "saved $(wc -l < "$SAVED/episodes.jsonl") episodes to $SAVED"; exit 0
