@@ -326,34 +326,6 @@ def test_a_resumed_run_in_two_workers_drives_the_same_episodes_as_one_run(tmp_pa
     assert resumed == _trajectories(tmp_path / "one")  # and the workers drove the same
 
 
-def test_one_worker_runs_its_episodes_on_one_thread_as_each_of_several_does(monkeypatch,
-                                                                            capsys):
-    """The network's sums differ with the thread count and a marginal episode turns on
-    them (indoor seeds 24 and 49 timed out in a two-worker run and reached the goal
-    re-run alone on two threads): with one worker, the runner's network and torch get one
-    thread, as each worker's do, and torch's own count is given back afterwards."""
-    import torch
-
-    import smallobstacle.commands.simulate as simulate
-
-    seen = []
-
-    class Runner(simulate._Runner):
-        def __init__(self, args, threads=None):
-            seen.append((threads, torch.get_num_threads()))
-            super().__init__(args, threads)
-
-    monkeypatch.setattr(simulate, "_Runner", Runner)
-    before = torch.get_num_threads()
-    torch.set_num_threads(2)
-    try:
-        assert main([*TINY_RUN, "--episodes", "1"]) == 0
-        assert seen == [(1, 1)] and torch.get_num_threads() == 2
-    finally:
-        torch.set_num_threads(before)
-    capsys.readouterr()
-
-
 def test_resume_refuses_a_run_with_other_settings(tmp_path, capsys):
     assert main([*TINY_RUN, "--episodes", "1", "--out", str(tmp_path / "run")]) == 0
     capsys.readouterr()

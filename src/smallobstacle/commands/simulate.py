@@ -356,7 +356,7 @@ def _resume_records(out: Path, run: dict) -> dict[tuple, dict]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from smallobstacle.sim.episode import SCENARIOS
+    from smallobstacle.sim.episode import SCENARIOS, EpisodeResult, format_table, summarize
 
     scenarios = _choices(args.scenario, SCENARIOS, "scenario")
     if args.episodes < 1:
@@ -367,22 +367,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
     if args.resume and not args.out:
         raise InputError("--resume continues the run in --out DIR: name it")
-    import torch
-
-    # One thread per episode whatever --workers (each worker has one): the network's sums
-    # differ with the thread count, and a marginal episode turns on them, so a seed re-run
-    # alone drives as it did in a run of many.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return _run(args, scenarios, _Runner(args, threads=1))
-    finally:
-        torch.set_num_threads(threads)
-
-
-def _run(args: argparse.Namespace, scenarios: list[str], runner: _Runner) -> int:
-    from smallobstacle.sim.episode import EpisodeResult, format_table, summarize
-
+    runner = _Runner(args)  # validates everything (and builds the network) before work
     cfg, network, modes = runner.cfg, runner.network, runner.modes
     run_info = {"scenarios": scenarios, "perception": modes, "seed": args.seed,
                 "size": list(_size(args.size)), "blur": args.blur, "partial": args.partial,
