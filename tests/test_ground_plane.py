@@ -262,6 +262,33 @@ def test_tracker_smooths_towards_new_fits():
     assert np.linalg.norm(b.normal) == pytest.approx(1.0)
 
 
+def test_a_reset_tracker_replays_a_stream_as_a_fresh_one_does():
+    """The network segmenter is reused over ``simulate``'s episodes and reset before each:
+    its tracker's random samples restart with the reset, so an episode's planes (and the
+    2 cm rule's road) do not depend on the episodes before it."""
+    k = CameraIntrinsics.default(160, 120)
+    noise = np.random.default_rng(7)
+
+    def stream(height: float, pitch: float) -> list[np.ndarray]:
+        clean = plane_depth(GroundPlane.from_mounting(height, pitch), k)
+        return [np.where(clean > 0, clean + noise.normal(0, 0.02, clean.shape), 0.0)
+                .astype(np.float32) for _ in range(3)]
+
+    first, second = stream(1.0, 20.0), stream(1.2, 15.0)
+    used = GroundPlaneTracker()
+    for depth in first:
+        used.update(depth, k)
+    used.reset()
+    fresh = GroundPlaneTracker()
+    # the fits' random samples start again: the next draws are a fresh tracker's
+    assert used.rng.bit_generator.state == fresh.rng.bit_generator.state
+    for depth in second:
+        a, b = used.update(depth, k), fresh.update(depth, k)
+        np.testing.assert_array_equal(a.normal, b.normal)
+        assert a.offset == b.offset
+    assert a.camera_height_m == pytest.approx(1.2, abs=0.02)
+
+
 def test_no_level_plane_gives_none():
     k = CameraIntrinsics.default(160, 120)
     assert fit_ground_plane(np.zeros((120, 160), np.float32), k) is None

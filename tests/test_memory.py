@@ -428,7 +428,7 @@ def test_after_eight_recovery_turns_in_a_row_the_guard_detours_towards_the_goal(
 
 
 def test_a_detour_under_way_ends_only_when_the_plan_is_clear_for_longer():
-    """Outdoor seed 23 (the oracle, and fused seed 17): the detour backs off a gap the
+    """Outdoor seed 23 (the oracle): the detour backs off a gap the
     plan heads into, the plan's command is clear again one step later over the guard's
     horizon, the robot drives back in, and the two alternate until the time-out. A
     detour under way therefore ends only when the plan's command is clear for

@@ -259,13 +259,17 @@ class GroundPlaneTracker:
         self.alpha, self.max_misses = float(alpha), int(max_misses)
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(
             0 if rng is None else rng)
+        self._rng_start = self.rng.bit_generator.state
         self.fit_kwargs = fit_kwargs
         self.reset()
 
     def reset(self) -> None:
-        """Forget the estimate (a new stream)."""
+        """Forget the estimate and restart the fits' random stream (a new stream): a
+        stream replayed after a reset gives the same planes whatever came before (a
+        segmenter reused over episodes otherwise drives each one by its history)."""
         self.plane: GroundPlane | None = None
         self.misses = 0
+        self.rng.bit_generator.state = self._rng_start
 
     def update(self, depth: np.ndarray, intrinsics: CameraIntrinsics) -> GroundPlane | None:
         """The smoothed estimate after this frame, or None while nothing has been found."""

@@ -217,7 +217,7 @@ class Driver:
            and :data:`DETOUR_RELEASE_S` more, and its path's point is not closed off
            (released at the guard's own horizon, a detour that backs off a gap the plan
            heads into ends one step later, the plan drives back in, and the two
-           alternate until the time-out: outdoor seeds 17 and 23);
+           alternate until the time-out: the oracle, outdoor seed 23);
         2. otherwise a recovery turn on the spot (the recovery's direction, or away
            from the side that holds more of the points just ahead), the other turn,
            backing up, standing still.
