@@ -6,9 +6,9 @@
 # Resumable: run it again and the finished episodes in runs/$NAME/episodes.jsonl are kept
 # (--resume). About 3 h on two cores, so it spans sessions: a session that stops before
 # the end copies runs/$NAME to docs/data/$NAME (SAVE=1 bash docs/scripts/closed-loop.sh)
-# and commits it; a fresh checkout resumes from that copy. NAME=sim-v6 by default (the
-# driver of 2026-12-22 evening); sim-v5, the run before the detour's hold, is kept in
-# docs/data/sim-v5.
+# and commits it; a fresh checkout resumes from that copy. NAME=sim-v6 by default (with
+# the detour's hold and the floor tracker's reset of 2026-12-22); sim-v5, the run before
+# them, is kept in docs/data/sim-v5.
 set -e
 source .venv/bin/activate
 NAME=${NAME:-sim-v6}
