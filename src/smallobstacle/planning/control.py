@@ -233,7 +233,10 @@ class Driver:
         r = self.robot
         size = (r.length_m, r.width_m, GUARD_MARGIN_M)
         horizon = self.dt + GUARD_HORIZON_S
-        reach = (r.max_speed_mps * (horizon + DETOUR_RELEASE_S)
+        held = self._held_goal(state)
+        # a detour under way ends only when the plan is clear for DETOUR_RELEASE_S more
+        release = horizon if held is None else horizon + DETOUR_RELEASE_S
+        reach = (r.max_speed_mps * release
                  + math.hypot(r.length_m / 2, r.width_m / 2) + GUARD_MARGIN_M)
         points = memory.near(state, reach + 0.05)
         # Points the footprint already covers no motion avoids: the truth decides those.
@@ -243,12 +246,10 @@ class Driver:
             states = arc(state, v_, w_, sweep_times(v_, w_, seconds))
             return not footprint_hits(points, states, *size)
 
-        held = self._held_goal(state)
         ahead = self._plan_point(v, plan)
         closed = ahead is not None and len(memory.near(odometry_frame(ahead, state)[0],
                                                        r.width_m / 2 + GUARD_MARGIN_M)) > 0
         spinning = v == 0 and w != 0 and self.spins >= SPIN_DETOUR_TURNS and held is None
-        release = horizon if held is None else horizon + DETOUR_RELEASE_S
         if clear(v, w, release) and (held is None or (v > 0 and not closed)) and not spinning:
             self.detour_goal, self.detour_spin = None, 0.0
             return v, w
