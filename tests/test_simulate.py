@@ -4,8 +4,10 @@ perception and the ``simulate`` command (tiny worlds, 160x120, a few metres)."""
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import math
+import tempfile
 
 import numpy as np
 import pytest
@@ -324,6 +326,24 @@ def test_a_resumed_run_in_two_workers_drives_the_same_episodes_as_one_run(tmp_pa
     resumed = _trajectories(tmp_path / "two")
     assert sorted(resumed) == [0, 1, 2] and resumed[0] == first[0]  # episode 0 was kept
     assert resumed == _trajectories(tmp_path / "one")  # and the workers drove the same
+
+
+def test_workers_load_the_graphs_the_run_exported_and_leave_no_temporary_folder(
+        tmp_path, monkeypatch, capsys):
+    # With onnxruntime and no --onnx-dir the command exports the network to a temporary
+    # folder; each worker used to export its own copy, left in the temporary directory
+    # when the pool was terminated (34 MB a worker for the shipped model).
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(temp))          # the spawned workers' tempfile
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    assert main(["simulate", "--scenario", "indoor", "--perception", "ours", "--backend",
+                 "onnxruntime", "--goal-m", "2", "--obstacles", "1", "--episodes", "2",
+                 "--workers", "2", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["summary"]["indoor"]["ours"]["episodes"] == 2
+    gc.collect()
+    assert sorted(temp.glob("smallobstacle-onnx-*")) == []
 
 
 def test_resume_refuses_a_run_with_other_settings(tmp_path, capsys):

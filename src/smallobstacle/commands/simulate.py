@@ -316,6 +316,17 @@ def _init_worker(args: argparse.Namespace) -> None:
     _RUNNER = _Runner(args, threads=1)
 
 
+def _worker_args(args: argparse.Namespace, runner: _Runner) -> argparse.Namespace:
+    """The arguments each worker builds its runner from: with onnxruntime graphs that this
+    process exported to a temporary folder (no ``--onnx-dir``), that folder, so the
+    workers load the same graphs instead of exporting (and, stopped by ``Pool.terminate``,
+    leaving behind) a copy each."""
+    backend = getattr(runner.network, "backend", None)
+    if args.onnx_dir is not None or not hasattr(backend, "manifest"):
+        return args
+    return argparse.Namespace(**{**vars(args), "onnx_dir": str(backend.dir)})
+
+
 def _work(task: tuple) -> dict:
     return _RUNNER.episode(*task)
 
@@ -410,7 +421,7 @@ def run(args: argparse.Namespace) -> int:
             import multiprocessing
 
             pool = multiprocessing.get_context("spawn").Pool(
-                args.workers, initializer=_init_worker, initargs=(args,))
+                args.workers, initializer=_init_worker, initargs=(_worker_args(args, runner),))
             results = pool.imap_unordered(_work, tasks)
         else:
             results = (runner.episode(*task) for task in tasks)
@@ -421,6 +432,9 @@ def run(args: argparse.Namespace) -> int:
                 log_file.flush()
             bar.update(1)
             bar.set_postfix_str(f"{r['scenario']} {r['perception']} {r['outcome']}")
+        if pool is not None:
+            pool.close()  # the workers exit as processes do, not by terminate()'s signal
+            pool.join()
     finally:
         bar.close()
         if pool is not None:
