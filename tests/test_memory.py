@@ -450,3 +450,27 @@ def test_a_detour_under_way_ends_only_when_the_plan_is_clear_for_longer():
         guarded = driver.guard(v, w, np.zeros(3), memory, straight)
         assert (guarded == (v, w)) == ends
         assert (driver.detour_goal is None) == ends
+
+
+def test_a_robot_wedged_against_a_kerb_is_guarded_without_the_margin_until_it_moves():
+    """Outdoor seed 20 (``ours``): beside a kerb that closes in ahead, within the 3 cm
+    margin of it, every forward motion sweeps the grown footprint into the kerb, and the
+    detour crept forward and backed up in turn until the time-out. After ``STUCK_S`` of
+    guarded steps within ``STUCK_M`` of one place the footprint alone is checked, and
+    the plan's straight command, which keeps 0.5-3.5 cm off the kerb, passes."""
+    from smallobstacle.planning.control import STUCK_S
+
+    robot = Robot()
+    straight = reached([[1.45, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    memory = ObstacleMemory(GROUND, stride=1)
+    x = np.linspace(-0.6, 1.0, 81)
+    memory.points = np.column_stack([x, -0.285 + 0.03 * np.clip(x, 0.0, None)])  # 1 cm cells
+    driver = Driver(robot, 0.25, 1.45)
+    v, w = driver.command(straight)
+    steps = round(STUCK_S / 0.25)
+    for step in range(steps - 1):  # the robot has not moved: blocked by the margin alone
+        assert driver.guard(v, w, np.zeros(3), memory, straight) != (v, w), step
+    assert driver.guard(v, w, np.zeros(3), memory, straight) == (v, w)  # wedged: passes
+    assert driver.guard(v, w, np.array([0.2, 0.0, 0.0]), memory, straight) != (v, w)  # moved
+    driver.reset()
+    assert driver.guard(v, w, np.zeros(3), memory, straight) != (v, w)  # a new episode

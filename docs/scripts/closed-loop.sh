@@ -6,12 +6,14 @@
 # Resumable: run it again and the finished episodes in runs/$NAME/episodes.jsonl are kept
 # (--resume). About 3 h on two cores, so it spans sessions: a session that stops before
 # the end copies runs/$NAME to docs/data/$NAME (SAVE=1 bash docs/scripts/closed-loop.sh)
-# and commits it; a fresh checkout resumes from that copy. NAME=sim-v6 by default (with
-# the detour's hold and the floor tracker's reset of 2026-12-22); sim-v5, the run before
-# them, is kept in docs/data/sim-v5.
+# and commits it; a fresh checkout resumes from that copy. NAME=sim-v7 by default (the
+# guard without its margin for a wedged robot, 2026-12-22); sim-v7 began as the 261
+# episodes of sim-v6 that the new rule cannot change (docs/results.md, "sim-v7"); sim-v6
+# (the detour's hold and the floor tracker's reset, 290 episodes) and sim-v5 (800, the
+# run before them) are kept in docs/data.
 set -e
 source .venv/bin/activate
-NAME=${NAME:-sim-v6}
+NAME=${NAME:-sim-v7}
 RUN=runs/$NAME SAVED=docs/data/$NAME
 if [ -n "$SAVE" ]; then
   mkdir -p "$SAVED" && cp "$RUN"/{run.json,config.yaml,episodes.jsonl} "$SAVED"/

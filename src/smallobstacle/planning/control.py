@@ -26,6 +26,7 @@ ROS 2 node commands a real one with.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,6 +54,8 @@ DETOUR_SPEEDS = (0.5, 0.25, 0.0)    # ... and forward speeds (fractions of the l
 DETOUR_EXTENT_M = 2.0               # the detour's grid reaches this far ahead and to the sides
 DETOUR_SPIN_COST = 0.2              # ... and a turn on the spot against its last costs this (m)
 SPIN_DETOUR_TURNS = 8               # this many recovery turns in a row: a detour to the goal
+STUCK_S = 5.0                       # a robot that has moved less than STUCK_M in this long ...
+STUCK_M = 0.15                      # ... is guarded without the margin (wedged: Driver.guard)
 PARTIAL_RULES = ("follow", "turn")
 CONTROL_HZ = 4.0                    # the robot plans and commands this often (Hz) ...
 LOOKAHEAD_MARGIN_M = 0.5            # ... pure pursuit looks this far past the nearest ground
@@ -158,6 +161,8 @@ class Driver:
         self.detour_spin = 0.0  # the sign of the detour's last motion if a turn on the spot
         self.heading: float | None = None  # the last command's heading from the goal, rad
         self.spins = 0  # recovery turns on the spot since a plan was last followed
+        # the robot's (x, y) at the last STUCK_S of guarded steps (odometry frame)
+        self.recent: deque[tuple[float, float]] = deque(maxlen=max(1, round(STUCK_S / self.dt)))
 
     def command(self, plan: Plan, heading: float | None = None) -> tuple[float, float]:
         """``(v m/s, w rad/s, positive = left)`` executing ``plan`` for one step;
@@ -227,17 +232,30 @@ class Driver:
         follow (a robot the image planner finds blocked in every view otherwise only
         turns; the memory's volumes keep that detour out of a box's unseen side).
 
+        A robot **wedged** in, that has moved less than :data:`STUCK_M` over the last
+        :data:`STUCK_S` of guarded steps, is guarded without the margin (the footprint
+        itself, the cost-to-go's radius its half width) until it moves on: beside a kerb
+        that closes in ahead, within the margin of it, every turn and every forward arc
+        sweeps a corner into the margin, and the detour creeps forward and backs up in
+        turn until the time-out (outdoor seed 20, ``ours``). Every time-out of the
+        closed-loop runs ``sim-v5`` and ``sim-v6`` (the range baseline's outdoors aside)
+        had such a stretch, and 3 of the 680 episodes of ``sim-v5`` that reached their goal.
+
         A ``stop`` plan (a frame that could not be segmented) stands still, detour or not."""
+        self.recent.append((float(state[0]), float(state[1])))
         if plan is not None and plan.status == "stop":
             return 0.0, 0.0  # a frame that could not be segmented: stand still, whatever
         r = self.robot
-        size = (r.length_m, r.width_m, GUARD_MARGIN_M)
+        wedged = (len(self.recent) == self.recent.maxlen
+                  and math.dist(self.recent[0], self.recent[-1]) < STUCK_M)
+        margin = 0.0 if wedged else GUARD_MARGIN_M
+        size = (r.length_m, r.width_m, margin)
         horizon = self.dt + GUARD_HORIZON_S
         held = self._held_goal(state)
         # a detour under way ends only when the plan is clear for DETOUR_RELEASE_S more
         release = horizon if held is None else horizon + DETOUR_RELEASE_S
         reach = (r.max_speed_mps * release
-                 + math.hypot(r.length_m / 2, r.width_m / 2) + GUARD_MARGIN_M)
+                 + math.hypot(r.length_m / 2, r.width_m / 2) + margin)
         points = memory.near(state, reach + 0.05)
         # Points the footprint already covers no motion avoids: the truth decides those.
         points = points[~in_footprint(points, state, *size)[0]]
@@ -248,7 +266,7 @@ class Driver:
 
         ahead = self._plan_point(v, plan)
         closed = ahead is not None and len(memory.near(odometry_frame(ahead, state)[0],
-                                                       r.width_m / 2 + GUARD_MARGIN_M)) > 0
+                                                       r.width_m / 2 + margin)) > 0
         spinning = v == 0 and w != 0 and self.spins >= SPIN_DETOUR_TURNS and held is None
         if clear(v, w, release) and (held is None or (v > 0 and not closed)) and not spinning:
             self.detour_goal, self.detour_spin = None, 0.0
@@ -257,7 +275,7 @@ class Driver:
         goals = ([held] if held is not None
                  else [None if closed else ahead, self._goal_point(v, w)])
         for goal in (g for g in goals if g is not None):
-            best = self._detour(state, memory, goal, w, clear, horizon)
+            best = self._detour(state, memory, goal, w, clear, horizon, margin)
             if best is not None:
                 self.detour_goal = tuple(float(a) for a in odometry_frame(goal, state)[0])
                 return best
@@ -275,13 +293,14 @@ class Driver:
         return 0.0, 0.0
 
     def _detour(self, state, memory: ObstacleMemory, goal: np.ndarray, w: float, clear,
-                horizon: float) -> tuple[float, float] | None:
+                horizon: float, margin: float = GUARD_MARGIN_M) -> tuple[float, float] | None:
         """The detour's command (:meth:`guard`, step 1), or None when no candidate is
-        clear or none leads anywhere."""
+        clear or none leads anywhere; the cost-to-go keeps the half width and ``margin``
+        from the remembered points where it can."""
         r = self.robot
         points, flat = (np.column_stack([a[0] for a in robot_frame(
             memory.near(state, 1.5 * DETOUR_EXTENT_M, flat=f), state)]) for f in (False, True))
-        field = cost_to_go(points, goal, r.width_m / 2 + GUARD_MARGIN_M, DETOUR_EXTENT_M,
+        field = cost_to_go(points, goal, r.width_m / 2 + margin, DETOUR_EXTENT_M,
                            flat=flat)
         n = int(round(r.max_yaw_rate / GUARD_ARC_STEP))
         rates = np.linspace(-r.max_yaw_rate, r.max_yaw_rate, 2 * n + 1)
