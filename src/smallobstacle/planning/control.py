@@ -239,7 +239,7 @@ class Driver:
         sweeps a corner into the margin, and the detour creeps forward and backs up in
         turn until the time-out (outdoor seed 20, ``ours``). Every time-out of the
         closed-loop runs ``sim-v5`` and ``sim-v6`` (the range baseline's outdoors aside)
-        had such a stretch, and 3 of the 680 episodes of ``sim-v5`` that reached their goal.
+        had such a stretch, and 3 of the 683 episodes of ``sim-v5`` that reached their goal.
 
         A ``stop`` plan (a frame that could not be segmented) stands still, detour or not."""
         self.recent.append((float(state[0]), float(state[1])))
