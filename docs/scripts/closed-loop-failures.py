@@ -17,8 +17,14 @@ from pathlib import Path
 
 
 def episodes(folder: str) -> dict[tuple[str, str, int], dict]:
-    rows = [json.loads(line) for line in (Path(folder) / "episodes.jsonl").open()]
-    return {(r["scenario"], r["perception"], r["seed"]): r for r in rows}
+    rows = {}
+    for line in (Path(folder) / "episodes.jsonl").read_text().splitlines():
+        try:
+            r = json.loads(line)
+        except ValueError:
+            continue  # a line cut short by a kill
+        rows[(r["scenario"], r["perception"], r["seed"])] = r
+    return rows
 
 
 def complete_seeds(run: dict) -> set[int]:
