@@ -10,21 +10,15 @@ are counted, so a run still going reads as a fair partial table.
 
 from __future__ import annotations
 
-import json
 import sys
 from collections import defaultdict
 from pathlib import Path
 
+from smallobstacle.commands.simulate import read_episodes
+
 
 def episodes(folder: str) -> dict[tuple[str, str, int], dict]:
-    rows = {}
-    for line in (Path(folder) / "episodes.jsonl").read_text().splitlines():
-        try:
-            r = json.loads(line)
-        except ValueError:
-            continue  # a line cut short by a kill
-        rows[(r["scenario"], r["perception"], r["seed"])] = r
-    return rows
+    return read_episodes(Path(folder) / "episodes.jsonl")
 
 
 def complete_seeds(run: dict) -> set[int]:

@@ -321,10 +321,9 @@ def _worker_args(args: argparse.Namespace, runner: _Runner) -> argparse.Namespac
     process exported to a temporary folder (no ``--onnx-dir``), that folder, so the
     workers load the same graphs instead of exporting (and, stopped by ``Pool.terminate``,
     leaving behind) a copy each."""
-    backend = getattr(runner.network, "backend", None)
-    if args.onnx_dir is not None or not hasattr(backend, "manifest"):
+    if args.onnx_dir is not None or getattr(runner.network, "backend_name", None) != "onnxruntime":
         return args
-    return argparse.Namespace(**{**vars(args), "onnx_dir": str(backend.dir)})
+    return argparse.Namespace(**{**vars(args), "onnx_dir": str(runner.network.backend.dir)})
 
 
 def _work(task: tuple) -> dict:
@@ -355,14 +354,19 @@ def _resume_records(out: Path, run: dict) -> dict[tuple, dict]:
         if before.get(key) != run.get(key):
             raise InputError(f"--resume: {out} was run with {key} = {before.get(key)!r}, "
                              f"this run has {run.get(key)!r}")
+    return read_episodes(path) if path.exists() else {}
+
+
+def read_episodes(path: str | Path) -> dict[tuple[str, str, int], dict]:
+    """The episodes of an ``episodes.jsonl`` (``--out DIR``), keyed by ``(scenario,
+    perception, seed)``; a line cut short by a kill is skipped."""
     records = {}
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                r = json.loads(line)
-            except ValueError:
-                continue  # a line cut short by a kill
-            records[(r["scenario"], r["perception"], r["seed"])] = r
+    for line in Path(path).read_text().splitlines():
+        try:
+            r = json.loads(line)
+        except ValueError:
+            continue  # a line cut short by a kill
+        records[(r["scenario"], r["perception"], r["seed"])] = r
     return records
 
 
