@@ -22,7 +22,8 @@ planner scores its candidate motions with (the dynamic-window approach on a cost
   ``extent_m`` ahead); when that cell is not clear of the robot's radius, the clear
   cell nearest to it.
 * **field**: the least cumulative cost from every cell to the goal over 8-connected
-  moves (``skimage.graph.MCP_Geometric``, started at the goal), in metres of travel
+  moves (``skimage.graph.MCP_Geometric``, started at the goal, set up once per grid
+  shape: planning/search.py), in metres of travel
   (cost x ``cell_m``); ``inf`` where no way leads.
 """
 
@@ -33,9 +34,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from skimage.graph import MCP_Geometric
 
 from smallobstacle.planning.route import route_costs
+from smallobstacle.planning.search import least_costs
 
 NEAR_COST = 20.0  # per cell within the robot's radius of an obstacle point
 FLAT_COST = 5.0   # per cell holding a flat non-road point
@@ -99,5 +100,5 @@ def cost_to_go(points: np.ndarray, goal_xy, radius_m: float, extent_m: float = 2
         goal = (int(r[k]), int(c[k]))
     if not np.isfinite(costs[goal]):
         return CostToGo(np.full((ny, nx), np.inf), x0, y0, cell_m)
-    field, _ = MCP_Geometric(costs, fully_connected=True).find_costs([goal])
+    field, _ = least_costs(costs, [goal])
     return CostToGo(field * cell_m, x0, y0, cell_m)

@@ -14,11 +14,11 @@ steps against: the **inflated map** of :func:`~smallobstacle.planning.apf.
 inflate_obstacles` (every pixel whose robot footprint, ``robot_width_m`` square on the
 ground with a ground model, else ``robot_width_fraction * w`` across, holds non-road)
 for the least-cost 8-connected route from the robot's pixel to the destination
-(``skimage.graph.MCP_Geometric``; a diagonal move costs ``sqrt 2`` times a straight
-one). A pixel's cost is ``1 + clearance_weight * exp(-d / clearance_px)``, ``d`` the
-distance in pixels to the nearest inflated pixel, so the route keeps off the obstacles'
-edges where it can. The route is resampled to one point every ``step_px`` along it
-(the APF's step). The route ends at the free pixel reachable from the robot that lies
+(``skimage.graph.MCP_Geometric``, set up once per grid shape: planning/search.py; a
+diagonal move costs ``sqrt 2`` times a straight one). A pixel's cost is
+``1 + clearance_weight * exp(-d / clearance_px)``, ``d`` the distance in pixels to the
+nearest inflated pixel, so the route keeps off the obstacles' edges where it can. The
+route is resampled to one point every ``step_px`` along it (the APF's step). The route ends at the free pixel reachable from the robot that lies
 nearest to the destination (the destination's own pixel can be inflated: the scan
 asks for ``alpha * w`` of road breadth, the footprint for its own width): within
 ``step_px`` of the destination the plan is ``"reached"`` (the APF's rule); farther, the
@@ -45,12 +45,12 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from skimage.graph import MCP_Geometric
 
 from smallobstacle.config import PlanningConfig
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import Plan, footprint_half_sides
 from smallobstacle.planning.destination import robot_position
+from smallobstacle.planning.search import least_costs
 
 CLEARANCE_WEIGHT = 4.0  # extra cost of a pixel right at an inflated obstacle ...
 CLEARANCE_PX = 4.0      # ... falling off with this length scale
@@ -121,8 +121,8 @@ def _search(grid: np.ndarray, start: tuple[int, int], destination: tuple[int, in
     centre lies nearest ``destination``: ``(points, miss)``, the route's cell centres
     ``(N, 2)`` in image pixels (the first is ``start`` itself) and the end's distance to
     ``destination`` in pixels."""
-    mcp = MCP_Geometric(route_costs(grid, cell_px), fully_connected=True)
-    cumulative, _ = mcp.find_costs([(start[0] // cell_px, start[1] // cell_px)])
+    cumulative, mcp = least_costs(route_costs(grid, cell_px),
+                                  [(start[0] // cell_px, start[1] // cell_px)])
     rows, cols = np.nonzero(np.isfinite(cumulative))
     centre = cell_px // 2
     gap = np.hypot(rows * cell_px + centre - destination[0],
