@@ -9,22 +9,23 @@ in front of a brick it could have walked round, because the next frame puts the
 brick on the line again. The destination itself is fine: the progressive scan
 (Eqs. 9-12) found road wide enough for the robot all the way up to it.
 
-So when the APF fails, :func:`route_plan` searches the same map the APF checks its
-steps against: the **inflated map** of :func:`~smallobstacle.planning.apf.
-inflate_obstacles` (every pixel whose robot footprint, ``robot_width_m`` square on the
-ground with a ground model, else ``robot_width_fraction * w`` across, holds non-road)
-for the least-cost 8-connected route from the robot's pixel to the destination
+So when the APF fails, :func:`route_plan` searches the same map the APF checks its steps
+against: the **inflated map** of :func:`~smallobstacle.planning.apf.inflate_obstacles`
+(every pixel whose robot footprint, ``robot_width_m`` square on the ground with a ground
+model, else ``robot_width_fraction * w`` across, holds non-road) for the least-cost
+8-connected route from the robot's pixel to the destination
 (``skimage.graph.MCP_Geometric``, set up once per grid shape: planning/search.py; a
-diagonal move costs ``sqrt 2`` times a straight one). A pixel's cost is
-``1 + clearance_weight * exp(-d / clearance_px)``, ``d`` the distance in pixels to the
-nearest inflated pixel, so the route keeps off the obstacles' edges where it can. The
-route is resampled to one point every ``step_px`` along it (the APF's step). The route ends at the free pixel reachable from the robot that lies
-nearest to the destination (the destination's own pixel can be inflated: the scan
-asks for ``alpha * w`` of road breadth, the footprint for its own width): within
-``step_px`` of the destination the plan is ``"reached"`` (the APF's rule); farther, the
-route replaces the APF's path only if it ends nearer the destination, and keeps the
-APF's status and its 15 deg recovery turn (a driver may follow its free steps). When
-the robot's own footprint already collides, the APF's plan stands.
+diagonal move costs ``sqrt 2`` times a straight one). A pixel's cost is ``1 +
+clearance_weight * exp(-d / clearance_px)``, ``d`` the distance in pixels to the nearest
+inflated pixel, so the route keeps off the obstacles' edges where it can. The route is
+resampled to one point every ``step_px`` along it (the APF's step). The route ends at
+the free pixel reachable from the robot that lies nearest to the destination (the
+destination's own pixel can be inflated: the scan asks for ``alpha * w`` of road
+breadth, the footprint for its own width): within ``step_px`` of the destination the
+plan is ``"reached"`` (the APF's rule); farther, the route replaces the APF's path only
+if it ends nearer the destination, and keeps the APF's status and its 15 deg recovery
+turn (a driver may follow its free steps). When the robot's own footprint already
+collides, the APF's plan stands.
 
 The search runs on a coarse grid (``PlanningConfig.route_cell_px``, 4: 160x120 cells at
 640x480, a sixteenth of the pixels), made straight from the road image's integral image
