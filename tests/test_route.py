@@ -114,6 +114,27 @@ def test_free_cells_of_one_pixel_are_the_inflated_map_and_coarser_cells_sample_i
     np.testing.assert_array_equal(coarse, fine[2::4, 2::4])  # each cell's centre pixel
 
 
+def test_the_route_s_cached_cell_boxes_give_the_free_cells_on_every_road():
+    import dataclasses
+
+    from smallobstacle.planning.route import _cells, box_free, free_cells
+
+    rng = np.random.default_rng(5)
+    ground = GroundModel(CameraIntrinsics.default().scaled(0.5, 0.5), 1.2, 15.0)
+    for g in (None, ground):
+        for cell in (1, 3, 4):
+            cfg = dataclasses.replace(CFG, route_cell_px=cell)
+            cells = _cells((240, 320), cfg, g, cell)
+            assert _cells((240, 320), cfg, dataclasses.replace(g) if g else None, cell) is cells
+            k_rows, k_cols = footprint_half_sides((240, 320), cfg, g)
+            np.testing.assert_array_equal(cells.k_rows, k_rows)
+            for _ in range(3):
+                road = (rng.random((240, 320)) > 0.003).astype(np.uint8)
+                table = cv2.integral((road == 0).view(np.uint8))
+                np.testing.assert_array_equal(box_free(table, cells.corners),
+                                              free_cells(table, k_rows, k_cols, cell))
+
+
 def test_the_route_on_cells_agrees_in_status_with_the_route_on_every_pixel():
     import dataclasses
 

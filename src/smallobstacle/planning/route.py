@@ -44,6 +44,9 @@ and how often their plans' statuses agree.
 
 from __future__ import annotations
 
+import functools
+from typing import NamedTuple
+
 import cv2
 import numpy as np
 
@@ -63,8 +66,9 @@ def route_costs(free: np.ndarray, cell_px: int = 1) -> np.ndarray:
     exp(-d / CLEARANCE_PX)`` with ``d`` the L2 distance in image pixels to the nearest
     entry that is not free."""
     d = cv2.distanceTransform(free.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    costs = 1.0 + CLEARANCE_WEIGHT * np.exp(-d.astype(np.float64) * cell_px / CLEARANCE_PX)
-    costs[~free] = np.inf
+    costs = np.full(free.shape, np.inf)
+    costs[free] = 1.0 + CLEARANCE_WEIGHT * np.exp(
+        -d[free].astype(np.float64) * cell_px / CLEARANCE_PX)
     return costs
 
 
@@ -81,6 +85,29 @@ def resample(points: np.ndarray, step: float) -> np.ndarray:
     return np.stack([np.interp(at, along, points[:, k]) for k in range(2)], axis=1)
 
 
+def box_corners(shape: tuple[int, int], k_rows: np.ndarray, k_cols: np.ndarray,
+                rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """``(4, ...)`` int64: for pixels ``(rows, cols)`` of an ``(H, W)`` image (int arrays,
+    broadcast together), the flat indices into its integral image (``(H + 1, W + 1)``,
+    row-major) of the corners of the robot's footprint there, the box of half-sides
+    ``(k_rows[row], k_cols[row])`` (``(H,)`` per row, :func:`~smallobstacle.planning.apf.
+    footprint_half_sides`) clipped to the image: the box's sum is ``t[c[0]] - t[c[1]] -
+    t[c[2]] + t[c[3]]`` on the flat table ``t`` (:func:`box_free`)."""
+    h, w = shape
+    kr, kc = k_rows[rows], k_cols[rows]
+    r0, r1 = np.maximum(rows - kr, 0), np.minimum(rows + kr, h - 1) + 1
+    c0, c1 = np.maximum(cols - kc, 0), np.minimum(cols + kc, w - 1) + 1
+    r0, r1 = r0 * (w + 1), r1 * (w + 1)
+    return np.stack(np.broadcast_arrays(r1 + c1, r0 + c1, r1 + c0, r0 + c0))
+
+
+def box_free(table: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Whether the boxes of :func:`box_corners` ``corners`` hold no non-road pixel:
+    their sums on ``table``, the integral image of non-road (``cv2.integral``)."""
+    t = table.ravel()
+    return (t[corners[0]] - t[corners[1]] - t[corners[2]] + t[corners[3]]) == 0
+
+
 def free_pixels(table: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray,
                 rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Whether the robot's footprint fits at pixels ``(rows, cols)`` (int arrays, broadcast
@@ -88,11 +115,8 @@ def free_pixels(table: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray,
     :func:`~smallobstacle.planning.apf.footprint_half_sides`) holds no non-road pixel, read
     from ``table``, the integral image of non-road (``cv2.integral``, ``(H + 1, W + 1)``).
     On every pixel this is ``~inflate_obstacles``; on a few it costs a few box sums."""
-    h, w = table.shape[0] - 1, table.shape[1] - 1
-    kr, kc = k_rows[rows], k_cols[rows]
-    r0, r1 = np.maximum(rows - kr, 0), np.minimum(rows + kr, h - 1) + 1
-    c0, c1 = np.maximum(cols - kc, 0), np.minimum(cols + kc, w - 1) + 1
-    return (table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]) == 0
+    shape = (table.shape[0] - 1, table.shape[1] - 1)
+    return box_free(table, box_corners(shape, k_rows, k_cols, rows, cols))
 
 
 def robot_collides(road: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray) -> bool:
@@ -104,15 +128,42 @@ def robot_collides(road: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray) -> 
     return not road[max(r - kr, 0):r + kr + 1, max(c - kc, 0):c + kc + 1].all()
 
 
+def _cell_centres(shape: tuple[int, int], cell_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows (hc, 1), cols (1, wc))``: the centre pixels (``c // 2`` into each cell of
+    ``cell_px`` pixels a side, clipped to the image) of an ``(H, W)`` image's cells."""
+    h, w = shape
+    rows = np.minimum(np.arange(0, h, cell_px) + cell_px // 2, h - 1)[:, None]
+    cols = np.minimum(np.arange(0, w, cell_px) + cell_px // 2, w - 1)[None, :]
+    return rows, cols
+
+
 def free_cells(table: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray,
                cell_px: int) -> np.ndarray:
     """``(ceil(H / c), ceil(W / c))`` bool: the cells of ``cell_px`` pixels a side whose
     centre pixel (``c // 2`` into the cell, clipped to the image) is free
     (:func:`free_pixels`); ``cell_px = 1`` is exactly ``~inflate_obstacles``."""
-    h, w = table.shape[0] - 1, table.shape[1] - 1
-    rows = np.minimum(np.arange(0, h, cell_px) + cell_px // 2, h - 1)[:, None]
-    cols = np.minimum(np.arange(0, w, cell_px) + cell_px // 2, w - 1)[None, :]
-    return free_pixels(table, k_rows, k_cols, rows, cols)
+    shape = (table.shape[0] - 1, table.shape[1] - 1)
+    return free_pixels(table, k_rows, k_cols, *_cell_centres(shape, cell_px))
+
+
+class _Cells(NamedTuple):
+    """The footprint's tables for the route on one image shape, config and ground model."""
+
+    k_rows: np.ndarray   # (H,) int64 half-sides, footprint_half_sides (read-only)
+    k_cols: np.ndarray
+    corners: np.ndarray  # (4, hc, wc) box_corners of the cell centres (read-only)
+
+
+@functools.lru_cache(maxsize=16)
+def _cells(shape: tuple[int, int], cfg: PlanningConfig, ground: GroundModel | None,
+           cell_px: int) -> _Cells:
+    """The :class:`_Cells` of ``(H, W)`` road images; cached, as the pipeline plans frame
+    after frame with the same ones (``free_cells`` is ``box_free(table, corners)``)."""
+    k_rows, k_cols = footprint_half_sides(shape, cfg, ground)
+    corners = box_corners(shape, k_rows, k_cols, *_cell_centres(shape, cell_px))
+    for table in (k_rows, k_cols, corners):
+        table.setflags(write=False)
+    return _Cells(k_rows, k_cols, corners)
 
 
 def _search(grid: np.ndarray, start: tuple[int, int], destination: tuple[int, int],
@@ -166,11 +217,12 @@ def route_plan(road: np.ndarray, destination: tuple[int, int], cfg: PlanningConf
     better than ``apf``'s plan, or the robot's footprint already collides.
     ``path_px`` ``(N, 2)`` ``(row, col)`` one ``cfg.step_px`` apart, ``path_m`` from
     ``ground`` as the APF's. The search runs on cells of ``cfg.route_cell_px``."""
-    k_rows, k_cols = footprint_half_sides(road.shape, cfg, ground)
+    cell = cfg.route_cell_px
+    cells = _cells(road.shape, cfg, ground, cell)
+    k_rows, k_cols = cells.k_rows, cells.k_cols
     table = cv2.integral((road == 0).view(np.uint8))
     start = robot_position(road.shape)
-    cell = cfg.route_cell_px
-    grid = free_cells(table, k_rows, k_cols, cell)
+    grid = box_free(table, cells.corners)  # free_cells(table, k_rows, k_cols, cell)
     if robot_collides(road, k_rows, k_cols) or not grid[start[0] // cell, start[1] // cell]:
         return None  # the robot's footprint already collides (or its cell does)
     points, miss = _search(grid, start, destination, cell)
