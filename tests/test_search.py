@@ -47,18 +47,20 @@ def test_each_thread_searches_on_its_own_mcp():
     for c in costs:
         c[0, 0] = 1.0
     expected = [MCP_Geometric(c, fully_connected=True).find_costs([(0, 0)])[0] for c in costs]
-    results, mcps = {}, {}
+    results, mcps, wrong = {}, {}, []
 
     def work(k: int) -> None:
         for _ in range(20):
             results[k], mcps[k] = least_costs(costs[k], [(0, 0)])
-            np.testing.assert_array_equal(results[k], expected[k])
+            if not np.array_equal(results[k], expected[k]):
+                wrong.append(k)
 
     threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
+    assert wrong == []
     assert len({id(m) for m in mcps.values()}) == 4
     for k in range(4):
         np.testing.assert_array_equal(results[k], expected[k])
