@@ -134,3 +134,32 @@ def test_bench_model_times_hha_and_the_roi_crop(tmp_path, capsys):
     assert p["total"] == p["stage1"] + p["flow"] + p["stage2"] and p["flow"] > 0
     # fps is rounded to 2 decimals in the report
     assert report["fps"] == pytest.approx(1000 / report["median_ms"]["total"], rel=0.01, abs=0.006)
+
+
+def test_fp16_runs_each_part_under_float16_autocast_close_to_float32(seg, capsys):
+    import copy
+
+    import torch
+
+    half = NetworkSegmenter(tiny_config(), net=copy.deepcopy(seg.net), precision="fp16")
+    casts = []
+    original = half.net.encode1
+
+    def encode1(*args):
+        casts.append(torch.is_autocast_enabled("cpu"))
+        return original(*args)
+
+    half.net.encode1 = encode1
+    seg.reset()
+    for shift in range(3):
+        a, b = seg.step(frame(shift=shift)), half.step(frame(shift=shift))
+        assert b.scene.shape == a.scene.shape == (90, 120) and b.scene.dtype == np.uint8
+        assert b.propagated == a.propagated == (shift > 0)
+        assert (a.scene == b.scene).mean() > 0.9  # the same random weights, rounded
+    assert casts == [True, True, True]
+    with pytest.raises(InputError, match="precision 'bf16'"):
+        NetworkSegmenter(tiny_config(), net=seg.net, precision="bf16")
+    assert main(["bench", "model", "--backend", "onnxruntime", "--precision", "fp16"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("--precision fp16 runs under torch's float16 autocast: use "
+                        "--backend torch (a GPU: --device cuda)") and "\n" not in err

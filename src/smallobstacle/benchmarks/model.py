@@ -9,7 +9,9 @@ warp, ROI, stage 2, on the ROI cut-out with ``model.stage2.roi_crop``). Reports 
 median of ``--runs`` timed steps after ``--warmup`` untimed ones.
 
 ``--precision fp32 int8`` times each precision in the same run (onnxruntime; INT8:
-``--onnx-dir``'s graphs, from ``smallobstacle export --precision int8``): the first
+``--onnx-dir``'s graphs, from ``smallobstacle export --precision int8``; ``fp32 fp16``
+with the torch backend, fp16 under float16 autocast, on a GPU with ``--device cuda``,
+docs/scripts/gpu-bench.sh): the first
 one's figures at the top level and every one's under ``by_precision``. ``loop_fps`` adds
 the back half of the config (morphology, destination, APF, with the frames' camera
 model) to the segmenter: the whole loop a robot runs. ``cpu`` names the processor and
@@ -44,8 +46,10 @@ from smallobstacle.segmenters.base import PARTS
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_network_arguments(parser, runtime=False)
-    parser.add_argument("--precision", nargs="+", choices=("fp32", "int8"), default=["fp32"],
-                        help="one or more, timed in this order in the same run (int8: "
+    parser.add_argument("--precision", nargs="+", choices=("fp32", "fp16", "int8"),
+                        default=["fp32"],
+                        help="one or more, timed in this order in the same run (fp16: "
+                             "--backend torch, float16 autocast, for a GPU; int8: "
                              "--backend onnxruntime)")
     parser.add_argument("--onnx-dir", default=None, metavar="DIR",
                         help="the INT8 graphs (smallobstacle export --precision int8)")

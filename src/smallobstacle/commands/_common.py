@@ -147,8 +147,9 @@ def add_network_arguments(parser: argparse.ArgumentParser, runtime: bool = True)
                         help="do not propagate the previous frame's features by the flow "
                              "(Eq. 1): each frame on its own (model.flow.propagate=false)")
     if runtime:
-        parser.add_argument("--precision", choices=("fp32", "int8"), default="fp32",
-                            help="int8: onnxruntime's INT8 graphs (with --backend onnxruntime "
+        parser.add_argument("--precision", choices=("fp32", "fp16", "int8"), default="fp32",
+                            help="fp16: torch's float16 autocast (--backend torch, for a GPU); "
+                                 "int8: onnxruntime's INT8 graphs (with --backend onnxruntime "
                                  "and --onnx-dir DIR written by smallobstacle export "
                                  "--precision int8)")
         parser.add_argument("--onnx-dir", default=None, metavar="DIR",

@@ -53,6 +53,7 @@ default), :func:`load_model` checks the hash and the architecture before loading
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import time
@@ -81,6 +82,7 @@ MODEL_FORMAT = "smallobstacle-model-v1"
 # The shipped default model: the compact config trained by ``smallobstacle train``
 # (README, "The default model", gives the commands).
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "weights" / "compact.safetensors"
+PRECISIONS = ("fp32", "fp16", "int8")  # fp16: torch autocast; int8: onnxruntime's graphs
 
 
 def build_two_stage(mc: ModelConfig, fc: FlowConfig | None = None) -> TwoStageNet:
@@ -209,10 +211,20 @@ def load_model(path: str | Path | None = None) -> tuple[dict, TwoStageNet, str]:
 
 class TorchBackend:
     """The four parts on PyTorch for inputs of ``size = (h, w)``; features stay tensors,
-    logits come back as ``(1, C, h, w)`` float32 numpy."""
+    logits come back as ``(1, C, h, w)`` float32 numpy. ``precision="fp16"`` runs each
+    part under ``torch.autocast`` in float16 on the device (the weights stay float32;
+    autocast keeps the ops it deems unsafe in float16, such as the softmax, in float32)."""
 
-    def __init__(self, net: TwoStageNet, size: tuple[int, int], device: str = "cpu") -> None:
+    def __init__(self, net: TwoStageNet, size: tuple[int, int], device: str = "cpu",
+                 precision: str = "fp32") -> None:
         self.net, self.size, self.device = net.to(device).eval(), size, torch.device(device)
+        self.precision = precision
+
+    def _cast(self):
+        """The context each part runs in: float16 autocast for ``"fp16"``, else none."""
+        if self.precision == "fp16":
+            return torch.autocast(device_type=self.device.type, dtype=torch.float16)
+        return contextlib.nullcontext()
 
     @property
     def has_flow(self) -> bool:
@@ -223,7 +235,8 @@ class TorchBackend:
 
     @torch.inference_mode()
     def encode(self, rgb: Tensor, depth: Tensor) -> list[Tensor]:
-        features = self.net.encode1(rgb, depth)
+        with self._cast():
+            features = self.net.encode1(rgb, depth)
         if self.device.type == "cuda":  # so the Segmenter's part timings are true
             torch.cuda.synchronize(self.device)
         return features
@@ -231,17 +244,22 @@ class TorchBackend:
     @torch.inference_mode()
     def propagate(self, rgb_c: Tensor, rgb_p: Tensor, prev: list[Tensor]
                   ) -> tuple[list[Tensor], float]:
-        skips, err = self.net.propagate(rgb_c, rgb_p, prev)
+        with self._cast():
+            skips, err = self.net.propagate(rgb_c, rgb_p, prev)
         return skips, float(err[0])
 
     @torch.inference_mode()
     def decode(self, features: list[Tensor], skips: list[Tensor] | None) -> np.ndarray:
-        return self.net.decode1(features, skips, self.size).float().cpu().numpy()
+        with self._cast():
+            logits = self.net.decode1(features, skips, self.size)
+        return logits.float().cpu().numpy()
 
     @torch.inference_mode()
     def segment2(self, rgb: Tensor, depth: Tensor, roi: np.ndarray) -> np.ndarray:
         roi_t = torch.from_numpy(roi).to(self.device)[None, None]
-        return self.net.segment2(rgb, depth, roi_t).float().cpu().numpy()
+        with self._cast():
+            logits = self.net.segment2(rgb, depth, roi_t)
+        return logits.float().cpu().numpy()
 
 
 class NetworkSegmenter:
@@ -259,9 +277,10 @@ class NetworkSegmenter:
             ``manifest.json``; an export from another network is an :class:`InputError`,
             see :meth:`smallobstacle.export.OrtBackend.from_net`); None exports to a
             temporary directory.
-        precision: ``"fp32"`` or ``"int8"``: the INT8 graphs of ``smallobstacle export
-            --precision int8`` in ``onnx_dir`` (onnxruntime only; no INT8 graphs ship
-            with the package: docs/benchmarks.md says why).
+        precision: ``"fp32"``, ``"fp16"`` (torch only: float16 autocast on ``device``,
+            meant for a GPU; :class:`TorchBackend`) or ``"int8"``: the INT8 graphs of
+            ``smallobstacle export --precision int8`` in ``onnx_dir`` (onnxruntime only;
+            no INT8 graphs ship with the package: docs/benchmarks.md says why).
     """
 
     def __init__(self, config: dict, weights: str | Path | None = None, backend: str = "torch",
@@ -270,9 +289,14 @@ class NetworkSegmenter:
                  precision: str = "fp32") -> None:
         if backend not in ("torch", "onnxruntime"):
             raise InputError(f"backend {backend!r}: expected torch or onnxruntime")
+        if precision not in PRECISIONS:
+            raise InputError(f"precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
         if precision == "int8" and backend != "onnxruntime":
             raise InputError("--precision int8 runs on onnxruntime's INT8 kernels: add "
                              "--backend onnxruntime")
+        if precision == "fp16" and backend != "torch":
+            raise InputError("--precision fp16 runs under torch's float16 autocast: use "
+                             "--backend torch (a GPU: --device cuda)")
         self.config = config
         self.model_config = model_config(config)
         self.flow_config = flow_config(self.model_config.flow)
@@ -289,7 +313,7 @@ class NetworkSegmenter:
             else:
                 log.warning("no weights given: the two-stage network is randomly initialised")
         if backend == "torch":
-            self.backend = TorchBackend(self.net, self.size, device)
+            self.backend = TorchBackend(self.net, self.size, device, precision)
         else:
             from smallobstacle.export import OrtBackend
             self.backend = OrtBackend.from_net(self.net, self.size, threads=threads,
