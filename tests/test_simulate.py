@@ -356,6 +356,24 @@ def test_resume_refuses_a_run_with_other_settings(tmp_path, capsys):
     assert "--resume continues the run in --out" in capsys.readouterr().err
 
 
+def test_resume_refuses_another_precision_and_reads_an_older_run_as_float32(tmp_path, capsys):
+    run = ["simulate", "--scenario", "indoor", "--perception", "ours", "--size", "160x120",
+           "--goal-m", "2", "--obstacles", "1", "--episodes", "1", "--json", "--out",
+           str(tmp_path / "run")]
+    assert main(run) == 0
+    recorded = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert recorded["precision"] == "fp32" and recorded["model"]
+    capsys.readouterr()
+    assert main([*run, "--resume", "--precision", "fp16"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("was run with precision = 'fp32', this run has 'fp16'")
+    del recorded["precision"]  # a run.json of before 2026-12-23
+    (tmp_path / "run" / "run.json").write_text(json.dumps(recorded))
+    assert main([*run, "--resume"]) == 0  # nothing left to run
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["summary"]["indoor"]["ours"]["episodes"] == 1
+
+
 def test_the_report_judges_issue_21s_targets():
     from smallobstacle.commands.simulate import _targets
 

@@ -338,7 +338,16 @@ def _perceptions() -> tuple[str, ...]:
 
 # What defines a run's episodes: --resume continues only a run with the same values.
 RUN_KEYS = ("scenarios", "perception", "seed", "size", "blur", "partial",
-            "heading_limit_deg", "memory", "clearance_m", "goal_m", "obstacles", "config", "model")
+            "heading_limit_deg", "memory", "clearance_m", "goal_m", "obstacles", "config", "model",
+            "precision")
+
+
+def _recorded(run: dict, key: str):
+    """``run[key]`` of a ``run.json``; one written before ``precision`` was recorded ran
+    its network (if any: ``model`` names it) in float32."""
+    if key == "precision" and key not in run:
+        return "fp32" if run.get("model") else None
+    return run.get(key)
 
 
 def _resume_records(out: Path, run: dict) -> dict[tuple, dict]:
@@ -351,8 +360,8 @@ def _resume_records(out: Path, run: dict) -> dict[tuple, dict]:
     for key in RUN_KEYS:
         if key in ("scenarios", "perception"):
             continue  # a resumed run may add or drop scenarios and modes
-        if before.get(key) != run.get(key):
-            raise InputError(f"--resume: {out} was run with {key} = {before.get(key)!r}, "
+        if _recorded(before, key) != run.get(key):
+            raise InputError(f"--resume: {out} was run with {key} = {_recorded(before, key)!r}, "
                              f"this run has {run.get(key)!r}")
     return read_episodes(path) if path.exists() else {}
 
@@ -390,7 +399,8 @@ def run(args: argparse.Namespace) -> int:
                 "memory": args.memory,
                 "goal_m": list(_pair(args.goal_m, float, "--goal-m")),
                 "obstacles": list(_pair(args.obstacles, int, "--obstacles")),
-                "config": cfg.get("name"), "model": getattr(network, "model_sha256", None)}
+                "config": cfg.get("name"), "model": getattr(network, "model_sha256", None),
+                "precision": None if network is None else network.precision}
     out, done = None, {}
     if args.out:
         out = Path(args.out)
