@@ -12,7 +12,9 @@ shape and thread on a buffer of its own and writes each grid's costs into that b
 
 Whether an MCP does see its buffer is checked once, when it is built (a scikit-image that
 copied the costs would otherwise search stale ones): where it does not, every search
-builds its own MCP. Either way the results are exactly those of
+builds its own MCP. Every search runs to the end (no ``ends``, no ``max_coverage``): one
+stopped early leaves entries in scikit-image's heap that the next search on the same MCP
+would trip over (seen on 0.26: cells next to the earlier start left unreached). Either way the results are exactly those of
 ``MCP_Geometric(costs, fully_connected=True).find_costs(starts)`` (tests/test_search.py).
 """
 
@@ -36,9 +38,12 @@ class _Grid:
         self.shared = self.costs.size > 1 and self._sees_buffer()
 
     def _sees_buffer(self) -> bool:
-        """Whether a search after the buffer changed sees the change."""
+        """Whether a search after the buffer changed sees the change (costs of ones, then
+        of twos: twice the cumulative costs). Full searches, as every one here: after a
+        search stopped early (``ends``, ``max_coverage``) scikit-image's heap keeps stale
+        entries that trip the next search on the same MCP."""
         ones, _ = self.mcp.find_costs([(0, 0)])
-        top = float(ones.max())
+        top = float(ones.max())  # read now: find_costs returns a view of the MCP's array
         self.costs[...] = 2.0
         twos, _ = self.mcp.find_costs([(0, 0)])
         return top > 0 and float(twos.max()) == 2.0 * top
