@@ -14,8 +14,9 @@ Whether an MCP does see its buffer is checked once, when it is built (a scikit-i
 copied the costs would otherwise search stale ones): where it does not, every search
 builds its own MCP. Every search runs to the end (no ``ends``, no ``max_coverage``): one
 stopped early leaves entries in scikit-image's heap that the next search on the same MCP
-would trip over (seen on 0.26: cells next to the earlier start left unreached). Either way the results are exactly those of
-``MCP_Geometric(costs, fully_connected=True).find_costs(starts)`` (tests/test_search.py).
+would trip over (seen on 0.26: cells next to the earlier start left unreached). Either
+way the results are exactly those of ``MCP_Geometric(costs, fully_connected=True)
+.find_costs(starts)`` (tests/test_search.py).
 """
 
 from __future__ import annotations
