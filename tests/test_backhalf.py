@@ -12,6 +12,7 @@ from smallobstacle.planning.backhalf import (
     STEPS,
     BackHalf,
     _any_share,
+    _enlarged,
     plan_shape,
     validate_road,
 )
@@ -164,3 +165,20 @@ def test_the_kept_area_counts_the_inputs_pixels_at_any_planning_width(keep, kept
         _, road, _ = BackHalf(post, plan_cfg).run(raw, None, raw == 0)
         assert (road[300:304, 400:404] == 0).all() == kept
         assert int((road == 0).sum()) == (64 if kept else 0)  # grown by the erosion
+
+
+def test_the_refined_road_comes_back_to_the_input_s_size_as_nearest_neighbours():
+    import cv2
+
+    rng = np.random.default_rng(3)
+    road = (rng.random((240, 320)) > 0.3).astype(np.uint8)
+    for shape in ((480, 640), (480, 848), (241, 320)):  # twice each way, or cv2's resize
+        np.testing.assert_array_equal(
+            _enlarged(road, shape),
+            cv2.resize(road, shape[::-1], interpolation=cv2.INTER_NEAREST))
+    # Not-road in the planning image: any unset pixel under it, as ~(any non-road).
+    raw = (rng.random((480, 640)) > 0.01).astype(np.uint8)
+    np.testing.assert_array_equal(~_any_share(raw, (240, 320), cv2.CMP_EQ),
+                                  ~_any_share(raw == 0, (240, 320)))
+    assert (~_any_share(raw, (240, 320), cv2.CMP_EQ)).sum() == sum(
+        raw[r:r + 2, c:c + 2].all() for r in range(0, 480, 2) for c in range(0, 640, 2))

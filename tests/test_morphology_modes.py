@@ -130,3 +130,23 @@ def test_eval_set_picks_the_mode_and_refuses_network_keys(tmp_path, capsys):
                         "network's keys come with the model)") and "\n" not in err
     assert main([*args, "--set", "postprocess.mode=rows"]) == 2
     assert "unknown mode 'rows'" in capsys.readouterr().err
+
+
+def test_kept_obstacles_counts_areas_as_opencv_s_stats_do_and_views_a_bool_mask():
+    import cv2
+
+    from smallobstacle.planning.morphology import binary, kept_obstacles
+
+    rng = np.random.default_rng(11)
+    for density in (0.002, 0.02, 0.2):
+        obstacles = rng.random((120, 160)) < density
+        _, ids, stats, _ = cv2.connectedComponentsWithStats(obstacles.view(np.uint8), 8)
+        for min_area in (2, 3, 6):
+            big = stats[:, cv2.CC_STAT_AREA] >= min_area
+            big[0] = False
+            np.testing.assert_array_equal(kept_obstacles(obstacles, min_area), big[ids])
+            np.testing.assert_array_equal(kept_obstacles(obstacles.astype(np.uint8) * 7,
+                                                         min_area), big[ids])
+    assert binary(obstacles).base is obstacles  # a bool mask is read in place
+    np.testing.assert_array_equal(binary(np.array([[0, 3], [255, 0]], np.uint8)),
+                                  [[0, 1], [1, 0]])

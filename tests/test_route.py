@@ -165,3 +165,23 @@ def test_the_route_on_cells_agrees_in_status_with_the_route_on_every_pixel():
     assert len(compared) >= 30
     assert sum(a == b for a, b in compared) / len(compared) >= 0.95
     assert CFG.route_cell_px == 4
+
+
+def test_the_search_ends_at_the_reached_cell_nearest_the_destination_first_in_row_order():
+    from smallobstacle.planning.route import _search
+
+    rng = np.random.default_rng(8)
+    for _ in range(12):
+        grid = rng.random((30, 40)) > 0.25
+        grid[29, 20] = True  # the start's cell, robot at (119, 81) with cells of 4
+        destination = (int(rng.integers(0, 120)), int(rng.integers(0, 160)))
+        points, miss = _search(grid, (119, 81), destination, 4)
+        # The reached cells: the start's 8-connected free component.
+        _, labels = cv2.connectedComponents(grid.view(np.uint8), connectivity=8)
+        rows, cols = np.nonzero(labels == labels[29, 20])
+        gap = np.hypot(rows * 4 + 2 - destination[0], cols * 4 + 2 - destination[1])
+        best = int(np.argmin(gap))  # row-major first on a tie
+        assert miss == float(gap[best])
+        np.testing.assert_array_equal(points[-1], [rows[best] * 4 + 2, cols[best] * 4 + 2])
+        np.testing.assert_array_equal(points[0], [119, 81])
+        assert grid[tuple((points[1:] // 4).astype(int).T)].all()  # through free cells

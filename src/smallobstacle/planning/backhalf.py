@@ -81,11 +81,24 @@ def plan_shape(shape: tuple[int, int], plan_width_px: int | None) -> tuple[int, 
     return max(1, round(height * plan_width_px / width)), plan_width_px
 
 
-def _any_share(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """``(h, w)`` bool: the pixels of ``mask`` (``(H, W)``, nonzero = set) resized to
-    ``shape`` that cover any set pixel (area resampling of the 0/255 image)."""
-    full = cv2.compare(mask.view(np.uint8), 0, cv2.CMP_NE)  # 255 where set
+def _any_share(mask: np.ndarray, shape: tuple[int, int], value: int = cv2.CMP_NE
+               ) -> np.ndarray:
+    """``(h, w)`` bool: the pixels of ``mask`` (``(H, W)`` ``uint8`` or ``bool``, nonzero =
+    set) resized to ``shape`` that cover any set pixel (area resampling of the 0/255
+    image); with ``value=cv2.CMP_EQ``, those that cover any unset pixel."""
+    full = cv2.compare(mask.view(np.uint8), 0, value)  # 255 where counted
     return cv2.resize(full, shape[::-1], interpolation=cv2.INTER_AREA) > 0
+
+
+def _enlarged(road: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """``road`` (``(h, w)`` ``uint8``) resized to ``shape`` by nearest neighbours, as
+    ``cv2.resize(..., INTER_NEAREST)``; twice the size each way (the pipeline's 640x480
+    planned at 320x240) as two repeats, a fifth of its time: each byte doubled as a
+    ``uint16`` of two equal bytes, then each row."""
+    h, w = road.shape
+    if shape == (2 * h, 2 * w):
+        return np.repeat(road.astype(np.uint16) * 257, 2, axis=0).view(np.uint8)
+    return cv2.resize(road, shape[::-1], interpolation=cv2.INTER_NEAREST)
 
 
 def _in_input_pixels(plan: Plan, sy: float, sx: float) -> Plan:
@@ -137,7 +150,7 @@ class BackHalf:
         resized = shape != full
         if resized:  # module docstring: no obstacle pixel is lost
             sy, sx = shape[0] / full[0], shape[1] / full[1]
-            raw_road = ~_any_share(np.equal(raw_road, 0), shape)
+            raw_road = ~_any_share(raw_road, shape, cv2.CMP_EQ)
             obstacles = None if obstacles is None else _any_share(obstacles, shape)
             ground = None if ground is None else dataclasses.replace(
                 ground, intrinsics=ground.intrinsics.scaled(sx, sy))
@@ -151,7 +164,7 @@ class BackHalf:
         t3 = time.perf_counter()
         if resized:
             plan = _in_input_pixels(plan, sy, sx)
-            road = cv2.resize(road, full[::-1], interpolation=cv2.INTER_NEAREST)
+            road = _enlarged(road, full)
         t4 = time.perf_counter()
         timings = {"morphology": (t1 - t0 + t4 - t3) * 1e3, "destination": (t2 - t1) * 1e3,
                    "apf": (t3 - t2) * 1e3, "total": (t4 - t0) * 1e3}

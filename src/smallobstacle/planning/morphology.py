@@ -87,6 +87,15 @@ def ground_closing_sizes(height: int, a1: int, ground: GroundModel,
     return np.where(np.isfinite(sizes), sizes, a1).astype(np.int64)
 
 
+def binary(mask: np.ndarray) -> np.ndarray:
+    """``(H, W)`` ``uint8``, 1 where ``mask`` is nonzero: a ``bool`` mask's own bytes
+    (a view, no copy: comparing a bool array costs as much as the rest of the closing),
+    any other a new array."""
+    if mask.dtype == np.bool_:
+        return mask.view(np.uint8)
+    return np.not_equal(mask, 0).view(np.uint8)
+
+
 def _closing(road: np.ndarray, size: int) -> np.ndarray:
     return cv2.morphologyEx(road, cv2.MORPH_CLOSE, _square(size), borderType=BORDER)
 
@@ -94,8 +103,8 @@ def _closing(road: np.ndarray, size: int) -> np.ndarray:
 def kept_obstacles(obstacles: np.ndarray, min_area_px: int) -> np.ndarray:
     """Mode ``"keep_obstacles"``: ``(H, W)`` bool, the 8-connected components of
     ``obstacles`` (nonzero = stage 2's obstacle class) with at least ``min_area_px``
-    pixels."""
-    mask = np.not_equal(obstacles, 0).view(np.uint8)
+    pixels (a view of a ``bool`` ``obstacles`` when it keeps them all: read it only)."""
+    mask = binary(obstacles)
     if min_area_px <= 1:
         return mask.view(bool)
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
@@ -103,10 +112,11 @@ def kept_obstacles(obstacles: np.ndarray, min_area_px: int) -> np.ndarray:
         return mask.view(bool)
     box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))  # the labels' only
     part = np.ascontiguousarray(mask[box])
-    # 16-bit labels (twice as fast) while there cannot be 65535 components: fewer pixels
+    # 16-bit labels (twice as fast) while there cannot be 65535 components: fewer pixels;
+    # the areas counted from the labels (a third of the time OpenCV's stats take)
     ltype = cv2.CV_16U if int(part.sum()) < 65535 else cv2.CV_32S
-    n, ids, stats, _ = cv2.connectedComponentsWithStats(part, connectivity=8, ltype=ltype)
-    big = stats[:, cv2.CC_STAT_AREA] >= min_area_px
+    n, ids = cv2.connectedComponents(part, connectivity=8, ltype=ltype)
+    big = np.bincount(ids.ravel(), minlength=n) >= min_area_px
     if big[1:].all():
         return mask.view(bool)  # no component to drop
     big[0] = False
@@ -129,7 +139,7 @@ def refine_road(road: np.ndarray, cfg: PostprocessConfig | None = None,
     """
     cfg = cfg or PostprocessConfig()
     a1, a2, a3 = element_sizes(road.shape[1], road.shape[0], cfg)
-    road = np.not_equal(road, 0).view(np.uint8)
+    road = binary(road)  # read only below: each step writes a new image
     if cfg.mode == "ground" and ground is not None:
         sizes = ground_closing_sizes(road.shape[0], a1, ground, cfg.ground_closing_m)
         closed = np.empty_like(road)

@@ -175,15 +175,16 @@ def _search(grid: np.ndarray, start: tuple[int, int], destination: tuple[int, in
     ``destination`` in pixels."""
     cumulative, mcp = least_costs(route_costs(grid, cell_px),
                                   [(start[0] // cell_px, start[1] // cell_px)])
-    rows, cols = np.nonzero(np.isfinite(cumulative))
     centre = cell_px // 2
-    gap = np.hypot(rows * cell_px + centre - destination[0],
-                   cols * cell_px + centre - destination[1])
-    best = int(np.argmin(gap))  # row-major first on a tie
-    points = np.asarray(mcp.traceback((int(rows[best]), int(cols[best]))), np.float64)
+    dr = np.arange(grid.shape[0], dtype=np.float64) * cell_px + (centre - destination[0])
+    dc = np.arange(grid.shape[1], dtype=np.float64) * cell_px + (centre - destination[1])
+    gap2 = np.add.outer(dr * dr, dc * dc)  # squared distances, exact on whole pixels
+    gap2[cumulative == np.inf] = np.inf  # unreached (the start's cell is reached)
+    row, col = divmod(int(np.argmin(gap2)), grid.shape[1])  # row-major first on a tie
+    points = np.asarray(mcp.traceback((row, col)), np.float64)
     points = points * cell_px + centre
     points[0] = start
-    return points, float(gap[best])
+    return points, float(np.hypot(dr[row], dc[col]))
 
 
 def _nearer_end(table: np.ndarray, k_rows: np.ndarray, k_cols: np.ndarray,
