@@ -273,3 +273,45 @@ def test_int8_keep_float_copies_the_named_graph(int8_export, tmp_path, capsys):
               "--keep-float", "stage3"])
     assert exit_info.value.code == 2
     assert "invalid choice: 'stage3'" in capsys.readouterr().err
+
+
+def test_int8_calibration_method_is_an_option_recorded_in_the_manifest(int8_export, tmp_path,
+                                                                      capsys):
+    import onnx
+    from onnx import numpy_helper
+
+    from smallobstacle.quantize import quantize_graph
+    root, config, weights, data, full = int8_export
+
+    def activation_scales(folder):  # each QuantizeLinear's scalar scale, by tensor
+        model = onnx.load(str(folder / "stage1_decoder.onnx"))
+        init = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
+        return {n.input[0]: float(init[n.input[1]]) for n in model.graph.node
+                if n.op_type == "QuantizeLinear" and init[n.input[1]].size == 1}
+
+    outs = {}
+    for method in ("minmax", "percentile"):
+        outs[method] = out = tmp_path / method
+        assert main(["export", "--config", str(config), "--weights", str(weights), "--out",
+                     str(out), "--precision", "int8", "--calibration", str(data),
+                     "--calibration-frames", "4", "--max-float-groups", "0",
+                     "--calibration-method", method, "--keep-float", "stage1_encoder",
+                     "stage2"]) == 0  # (the random stage 2's gates are too constant for
+        # onnxruntime's histograms: ``quantize_graph`` says so in one line)
+        assert json.loads((out / "manifest.json").read_text())["calibration_method"] == method
+    minmax, percentile = activation_scales(outs["minmax"]), activation_scales(outs["percentile"])
+    assert minmax.keys() == percentile.keys() and len(minmax) > 10
+    assert sum(abs(minmax[k] - percentile[k]) > 1e-3 * minmax[k] for k in minmax) > 0
+    int8 = NetworkSegmenter(tiny_config(), weights=weights, backend="onnxruntime",
+                            onnx_dir=outs["percentile"], precision="int8")
+    frame = next(iter(open_source(str(data))))
+    assert int8.step(frame).scene.shape == frame.depth.shape
+    capsys.readouterr()
+    assert main(["export", "--config", str(config), "--weights", str(weights), "--out",
+                 str(tmp_path / "gates"), "--precision", "int8", "--calibration", str(data),
+                 "--calibration-frames", "4", "--calibration-method", "percentile"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+    assert len(err) == 1 and "stage1_encoder: percentile calibration failed on a tensor of " \
+        "nearly constant value" in err[0], err
+    with pytest.raises(InputError, match="calibration method 'kl'"):
+        quantize_graph(full / "stage2.onnx", tmp_path / "x.onnx", [{}], calibration_method="kl")

@@ -12,7 +12,8 @@ parts to ``out_dir``:
    pair), so the decoder also sees propagated skips.
 2. **Quantisation** (``onnxruntime.quantization.quantize_static``): QDQ format,
    per-channel INT8 weights, UINT8 activations (the pair onnxruntime's VNNI kernels
-   use), MinMax calibration, after onnxruntime's ``quant_pre_process`` (shape inference
+   use), MinMax calibration (or Percentile or Entropy: ``export --calibration-method``,
+   :data:`CALIBRATION_METHODS`), after onnxruntime's ``quant_pre_process`` (shape inference
    and graph optimisation).
 3. **What stays in float**: the flow graph (:data:`FLOAT_GRAPHS`: its bilinear
    ``GridSample`` warp moves features by sub-pixel amounts that 8 bits would round
@@ -67,6 +68,11 @@ FLOAT_OPS = ("Resize", "GridSample")
 TARGET_SQNR_DB = 12.0
 MAX_FLOAT_GROUPS = 3    # module groups a graph may give back to float
 SQNR_FEEDS = 8          # calibration inputs the SQNR is measured on
+# How the activations' ranges are calibrated (onnxruntime's CalibrationMethod): MinMax
+# takes each tensor's extremes over the calibration inputs; Percentile clips each at the
+# 99.999th percentile of its absolute values (a histogram per tensor), Entropy picks the
+# range whose 8-bit histogram keeps most of the float one's information.
+CALIBRATION_METHODS = {"minmax": "MinMax", "percentile": "Percentile", "entropy": "Entropy"}
 
 
 def record_feeds(segmenter, frames: Iterable[Frame]) -> dict[str, list[dict[str, np.ndarray]]]:
@@ -181,13 +187,14 @@ def _session(path: Path):
 
 def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
                    min_sqnr_db: float = TARGET_SQNR_DB,
-                   max_float_groups: int = MAX_FLOAT_GROUPS, reduce_range: bool = False
-                   ) -> dict:
+                   max_float_groups: int = MAX_FLOAT_GROUPS, reduce_range: bool = False,
+                   calibration_method: str = "minmax") -> dict:
     """One graph ``src`` → INT8 QDQ ``dst``, calibrated on ``feeds``, with the module
     groups that cost accuracy kept in float (module docstring) until its outputs keep
     ``min_sqnr_db`` or ``max_float_groups`` groups are back. ``reduce_range``: 7-bit
     weights (onnxruntime's advice for x86 CPUs without VNNI, whose ``U8S8`` kernels sum
-    pairs of products in 16 bits and can saturate). Returns ``{"nodes":
+    pairs of products in 16 bits and can saturate). ``calibration_method``: a key of
+    :data:`CALIBRATION_METHODS`. Returns ``{"nodes":
     names left in float, "groups": the groups given back, "sqnr_db": the outputs' SQNR
     in the end, "tried": {group: SQNR with it in float} of the last search round}``."""
     import onnx
@@ -202,6 +209,10 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
 
     if not feeds:
         raise InputError(f"{src.name}: no calibration inputs were recorded for it")
+    if calibration_method not in CALIBRATION_METHODS:
+        raise InputError(f"calibration method {calibration_method!r}: expected one of "
+                         f"{', '.join(CALIBRATION_METHODS)}")
+    method = getattr(CalibrationMethod, CALIBRATION_METHODS[calibration_method])
     with tempfile.TemporaryDirectory(prefix="smallobstacle-int8-") as tmp:
         pre = Path(tmp) / src.name
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
@@ -219,11 +230,18 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
 
         def quantized(groups: list[str], path: Path) -> float:
             reader = type("Reader", (_Reader, CalibrationDataReader), {})(feeds)
-            quantize_static(str(pre), str(path), reader, quant_format=QuantFormat.QDQ,
-                            per_channel=True, activation_type=QuantType.QUInt8,
-                            weight_type=QuantType.QInt8,
-                            calibrate_method=CalibrationMethod.MinMax,
-                            nodes_to_exclude=floated(groups), reduce_range=reduce_range)
+            try:
+                quantize_static(str(pre), str(path), reader, quant_format=QuantFormat.QDQ,
+                                per_channel=True, activation_type=QuantType.QUInt8,
+                                weight_type=QuantType.QInt8, calibrate_method=method,
+                                nodes_to_exclude=floated(groups), reduce_range=reduce_range)
+            except ValueError as e:  # numpy's histogram of a (nearly) constant tensor
+                if "bins" not in str(e):
+                    raise
+                raise InputError(
+                    f"{src.stem}: {calibration_method} calibration failed on a tensor of "
+                    f"nearly constant value ({e}); calibrate it with minmax or keep the "
+                    "graph in float (--keep-float)") from None
             return output_sqnr_db(reference, _session(path), measured)
 
         groups: list[str] = []
@@ -245,10 +263,11 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
 def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
                     out_dir: str | Path, min_sqnr_db: float = TARGET_SQNR_DB,
                     max_float_groups: int = MAX_FLOAT_GROUPS, reduce_range: bool = False,
-                    float_graphs: Iterable[str] = ()) -> dict:
+                    float_graphs: Iterable[str] = (), calibration_method: str = "minmax"
+                    ) -> dict:
     """INT8 graphs of ``segmenter``'s float onnxruntime export, calibrated on ``feeds``
     (:func:`record_feeds`), written to ``out_dir`` with their manifest (module docstring;
-    ``min_sqnr_db``, ``max_float_groups`` and ``reduce_range`` as in
+    ``min_sqnr_db``, ``max_float_groups``, ``reduce_range`` and ``calibration_method`` as in
     :func:`quantize_graph`); the graphs named in ``float_graphs`` are copied in float
     whole, as :data:`FLOAT_GRAPHS` are. Returns the manifest."""
     from smallobstacle.export import _sha256
@@ -272,7 +291,7 @@ def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
                 "float": {"graphs": [], "ops": list(FLOAT_OPS), "nodes": {}, "groups": {},
                           "sqnr_db": {}, "target_sqnr_db": min_sqnr_db,
                           "max_float_groups": max_float_groups},
-                "reduce_range": reduce_range}
+                "reduce_range": reduce_range, "calibration_method": calibration_method}
     for name, graph in float_manifest["graphs"].items():
         src, dst = backend.dir / graph["file"], out / graph["file"]
         if name in whole:
@@ -280,7 +299,7 @@ def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
             manifest["float"]["graphs"].append(name)
         else:
             kept = quantize_graph(src, dst, feeds[name], min_sqnr_db, max_float_groups,
-                                  reduce_range)
+                                  reduce_range, calibration_method)
             manifest["float"]["nodes"][name] = kept["nodes"]
             manifest["float"]["groups"][name] = kept["groups"]
             manifest["float"]["sqnr_db"][name] = kept["sqnr_db"]

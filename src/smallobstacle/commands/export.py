@@ -25,7 +25,12 @@ import math
 
 from smallobstacle.commands._common import add_network_arguments, emit, network_segmenter
 from smallobstacle.frame import InputError
-from smallobstacle.quantize import FLOAT_GRAPHS, MAX_FLOAT_GROUPS, TARGET_SQNR_DB
+from smallobstacle.quantize import (
+    CALIBRATION_METHODS,
+    FLOAT_GRAPHS,
+    MAX_FLOAT_GROUPS,
+    TARGET_SQNR_DB,
+)
 
 SCORES = ("odr", "nofp", "miou2")
 
@@ -58,6 +63,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reduce-range", action="store_true",
                         help="--precision int8: 7-bit weights, for x86 CPUs without VNNI "
                              "(AVX2 only), whose 8-bit kernels can saturate")
+    parser.add_argument("--calibration-method", choices=tuple(CALIBRATION_METHODS),
+                        default="minmax",
+                        help="--precision int8: how the activations' ranges are calibrated: "
+                             "minmax (their extremes), percentile (99.999th percentile) or "
+                             "entropy (default %(default)s)")
     parser.add_argument("--keep-float", nargs="+", default=[], metavar="GRAPH",
                         choices=[g for g in GRAPHS if g not in FLOAT_GRAPHS],
                         help="--precision int8: graphs to keep in float whole (the flow "
@@ -141,7 +151,7 @@ def export_int8(seg, args: argparse.Namespace) -> dict:
     frames = frames[:args.calibration_frames + args.calibration_frames % 2]
     feeds = record_feeds(fp32, frames)
     manifest = quantize_export(fp32, feeds, args.out, args.min_sqnr_db, args.max_float_groups,
-                               args.reduce_range, args.keep_float)
+                               args.reduce_range, args.keep_float, args.calibration_method)
     int8 = segmenter(onnx_dir=args.out, precision="int8")
     report = {"out": str(args.out), "precision": "int8",
               "config": seg.config.get("name", str(args.config)), "model": seg.model_sha256,
