@@ -81,12 +81,12 @@ def plan_shape(shape: tuple[int, int], plan_width_px: int | None) -> tuple[int, 
     return max(1, round(height * plan_width_px / width)), plan_width_px
 
 
-def _any_share(mask: np.ndarray, shape: tuple[int, int], value: int = cv2.CMP_NE
+def _any_share(mask: np.ndarray, shape: tuple[int, int], op: int = cv2.CMP_NE
                ) -> np.ndarray:
     """``(h, w)`` bool: the pixels of ``mask`` (``(H, W)`` ``uint8`` or ``bool``, nonzero =
     set) resized to ``shape`` that cover any set pixel (area resampling of the 0/255
-    image); with ``value=cv2.CMP_EQ``, those that cover any unset pixel."""
-    full = cv2.compare(mask.view(np.uint8), 0, value)  # 255 where counted
+    image); with ``op=cv2.CMP_EQ``, those that cover any unset pixel."""
+    full = cv2.compare(mask.view(np.uint8), 0, op)  # 255 where counted
     return cv2.resize(full, shape[::-1], interpolation=cv2.INTER_AREA) > 0
 
 
