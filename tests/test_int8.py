@@ -315,3 +315,26 @@ def test_int8_calibration_method_is_an_option_recorded_in_the_manifest(int8_expo
         "nearly constant value" in err[0], err
     with pytest.raises(InputError, match="calibration method 'kl'"):
         quantize_graph(full / "stage2.onnx", tmp_path / "x.onnx", [{}], calibration_method="kl")
+
+
+def test_the_float_groups_search_calibrates_each_graph_once(int8_export, tmp_path, monkeypatch):
+    import importlib
+    import inspect
+
+    from smallobstacle.quantize import quantize_graph, record_feeds
+    # the module, not onnxruntime.quantization's function of the same name
+    ort_quantize = importlib.import_module("onnxruntime.quantization.quantize")
+    if "calibration_cache_path" not in inspect.signature(ort_quantize.quantize_static).parameters:
+        pytest.skip("this onnxruntime has no calibration cache: each trial calibrates")
+    root, config, weights, data, _ = int8_export
+    seg = NetworkSegmenter(tiny_config(), weights=weights, backend="onnxruntime",
+                           onnx_dir=tmp_path / "fp32")
+    feeds = record_feeds(seg, list(open_source(str(data)))[:2])["stage1_decoder"]
+    calls = []
+    real = ort_quantize.create_calibrator
+    monkeypatch.setattr(ort_quantize, "create_calibrator",
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
+    src = seg.backend.dir / seg.backend.manifest["graphs"]["stage1_decoder"]["file"]
+    kept = quantize_graph(src, tmp_path / "d.onnx", feeds, min_sqnr_db=99.0, max_float_groups=1)
+    assert len(kept["tried"]) >= 2 and len(kept["groups"]) == 1  # a search of several trials
+    assert len(calls) == 1  # ... on the ranges of one calibration

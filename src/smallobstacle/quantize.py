@@ -46,6 +46,7 @@ and op types.
 
 from __future__ import annotations
 
+import inspect
 import json
 import re
 import shutil
@@ -228,13 +229,21 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
         def floated(groups: list[str]) -> list[str]:
             return [n for n, op in nodes if op in FLOAT_OPS or group[n] in groups]
 
+        # The activations' ranges come from the float graph alone, whatever stays float:
+        # calibrated once per graph where onnxruntime keeps them (its calibration cache,
+        # 1.32 on), every trial of the search after the first reads them back.
+        cache = ({"calibration_cache_path": str(Path(tmp) / "ranges.json")}
+                 if "calibration_cache_path" in inspect.signature(quantize_static).parameters
+                 else {})
+
         def quantized(groups: list[str], path: Path) -> float:
             reader = type("Reader", (_Reader, CalibrationDataReader), {})(feeds)
             try:
                 quantize_static(str(pre), str(path), reader, quant_format=QuantFormat.QDQ,
                                 per_channel=True, activation_type=QuantType.QUInt8,
                                 weight_type=QuantType.QInt8, calibrate_method=method,
-                                nodes_to_exclude=floated(groups), reduce_range=reduce_range)
+                                nodes_to_exclude=floated(groups), reduce_range=reduce_range,
+                                **cache)
             except ValueError as e:  # numpy's histogram of a (nearly) constant tensor
                 if "bins" not in str(e):
                     raise
