@@ -289,6 +289,8 @@ def test_int8_calibration_method_is_an_option_recorded_in_the_manifest(int8_expo
         return {n.input[0]: float(init[n.input[1]]) for n in model.graph.node
                 if n.op_type == "QuantizeLinear" and init[n.input[1]].size == 1}
 
+    # The decoder alone: the random network's squeeze-excitation gates (in the encoder and
+    # stage 2) are too constant for onnxruntime's histograms, said in one line below.
     outs = {}
     for method in ("minmax", "percentile"):
         outs[method] = out = tmp_path / method
@@ -296,8 +298,7 @@ def test_int8_calibration_method_is_an_option_recorded_in_the_manifest(int8_expo
                      str(out), "--precision", "int8", "--calibration", str(data),
                      "--calibration-frames", "4", "--max-float-groups", "0",
                      "--calibration-method", method, "--keep-float", "stage1_encoder",
-                     "stage2"]) == 0  # (the random stage 2's gates are too constant for
-        # onnxruntime's histograms: ``quantize_graph`` says so in one line)
+                     "stage2"]) == 0
         assert json.loads((out / "manifest.json").read_text())["calibration_method"] == method
     minmax, percentile = activation_scales(outs["minmax"]), activation_scales(outs["percentile"])
     assert minmax.keys() == percentile.keys() and len(minmax) > 10
