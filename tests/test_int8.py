@@ -339,3 +339,27 @@ def test_the_float_groups_search_calibrates_each_graph_once(int8_export, tmp_pat
     kept = quantize_graph(src, tmp_path / "d.onnx", feeds, min_sqnr_db=99.0, max_float_groups=1)
     assert len(kept["tried"]) >= 2 and len(kept["groups"]) == 1  # a search of several trials
     assert len(calls) == 1  # ... on the ranges of one calibration
+
+
+def test_calibration_runs_in_equal_strides_and_minmax_over_strides_is_minmax_over_all(
+        int8_export, tmp_path, monkeypatch):
+    import smallobstacle.quantize as quantize
+    from smallobstacle.quantize import calibration_stride, quantize_graph, record_feeds
+    assert [calibration_stride(n, 16) for n in (96, 48, 4, 47, 18, 1)] == [16, 16, 4, 1, 9, 1]
+    root, config, weights, data, _ = int8_export
+    seg = NetworkSegmenter(tiny_config(), weights=weights, backend="onnxruntime",
+                           onnx_dir=tmp_path / "fp32")
+    feeds = record_feeds(seg, list(open_source(str(data))))["stage1_decoder"]
+    assert len(feeds) == 6
+    src = seg.backend.dir / seg.backend.manifest["graphs"]["stage1_decoder"]["file"]
+    written, ranges = {}, []
+    real = quantize._Reader.set_range
+    monkeypatch.setattr(quantize._Reader, "set_range",
+                        lambda self, start_index, end_index: ranges.append(
+                            (start_index, end_index)) or real(self, start_index, end_index))
+    for stride in (6, 2):  # one pass, three strides of two
+        monkeypatch.setattr(quantize, "CALIBRATION_STRIDE", stride)
+        quantize_graph(src, tmp_path / f"{stride}.onnx", feeds, max_float_groups=0)
+        written[stride] = (tmp_path / f"{stride}.onnx").read_bytes()
+    assert ranges == [(0, 6), (0, 2), (2, 4), (4, 6)]
+    assert written[6] == written[2]

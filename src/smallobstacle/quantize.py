@@ -69,6 +69,11 @@ FLOAT_OPS = ("Resize", "GridSample")
 TARGET_SQNR_DB = 12.0
 MAX_FLOAT_GROUPS = 3    # module groups a graph may give back to float
 SQNR_FEEDS = 8          # calibration inputs the SQNR is measured on
+# Calibration runs over this many inputs at a time: onnxruntime's calibrators keep every
+# output of every tensor of the inputs they are given until they reduce them (to extremes
+# or histograms), 10-20 GB for the shipped stage 2 on 96 inputs; MinMax over strides is
+# exactly MinMax over all, the histograms are merged stride by stride.
+CALIBRATION_STRIDE = 16
 # How the activations' ranges are calibrated (onnxruntime's CalibrationMethod): MinMax
 # takes each tensor's extremes over the calibration inputs; Percentile clips each at the
 # 99.999th percentile of its absolute values (a histogram per tensor), Entropy picks the
@@ -130,16 +135,30 @@ def calibration_pairs(frames: Iterable[Frame], count: int, total: int) -> list[F
 
 
 class _Reader:
-    """onnxruntime's ``CalibrationDataReader`` protocol over recorded feeds."""
+    """onnxruntime's ``CalibrationDataReader`` protocol over recorded feeds, with the
+    ``set_range`` its strided calibration reads them by."""
 
     def __init__(self, feeds: list[dict[str, np.ndarray]]) -> None:
+        self._feeds = feeds
         self._it = iter(feeds)
+
+    def __len__(self) -> int:
+        return len(self._feeds)
+
+    def set_range(self, start_index: int, end_index: int) -> None:
+        self._it = iter(self._feeds[start_index:end_index])
 
     def get_next(self) -> dict[str, np.ndarray] | None:
         return next(self._it, None)
 
     def rewind(self) -> None:  # not needed by MinMax; part of the protocol
         pass
+
+
+def calibration_stride(count: int, most: int) -> int:
+    """The feeds onnxruntime's calibrators run at a time: the largest divisor of ``count``
+    up to ``most`` (its strided calibration wants equal strides)."""
+    return max(d for d in range(1, max(1, min(most, count)) + 1) if count % d == 0)
 
 
 def module_group(node: str, fine: bool = False) -> str:
@@ -214,6 +233,7 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
         raise InputError(f"calibration method {calibration_method!r}: expected one of "
                          f"{', '.join(CALIBRATION_METHODS)}")
     method = getattr(CalibrationMethod, CALIBRATION_METHODS[calibration_method])
+    stride = calibration_stride(len(feeds), CALIBRATION_STRIDE)
     with tempfile.TemporaryDirectory(prefix="smallobstacle-int8-") as tmp:
         pre = Path(tmp) / src.name
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
@@ -243,7 +263,7 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
                                 per_channel=True, activation_type=QuantType.QUInt8,
                                 weight_type=QuantType.QInt8, calibrate_method=method,
                                 nodes_to_exclude=floated(groups), reduce_range=reduce_range,
-                                **cache)
+                                extra_options={"CalibStridedMinMax": stride}, **cache)
             except ValueError as e:  # numpy's histogram of a (nearly) constant tensor
                 if "bins" not in str(e):
                     raise
