@@ -14,7 +14,8 @@ parts to ``out_dir``:
    per-channel INT8 weights, UINT8 activations (the pair onnxruntime's VNNI kernels
    use), MinMax calibration (or Percentile or Entropy: ``export --calibration-method``,
    :data:`CALIBRATION_METHODS`), after onnxruntime's ``quant_pre_process`` (shape inference
-   and graph optimisation).
+   and graph optimisation). Calibration runs :data:`CALIBRATION_STRIDE` inputs at a time
+   and once per graph (the search's trials reuse its ranges).
 3. **What stays in float**: the flow graph (:data:`FLOAT_GRAPHS`: its bilinear
    ``GridSample`` warp moves features by sub-pixel amounts that 8 bits would round
    away) and any graph the caller names (``export --keep-float``), copied unchanged;
