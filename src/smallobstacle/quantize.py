@@ -72,8 +72,9 @@ MAX_FLOAT_GROUPS = 3    # module groups a graph may give back to float
 SQNR_FEEDS = 8          # calibration inputs the SQNR is measured on
 # Calibration runs over this many inputs at a time: onnxruntime's calibrators keep every
 # output of every tensor of the inputs they are given until they reduce them (to extremes
-# or histograms), 10-20 GB for the shipped stage 2 on 96 inputs; MinMax over strides is
-# exactly MinMax over all, the histograms are merged stride by stride.
+# or histograms), and the shipped stage 2's percentile calibration on 96 inputs at once
+# ran out of 24 GiB. MinMax over strides is exactly MinMax over all; the histograms are
+# merged stride by stride.
 CALIBRATION_STRIDE = 16
 # How the activations' ranges are calibrated (onnxruntime's CalibrationMethod): MinMax
 # takes each tensor's extremes over the calibration inputs; Percentile clips each at the
