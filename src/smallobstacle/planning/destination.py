@@ -58,6 +58,7 @@ import cv2
 import numpy as np
 
 from smallobstacle.config import DESTINATION_RULES
+from smallobstacle.planning.morphology import binary
 
 RULES = DESTINATION_RULES  # ("reachable", "paper"), checked by config.PlanningConfig too
 
@@ -147,7 +148,7 @@ def local_destination(road: np.ndarray, alpha: float = 1 / 24, rule: str = "reac
     if rule not in RULES:
         raise ValueError(f"unknown destination rule {rule!r}; expected one of {RULES}")
     h, w = road.shape
-    road = np.not_equal(road, 0).view(np.uint8)
+    road = binary(road)  # read only below (the flood fill writes its mask only)
     box = (slice(0, h), slice(0, w))
     if rule == "reachable":
         robot = robot or robot_position(road.shape)
