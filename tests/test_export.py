@@ -77,6 +77,26 @@ def test_randomized_heads_give_a_flow_and_scale_that_move_the_features(exported)
     assert float(zero.abs().max()) == 0.0 and all(bool((s == 1).all()) for s in ones)
 
 
+def test_onnxruntime_folds_every_pad_before_a_convolution_into_it(exported, tmp_path):
+    """EfficientNet-Lite's "SAME" pads (stage 2) are Pad nodes without torch's empty
+    constant_value input, so onnxruntime's Pad fusion takes them into the Conv."""
+    import onnxruntime as ort
+
+    _, out, _ = exported
+    model = onnx.load(str(out / "stage2.onnx"))
+    consumers = {i: n.op_type for n in model.graph.node for i in n.input}
+    pads = [n for n in model.graph.node if n.op_type == "Pad"]
+    before_conv = [n for n in pads if consumers[n.output[0]] == "Conv"]
+    assert len(before_conv) >= 8 and all("" not in n.input for n in pads)
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
+    options.optimized_model_filepath = str(tmp_path / "optimized.onnx")
+    ort.InferenceSession(str(out / "stage2.onnx"), options, providers=["CPUExecutionProvider"])
+    left = [n for n in onnx.load(options.optimized_model_filepath).graph.node
+            if n.op_type == "Pad"]
+    assert len(left) == len(pads) - len(before_conv)
+
+
 def test_onnxruntime_logits_equal_torch_within_1e_4_with_a_non_trivial_flow(exported):
     net, out, _ = exported
     report = parity(net, out, seed=1)

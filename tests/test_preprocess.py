@@ -34,6 +34,21 @@ def test_rgb_is_imagenet_normalised_and_depth_is_metres_over_max_depth():
     assert d[0, 0, 0, :5].tolist() == [0.5, 0.0, 0.0, 1.0, 0.5]
 
 
+def test_image_tensor_gives_the_normalising_arithmetic_s_very_numbers_for_every_byte():
+    from smallobstacle.preprocess import image_tensor
+
+    rng = np.random.default_rng(3)
+    every_byte = np.arange(256, dtype=np.uint8).reshape(16, 16, 1)
+    images = [np.concatenate([every_byte, every_byte[::-1], every_byte.transpose(1, 0, 2)], axis=2),
+              rng.integers(0, 256, (30, 50, 3), dtype=np.uint8)[::2, 7:40]]  # a strided view
+    for image in images:
+        x = (image.astype(np.float32) * np.float32(1 / 255) - IMAGENET_MEAN) / IMAGENET_STD
+        tensor = image_tensor(image)
+        assert tensor.shape == (1, 3, *image.shape[:2]) and tensor.dtype == torch.float32
+        assert tensor.is_contiguous()
+        np.testing.assert_array_equal(tensor[0].numpy(), x.transpose(2, 0, 1))
+
+
 def test_frame_and_pair_give_the_same_tensors():
     rgb, depth = rgbd()
     frame = Frame(rgb, depth, CameraIntrinsics.default(6, 4))

@@ -7,7 +7,13 @@ import torch
 from smallobstacle.config import load_config
 from smallobstacle.labels import OBSTACLE, OTHERS, ROAD
 from smallobstacle.models.config import model_config
-from smallobstacle.models.two_stage import apply_roi, binary_road, roi_mask, stage2_classes
+from smallobstacle.models.two_stage import (
+    apply_roi,
+    binary_road,
+    class_map,
+    roi_mask,
+    stage2_classes,
+)
 from smallobstacle.segmenters.network import build_two_stage
 
 FLOOR, WALL, OBJECTS = 0, 1, 5  # indoor scene classes
@@ -59,6 +65,19 @@ def test_stage2_is_others_outside_the_roi_and_the_road_image_is_binary():
     classes = stage2_classes(logits, roi)
     np.testing.assert_array_equal(classes, [[ROAD, ROAD, OTHERS], [OBSTACLE, OBSTACLE, OTHERS]])
     np.testing.assert_array_equal(binary_road(classes), [[1, 1, 0], [0, 0, 0]])
+
+
+@pytest.mark.parametrize("shape", [(13, 24, 32), (3, 17, 5), (1, 4, 6), (2, 3, 8, 9)])
+def test_class_map_is_numpy_s_argmax_over_the_class_axis_with_ties_to_the_first(shape):
+    rng = np.random.default_rng(sum(shape))
+    logits = rng.integers(-3, 4, shape).astype(np.float32)  # few values: many ties
+    logits[..., 0, 0, :] = rng.standard_normal(shape[-1])
+    classes = class_map(logits)
+    assert classes.dtype == np.uint8 and classes.shape == shape[:-3] + shape[-2:]
+    np.testing.assert_array_equal(classes, logits.argmax(-3))
+    assert len(np.unique(classes)) == shape[-3]
+    # equal logits everywhere: class 0, as argmax gives
+    assert not class_map(np.zeros(shape, np.float32)).any()
 
 
 @pytest.fixture(scope="module")

@@ -118,6 +118,30 @@ def _export(module: nn.Module, args: tuple, path: Path, inputs: list[str],
         warnings.simplefilter("ignore")  # tracer and deprecation chatter
         torch.onnx.export(module, args, str(path), input_names=inputs, output_names=outputs,
                           opset_version=OPSET, do_constant_folding=True, **kwargs)
+    _drop_absent_pad_values(path)
+
+
+def _drop_absent_pad_values(path: Path) -> None:
+    """Remove the empty third input (``constant_value``, absent: zeros) of every ``Pad``.
+
+    torch writes ``Pad(x, pads, "")``; onnxruntime's Pad fusion requires every input it is
+    given to be a constant, reads the empty name as not constant, and so keeps each
+    "SAME" pad of EfficientNet-Lite (:class:`~smallobstacle.models.efficientnet.
+    SameConv2d`) as a node of its own, with a layout conversion on either side, in place
+    of folding it into the convolution's ``pads``. Without the empty input the graph
+    means the same (an omitted trailing optional input) and computes the same numbers;
+    the compact config's stage 2 runs about a sixth faster (docs/benchmarks.md).
+    """
+    import onnx
+
+    model = onnx.load(str(path))
+    changed = False
+    for node in model.graph.node:
+        while node.op_type == "Pad" and node.input and node.input[-1] == "":
+            node.input.pop()
+            changed = True
+    if changed:
+        onnx.save(model, str(path))
 
 
 def _sha256(path: Path) -> str:

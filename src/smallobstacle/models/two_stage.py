@@ -153,10 +153,26 @@ class TwoStageNet(nn.Module):
         return TwoStageOutput(logits1, roi, logits2, features, err)
 
 
+def class_map(logits: np.ndarray) -> np.ndarray:
+    """``(…, C, H, W)`` float logits (no NaN) → ``(…, H, W)`` uint8 classes: the first
+    largest logit, as ``logits.argmax(-3)``.
+
+    One pass per class over whole planes, holding the best logit so far: twice as fast as
+    numpy's ``argmax`` along the strided class axis for the network's few classes."""
+    best = logits[..., 0, :, :].copy()
+    classes = np.zeros(best.shape, np.uint8)
+    larger = np.empty(best.shape, bool)
+    for c in range(1, logits.shape[-3]):
+        np.greater(logits[..., c, :, :], best, out=larger)
+        np.maximum(best, logits[..., c, :, :], out=best)
+        classes[larger] = c
+    return classes
+
+
 def stage2_classes(logits2: Tensor | np.ndarray, roi: np.ndarray) -> np.ndarray:
     """Stage-2 class map ``(…, H, W)`` uint8 from logits ``(…, 3, H, W)``; *others* outside ROI."""
     classes = np.asarray(logits2.argmax(-3).to(torch.uint8).cpu().numpy()
-                         if isinstance(logits2, Tensor) else logits2.argmax(-3).astype(np.uint8))
+                         if isinstance(logits2, Tensor) else class_map(logits2))
     return np.where(roi.astype(bool), classes, np.uint8(OTHERS)).astype(np.uint8)
 
 

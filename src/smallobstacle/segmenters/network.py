@@ -71,7 +71,13 @@ from smallobstacle.geometry.plane import GroundPlaneTracker, heights_at
 from smallobstacle.labels import OBSTACLE, ROAD, ROAD_SCENE_CLASSES, road_class_ids
 from smallobstacle.models.config import ModelConfig, model_config
 from smallobstacle.models.flow import FlowConfig, FlowNet, flow_config
-from smallobstacle.models.two_stage import TwoStageNet, binary_road, roi_mask, stage2_classes
+from smallobstacle.models.two_stage import (
+    TwoStageNet,
+    binary_road,
+    class_map,
+    roi_mask,
+    stage2_classes,
+)
 from smallobstacle.preprocess import depth_tensor, image_tensor, to_tensors
 from smallobstacle.roi import stage2_label
 from smallobstacle.segmenters.base import SegResult
@@ -372,7 +378,7 @@ class NetworkSegmenter:
             t3 = time.perf_counter()
         logits1 = b.decode(features, skips)
         t4 = time.perf_counter()
-        scene = logits1[0].argmax(0).astype(np.uint8)
+        scene = class_map(logits1[0])
         roi = roi_mask(scene, self.net.road_class_ids)
         t5 = time.perf_counter()
         if self.model_config.stages == 1:  # stage 1's road alone, enclosed non-road = obstacle
