@@ -104,10 +104,15 @@ def hha(depth: np.ndarray, intrinsics: CameraIntrinsics, plane: GroundPlane,
     z = np.where(valid, depth, np.inf).astype(np.float32)
     low, high = HEIGHT_RANGE_M
     height = (heights_above(depth, intrinsics, plane) - np.float32(low)) / np.float32(high - low)
-    out = np.stack([np.float32(MIN_DEPTH_M) / z, np.nan_to_num(height), angle], axis=2)
-    out = np.clip(out * 255 + 0.5, 0, 255).astype(np.uint8)
-    out[~valid] = 0
-    return out
+    hole = ~valid
+    channels = []
+    for channel in (np.float32(MIN_DEPTH_M) / z, np.nan_to_num(height), angle):
+        channel *= np.float32(255)  # to 8 bits, plane by plane (no interleaved float image)
+        channel += np.float32(0.5)
+        q = np.clip(channel, 0, 255, out=channel).astype(np.uint8)
+        q[hole] = 0
+        channels.append(q)
+    return cv2.merge(channels)
 
 
 def decode_height_m(channel: np.ndarray) -> np.ndarray:
