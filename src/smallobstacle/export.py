@@ -130,7 +130,7 @@ def _drop_absent_pad_values(path: Path) -> None:
     SameConv2d`) as a node of its own, with a layout conversion on either side, in place
     of folding it into the convolution's ``pads``. Without the empty input the graph
     means the same (an omitted trailing optional input) and computes the same numbers;
-    the compact config's stage 2 runs about a sixth faster (docs/benchmarks.md).
+    the compact config's stage 2 graph runs about a fifth faster (docs/benchmarks.md).
     """
     import onnx
 
