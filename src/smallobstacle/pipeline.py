@@ -75,8 +75,9 @@ class Pipeline:
         >>> result = pipe.step(frame)        # result.plan.path_m, result.plan.status, ...
 
         ``precision="int8"`` runs onnxruntime's INT8 graphs that ``smallobstacle export
-        --precision int8`` wrote to ``onnx_dir`` (none ship with the package: on the
-        machines measured so far they lose too much accuracy, docs/benchmarks.md);
+        --precision int8`` wrote to ``onnx_dir`` (none ship with the package: the closest to
+        float come from a 12-minute search, with 7-bit weights for CPUs without VNNI,
+        docs/benchmarks.md#int8-on-onnxruntime);
         ``backend`` defaults to torch, onnxruntime for INT8.
         """
         from smallobstacle.config import planning_config, postprocess_config
