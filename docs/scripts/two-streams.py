@@ -19,6 +19,7 @@ Prints frames per second and the median latency of a frame for each, as JSON.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import statistics
 import threading
@@ -65,8 +66,7 @@ def main() -> None:
     parser.add_argument("--precision", choices=("fp32", "int8"), default="fp32")
     parser.add_argument("--onnx-dir", default=None)
     args = parser.parse_args()
-    source = open_source(args.data)
-    frames = [frame for _, frame in zip(range(args.frames), source, strict=False)]
+    frames = list(itertools.islice(open_source(args.data), args.frames))
     report = {"data": args.data, "frames": len(frames), "precision": args.precision,
               "runs": [measure(1, 2, frames, args), measure(1, 1, frames, args),
                        measure(2, 1, frames, args)]}

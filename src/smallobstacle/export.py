@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import hashlib
 import inspect
+import io
 import json
 import tempfile
 import warnings
@@ -114,15 +115,23 @@ def _export(module: nn.Module, args: tuple, path: Path, inputs: list[str],
     kwargs = {}
     if "dynamo" in inspect.signature(torch.onnx.export).parameters:  # torch >= 2.5
         kwargs["dynamo"] = False
+    import onnx
+
+    buffer = io.BytesIO()  # the graph is written once, after its clean-up
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # tracer and deprecation chatter
-        torch.onnx.export(module, args, str(path), input_names=inputs, output_names=outputs,
+        torch.onnx.export(module, args, buffer, input_names=inputs, output_names=outputs,
                           opset_version=OPSET, do_constant_folding=True, **kwargs)
-    _drop_absent_pad_values(path)
+    model = onnx.load_from_string(buffer.getvalue())
+    if _drop_absent_pad_values(model):
+        onnx.save(model, str(path))
+    else:
+        path.write_bytes(buffer.getvalue())
 
 
-def _drop_absent_pad_values(path: Path) -> None:
-    """Remove the empty third input (``constant_value``, absent: zeros) of every ``Pad``.
+def _drop_absent_pad_values(model) -> bool:
+    """Remove the empty third input (``constant_value``, absent: zeros) of every ``Pad``
+    of the ``onnx.ModelProto`` ``model``, in place; whether there was one.
 
     torch writes ``Pad(x, pads, "")``; onnxruntime's Pad fusion requires every input it is
     given to be a constant, reads the empty name as not constant, and so keeps each
@@ -132,16 +141,12 @@ def _drop_absent_pad_values(path: Path) -> None:
     means the same (an omitted trailing optional input) and computes the same numbers;
     the compact config's stage 2 graph runs about a fifth faster (docs/benchmarks.md).
     """
-    import onnx
-
-    model = onnx.load(str(path))
     changed = False
     for node in model.graph.node:
         while node.op_type == "Pad" and node.input and node.input[-1] == "":
             node.input.pop()
             changed = True
-    if changed:
-        onnx.save(model, str(path))
+    return changed
 
 
 def _sha256(path: Path) -> str:
