@@ -175,7 +175,7 @@ def test_the_search_ends_at_the_reached_cell_nearest_the_destination_first_in_ro
         grid = rng.random((30, 40)) > 0.25
         grid[29, 20] = True  # the start's cell, robot at (119, 81) with cells of 4
         destination = (int(rng.integers(0, 120)), int(rng.integers(0, 160)))
-        points, miss = _search(grid, (119, 81), destination, 4)
+        points, miss = _search(grid, (119, 81), destination, 4, (120, 160))
         # The reached cells: the start's 8-connected free component.
         _, labels = cv2.connectedComponents(grid.view(np.uint8), connectivity=8)
         rows, cols = np.nonzero(labels == labels[29, 20])
@@ -185,3 +185,18 @@ def test_the_search_ends_at_the_reached_cell_nearest_the_destination_first_in_ro
         np.testing.assert_array_equal(points[-1], [rows[best] * 4 + 2, cols[best] * 4 + 2])
         np.testing.assert_array_equal(points[0], [119, 81])
         assert grid[tuple((points[1:] // 4).astype(int).T)].all()  # through free cells
+
+
+def test_route_points_stay_inside_a_plan_whose_size_is_no_multiple_of_the_cells():
+    # A RealSense at 848x480 plans at 320x181: the last row of cells (rows 180-183)
+    # holds one image row, so its unclipped centre, row 182, lies outside the image.
+    cfg = PlanningConfig(route_cell_px=4)
+    for shape, destination in (((181, 320), (180, 20)), ((181, 318), (178, 316))):
+        road = np.ones(shape, np.uint8)
+        road[:150, :] = 0  # only the bottom rows are road: the route runs along them
+        plan = route_plan(road, destination, cfg)
+        assert plan is not None and plan.status == "reached"
+        rows, cols = plan.path_px.T
+        assert rows.max() <= shape[0] - 1 and cols.max() <= shape[1] - 1
+        assert rows.min() >= 0 and cols.min() >= 0
+        assert np.hypot(*(plan.path_px[-1] - destination)) <= cfg.step_px

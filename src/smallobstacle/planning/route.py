@@ -32,7 +32,8 @@ The search runs on a coarse grid (``PlanningConfig.route_cell_px``, 4: 160x120 c
 (:func:`free_cells`; the full-resolution inflated map is never built): a cell is free
 when its centre pixel is free on the inflated map, the map subsampled every
 ``route_cell_px`` pixels (the APF itself checks its steps every ``step_px``, 8 px); the
-route runs through cell centres, its first point is the robot's pixel itself and its
+route runs through cell centres (clipped to the image: a plan 181 rows high has a last
+row of cells one pixel high), its first point is the robot's pixel itself and its
 last the free pixel within a cell of the last centre that lies nearest the destination
 (so "reached" is judged on pixels, as the full search does). ``route_cell_px: 1``
 searches every pixel; ``bench planning`` reports the cost of both
@@ -167,22 +168,24 @@ def _cells(shape: tuple[int, int], cfg: PlanningConfig, ground: GroundModel | No
 
 
 def _search(grid: np.ndarray, start: tuple[int, int], destination: tuple[int, int],
-            cell_px: int) -> tuple[np.ndarray, float]:
-    """The least-cost route on ``grid`` (free cells of ``cell_px``, :func:`free_cells`;
-    the cell holding the pixel ``start`` free) from that cell to the reachable cell whose
-    centre lies nearest ``destination``: ``(points, miss)``, the route's cell centres
-    ``(N, 2)`` in image pixels (the first is ``start`` itself) and the end's distance to
-    ``destination`` in pixels."""
+            cell_px: int, shape: tuple[int, int]) -> tuple[np.ndarray, float]:
+    """The least-cost route on ``grid`` (free cells of ``cell_px`` of an ``(H, W)``
+    ``shape`` image, :func:`free_cells`; the cell holding the pixel ``start`` free) from
+    that cell to the reachable cell whose centre lies nearest ``destination``: ``(points,
+    miss)``, the route's cell centres ``(N, 2)`` in image pixels (clipped to the image, as
+    :func:`free_cells` tests them; the first is ``start`` itself) and the end's distance
+    to ``destination`` in pixels."""
     cumulative, mcp = least_costs(route_costs(grid, cell_px),
                                   [(start[0] // cell_px, start[1] // cell_px)])
-    centre = cell_px // 2
-    dr = np.arange(grid.shape[0], dtype=np.float64) * cell_px + (centre - destination[0])
-    dc = np.arange(grid.shape[1], dtype=np.float64) * cell_px + (centre - destination[1])
+    centre_rows, centre_cols = (c.ravel() for c in _cell_centres(shape, cell_px))
+    dr = centre_rows.astype(np.float64) - destination[0]
+    dc = centre_cols.astype(np.float64) - destination[1]
     gap2 = np.add.outer(dr * dr, dc * dc)  # squared distances, exact on whole pixels
     gap2[cumulative == np.inf] = np.inf  # unreached (the start's cell is reached)
     row, col = divmod(int(np.argmin(gap2)), grid.shape[1])  # row-major first on a tie
-    points = np.asarray(mcp.traceback((row, col)), np.float64)
-    points = points * cell_px + centre
+    cells = np.asarray(mcp.traceback((row, col)), np.int64)
+    points = np.column_stack([centre_rows[cells[:, 0]], centre_cols[cells[:, 1]]])
+    points = points.astype(np.float64)
     points[0] = start
     return points, float(np.hypot(dr[row], dc[col]))
 
@@ -226,7 +229,7 @@ def route_plan(road: np.ndarray, destination: tuple[int, int], cfg: PlanningConf
     grid = box_free(table, cells.corners)  # free_cells(table, k_rows, k_cols, cell)
     if robot_collides(road, k_rows, k_cols) or not grid[start[0] // cell, start[1] // cell]:
         return None  # the robot's footprint already collides (or its cell does)
-    points, miss = _search(grid, start, destination, cell)
+    points, miss = _search(grid, start, destination, cell, road.shape)
     if cell > 1:
         nearer = _nearer_end(table, k_rows, k_cols, points[-1], destination, cell)
         if nearer is not None and nearer[1] < miss:
