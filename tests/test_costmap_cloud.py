@@ -65,14 +65,56 @@ def test_flat_non_road_is_neither_marked_nor_cleared_and_a_drop_is_marked():
     assert len(plain.free) - len(cloud.free) == (marking | hole)[::2, ::2].sum()  # uncleared
 
 
-def test_cloud_round_trips_through_the_typestore_as_float32_xyz():
+def test_cloud_message_follows_the_pointcloud2_definition_read_with_plain_numpy():
     depth, _, road = _scene()
     cloud = obstacle_cloud(road, depth, GROUND)
     msg = cloud_message(cloud.obstacles, STAMP, rosbags_factory(TS), "base_link")
     back = TS.deserialize_cdr(TS.serialize_cdr(msg, TYPE), TYPE)
-    assert (back.height, back.width, back.point_step) == (1, len(cloud.obstacles), 12)
-    assert [f.name for f in back.fields] == ["x", "y", "z"] and back.header.frame_id == "base_link"
-    assert back.header.stamp.sec == STAMP // 10**9
+    n = len(cloud.obstacles)
+    assert n > 100
+    # sensor_msgs/PointField: FLOAT32 = 7; x, y, z packed from offset 0, one count each.
+    assert [(f.name, f.offset, f.datatype, f.count) for f in back.fields] == [
+        ("x", 0, 7, 1), ("y", 4, 7, 1), ("z", 8, 7, 1)]
+    assert (back.height, back.width, back.point_step, back.row_step) == (1, n, 12, 12 * n)
+    assert back.is_bigendian is False and back.is_dense is True
+    assert len(back.data) == back.row_step * back.height
+    assert back.header.frame_id == "base_link"
+    assert (back.header.stamp.sec, back.header.stamp.nanosec) == (STAMP // 10**9, STAMP % 10**9)
+    xyz = np.frombuffer(bytes(back.data), dtype="<f4").reshape(n, 3)  # not the project's
+    np.testing.assert_array_equal(xyz, cloud.obstacles)
     np.testing.assert_array_equal(cloud_points(back), cloud.obstacles)
     empty = cloud_message(np.zeros((0, 3)), STAMP, rosbags_factory(TS))
-    assert cloud_points(TS.deserialize_cdr(TS.serialize_cdr(empty, TYPE), TYPE)).shape == (0, 3)
+    empty = TS.deserialize_cdr(TS.serialize_cdr(empty, TYPE), TYPE)
+    assert (empty.width, empty.row_step, len(empty.data)) == (0, 0, 0)
+    assert cloud_points(empty).shape == (0, 3)
+
+
+def _foreign_cloud(xyz: np.ndarray, bigendian: bool, pad: int):
+    """A PointCloud2 as another driver writes one: ``xyz`` ``(H, W, 3)`` with an
+    ``intensity`` field between y and z, 20 bytes a point and ``pad`` bytes after each
+    row (row_step > width * point_step)."""
+    t = TS.types
+    h, w = xyz.shape[:2]
+    order = ">" if bigendian else "<"
+    point = np.dtype({"names": ["x", "y", "intensity", "z"], "formats": [order + "f4"] * 4,
+                      "offsets": [0, 4, 8, 16], "itemsize": 20})
+    rows = np.zeros((h, w * 20 + pad), np.uint8)
+    packed = np.zeros((h, w), point)
+    packed["x"], packed["y"], packed["z"] = xyz[..., 0], xyz[..., 1], xyz[..., 2]
+    packed["intensity"] = 99.0
+    rows[:, :w * 20] = packed.view(np.uint8).reshape(h, w * 20)
+    rows[:, w * 20:] = 0xFF  # padding: NaN if read as a point
+    fields = [t["sensor_msgs/msg/PointField"](name=name, offset=off, datatype=7, count=1)
+              for name, off in (("x", 0), ("y", 4), ("intensity", 8), ("z", 16))]
+    header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
+                                      frame_id="camera")
+    return t[TYPE](header=header, height=h, width=w, fields=fields, is_bigendian=bigendian,
+                   point_step=20, row_step=w * 20 + pad, data=rows.reshape(-1), is_dense=True)
+
+
+def test_cloud_points_reads_each_row_at_its_row_step_in_either_byte_order():
+    xyz = np.arange(2 * 3 * 3, dtype=np.float32).reshape(2, 3, 3) / 4
+    for bigendian in (False, True):
+        for pad in (0, 8):
+            msg = _foreign_cloud(xyz, bigendian, pad)
+            np.testing.assert_array_equal(cloud_points(msg), xyz.reshape(-1, 3))

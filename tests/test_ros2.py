@@ -65,9 +65,11 @@ def test_twist_rule_pure_pursuit_recovery_turn_and_stop():
         0.0, pytest.approx(-math.radians(15.0)))
     assert twist_command(plan(path_m=None), rule) == (0.0, 0.0)  # no metres: stand still
     assert twist_command(stop_plan(), rule) == (0.0, 0.0)
-    # A sharp turn is clipped to max_yaw_rate; beyond the path's end the last point leads.
+    # A sharp turn slows down on its own arc (v and w scaled together to max_yaw_rate);
+    # beyond the path's end the last point leads: curvature 2 * 0.3 / 0.13.
     sharp = plan(path_m=((0.1, 0.0), (0.2, 0.3)))
-    assert twist_command(sharp, rule) == (0.4, 1.0)
+    v, w = twist_command(sharp, rule)
+    assert w == 1.0 and v == pytest.approx(0.13 / 0.6) and w / v == pytest.approx(0.6 / 0.13)
     msg = round_trip(twist_message(plan(), rule), "geometry_msgs/msg/Twist")
     assert (msg.linear.x, msg.linear.y, msg.linear.z) == (0.4, 0.0, 0.0)
     assert msg.angular.z == pytest.approx(0.4 * 0.2 / 1.45)  # > 0: the path bends left
@@ -171,3 +173,36 @@ def test_node_runs_the_shipped_model_by_default_and_refuses_a_misspelt_option(ca
     with pytest.raises(SystemExit) as stop:
         main(["--modle", "x.safetensors"])
     assert stop.value.code == 2 and "unrecognized arguments: --modle" in capsys.readouterr().err
+
+
+def test_twist_rule_and_driver_share_one_pure_pursuit():
+    from smallobstacle.planning.control import Robot, pure_pursuit
+
+    rule = TwistRule(speed_mps=0.4, lookahead_m=0.3, max_yaw_rate=1.0)
+    robot = Robot(max_speed_mps=0.4, max_yaw_rate=1.0)
+    for path in (((0.1, 0.0), (0.2, 0.3)), ((0.5, -0.4), (1.0, -0.2)), ((1.0, 0.0), (2.0, 0.0))):
+        p = plan(path_m=path)
+        assert twist_command(p, rule) == pure_pursuit(p, robot, 0.3)
+
+
+def test_tf_static_is_recorded_transient_local_so_a_replay_latches_the_mounting(tmp_path):
+    from rosbags.interfaces import QosDurability, QosHistory, QosReliability
+    from rosbags.rosbag2 import Reader
+
+    from smallobstacle.frame import Frame
+    from smallobstacle.ros2.messages import SENSOR_TOPICS
+
+    k = CameraIntrinsics(100.0, 100.0, 3.5, 2.5)
+    frame = Frame(np.zeros((6, 8, 3), np.uint8), np.ones((6, 8), np.float32), k,
+                  camera_height_m=0.8, camera_pitch_deg=10.0)
+    path = tmp_path / "rec"
+    with PlanBagWriter(path, sensors=True) as bag:
+        bag.write_sensors(frame, (0.0, 0.0, 0.0), (0.0, 0.0), STAMP)
+        bag.write(plan(), STAMP)
+    with Reader(path) as reader:
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+    (latched,) = qos[SENSOR_TOPICS["tf_static"]]
+    assert latched.durability == QosDurability.TRANSIENT_LOCAL
+    assert latched.reliability == QosReliability.RELIABLE
+    assert (latched.history, latched.depth) == (QosHistory.KEEP_LAST, 1)
+    assert qos[SENSOR_TOPICS["tf"]] == [] and qos[TOPICS["path"]] == []  # defaults elsewhere

@@ -20,7 +20,7 @@ ROS 2 node commands a real one with.
   plan whose free steps reach ``follow_m`` ahead is followed at half speed (the robot
   executes only its first steps). ``stop`` (a frame that could not be segmented) stands
   still. The ROS node's Twist rule (:func:`smallobstacle.ros2.messages.twist_command`)
-  is the same pure pursuit.
+  is the same pure pursuit (:func:`pursuit_command`, one implementation).
 """
 
 from __future__ import annotations
@@ -88,10 +88,17 @@ class Robot:
         """``(v, w)`` within the speed limit: ``v`` clipped to ``[-max, max]``; a yaw rate
         above the limit scales both down, keeping the arc (a turn on the spot is clipped)."""
         v = float(np.clip(v, -self.max_speed_mps, self.max_speed_mps))
-        if abs(w) > self.max_yaw_rate:
-            scale = self.max_yaw_rate / abs(w)
-            v, w = (v * scale if v else 0.0), math.copysign(self.max_yaw_rate, w)
-        return v, float(w)
+        return keep_arc(v, w, self.max_yaw_rate)
+
+
+def keep_arc(v: float, w: float, max_yaw_rate: float) -> tuple[float, float]:
+    """``(v, w)`` with ``|w| <= max_yaw_rate``: a faster turn scales ``v`` and ``w`` down
+    together, so the robot stays on the arc of radius ``v / w`` (a turn on the spot is
+    clipped)."""
+    if abs(w) > max_yaw_rate:
+        scale = max_yaw_rate / abs(w)
+        v, w = (v * scale if v else 0.0), math.copysign(max_yaw_rate, w)
+    return v, float(w)
 
 
 def arc(state, v: float, w: float, times) -> np.ndarray:
@@ -108,17 +115,29 @@ def arc(state, v: float, w: float, times) -> np.ndarray:
     return np.column_stack([xs, ys, heading])
 
 
-def pure_pursuit(plan: Plan, robot: Robot, lookahead_m: float) -> tuple[float, float]:
-    """``(v, w)`` following a ``reached`` plan's metric path (module docstring); standing
-    still when it has no metric path or ends where the robot stands."""
-    xy = metric_path(plan)
+def pursuit_command(xy: np.ndarray, lookahead_m: float, speed_mps: float,
+                    max_yaw_rate: float) -> tuple[float, float]:
+    """``(v, w)`` of pure pursuit on the metric path ``xy`` ``(N, 2)`` (robot frame,
+    metres): the arc through the robot and the look-ahead point, the first point at
+    least ``lookahead_m`` away (else the last one), at ``speed_mps``, slowed on the same
+    arc where it turns faster than ``max_yaw_rate`` (:func:`keep_arc`); standing still
+    with fewer than two points. The one rule of :class:`Driver` and the ROS node's Twist
+    (:func:`smallobstacle.ros2.messages.twist_command`)."""
     if len(xy) < 2:
         return 0.0, 0.0
     reach = np.hypot(xy[:, 0], xy[:, 1])
     ahead = np.nonzero(reach >= lookahead_m)[0]
     x, y = xy[ahead[0]] if len(ahead) else xy[-1]
-    v = robot.max_speed_mps
-    return robot.limit(v, v * 2.0 * y / max(x * x + y * y, 1e-9))
+    v = float(speed_mps)
+    return keep_arc(v, v * 2.0 * y / max(x * x + y * y, 1e-9), max_yaw_rate)
+
+
+def pure_pursuit(plan: Plan, robot: Robot, lookahead_m: float) -> tuple[float, float]:
+    """``(v, w)`` following a ``reached`` plan's metric path at the robot's speed limit
+    (:func:`pursuit_command`; module docstring); standing still when it has no metric
+    path or ends where the robot stands."""
+    return pursuit_command(metric_path(plan), lookahead_m, robot.max_speed_mps,
+                           robot.max_yaw_rate)
 
 
 class Driver:

@@ -18,8 +18,10 @@ the tests) and ``rclpy``'s generated classes (:mod:`smallobstacle.ros2.node`). A
   - a metric path (``reached``; ``oscillating`` at half speed): pure pursuit on its
     first steps: the look-ahead point ``(x, y)`` is the first path point at least
     ``lookahead_m`` from the robot (else the last one); forward speed ``speed_mps``,
-    yaw rate ``v * 2 y / (x^2 + y^2)`` (the arc through the robot and that point),
-    clipped to ``max_yaw_rate``;
+    yaw rate ``v * 2 y / (x^2 + y^2)`` (the arc through the robot and that point);
+    a turn faster than ``max_yaw_rate`` slows ``v`` and ``w`` together, so the robot
+    stays on that arc (the driver's own rule,
+    :func:`smallobstacle.planning.control.pursuit_command`);
   - otherwise (``blocked``, or no metric path): no forward speed, turning in place
     by ``rotate_deg`` over ``rotate_time_s`` (the paper's recovery; zero when
     ``rotate_deg`` is 0).
@@ -28,7 +30,9 @@ the tests) and ``rclpy``'s generated classes (:mod:`smallobstacle.ros2.node`). A
   :data:`SENSOR_TOPICS`, a RealSense's colour (``rgb8``) and aligned depth (``32FC1``)
   with their ``CameraInfo`` in ``camera_color_optical_frame``, ``nav_msgs/Odometry`` on
   ``/odom`` and ``odom`` → ``base_link`` on ``/tf``, and the mounting ``base_link`` →
-  ``camera_color_optical_frame`` on ``/tf_static``; what the robot was commanded on
+  ``camera_color_optical_frame`` on ``/tf_static`` (once, offered transient local and
+  reliable as a static broadcaster does, :func:`latched_qos`, so ``ros2 bag play``
+  latches it for a node that starts listening later); what the robot was commanded on
   ``/smallobstacle/cmd_vel`` beside its plans.
 * **PointCloud2** (``/smallobstacle/obstacles``, marking, and ``/smallobstacle/free``,
   clearing): the points of :func:`smallobstacle.geometry.cloud.obstacle_cloud` in the
@@ -48,6 +52,7 @@ import numpy as np
 
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.planning.apf import Plan, metric_path
+from smallobstacle.planning.control import keep_arc, pursuit_command
 
 ROBOT_FRAME = "base_link"
 CAMERA_FRAME = "camera"
@@ -105,20 +110,17 @@ def path_poses(plan: Plan) -> np.ndarray:
 
 def twist_command(plan: Plan, rule: TwistRule | None = None) -> tuple[float, float]:
     """``(forward speed m/s, yaw rate rad/s, positive = left)`` for ``plan`` (module
-    docstring)."""
+    docstring; the pursuit is the driver's, :func:`~smallobstacle.planning.control.
+    pursuit_command`)."""
     rule = rule or TwistRule()
     if plan.status == "stop":
         return 0.0, 0.0
     xy = metric_path(plan)
     if plan.status in ("reached", "oscillating") and len(xy) >= 2:
-        reach = np.hypot(xy[:, 0], xy[:, 1])
-        ahead = np.nonzero(reach >= rule.lookahead_m)[0]
-        x, y = xy[ahead[0]] if len(ahead) else xy[-1]
         v = rule.speed_mps * (0.5 if plan.status == "oscillating" else 1.0)
-        curvature = 2.0 * y / max(x * x + y * y, 1e-9)
-        return v, float(np.clip(v * curvature, -rule.max_yaw_rate, rule.max_yaw_rate))
+        return pursuit_command(xy, rule.lookahead_m, v, rule.max_yaw_rate)
     w = math.radians(plan.rotate_deg) / rule.rotate_time_s
-    return 0.0, float(np.clip(w, -rule.max_yaw_rate, rule.max_yaw_rate))
+    return keep_arc(0.0, w, rule.max_yaw_rate)
 
 
 def frame_stamp_ns(frame: Frame) -> int:
@@ -274,15 +276,43 @@ def cloud_message(points: np.ndarray, stamp_ns: int, make: Factory | None = None
 
 def cloud_points(msg) -> np.ndarray:
     """The ``(P, 3)`` float32 ``(x, y, z)`` of a PointCloud2 whose ``x, y, z`` fields are
-    float32 (any offsets and point step, either byte order): what a costmap reads."""
+    float32 (any offsets and point step, rows ``row_step`` bytes apart, either byte
+    order): what a costmap reads."""
     offsets = {f.name: int(f.offset) for f in msg.fields if int(f.datatype) == FLOAT32}
     if not {"x", "y", "z"} <= set(offsets):
         raise InputError("PointCloud2: expected float32 fields x, y and z")
-    n, step = int(msg.width) * int(msg.height), int(msg.point_step)
-    raw = np.frombuffer(bytes(msg.data), np.uint8)[:n * step].reshape(n, step)
-    dtype = np.dtype(">f4" if msg.is_bigendian else "<f4")
-    return np.stack([raw[:, offsets[k]:offsets[k] + 4].copy().view(dtype)[:, 0]
-                     for k in "xyz"], axis=1).astype(np.float32)
+    h, w = int(msg.height), int(msg.width)
+    step, row_step = int(msg.point_step), int(msg.row_step)
+    if w * step > row_step or len(msg.data) < h * row_step:
+        raise InputError(f"PointCloud2: {h} rows of {w} points of {step} bytes do not fit "
+                         f"row_step {row_step} and {len(msg.data)} bytes of data")
+    order = ">" if msg.is_bigendian else "<"
+    point = np.dtype({"names": ["x", "y", "z"], "formats": [order + "f4"] * 3,
+                      "offsets": [offsets[k] for k in "xyz"], "itemsize": step})
+    rows = np.frombuffer(bytes(msg.data), np.uint8)[:h * row_step].reshape(h, row_step)
+    packed = np.ascontiguousarray(rows[:, :w * step]).view(point).reshape(-1)
+    return np.stack([packed[k] for k in "xyz"], axis=1).astype(np.float32)
+
+
+def latched_qos():
+    """The QoS ``/tf_static`` is offered with (``tf2_ros.StaticTransformBroadcaster``'s):
+    reliable, transient local, keep last 1. ``ros2 bag play`` republishes a topic with the
+    QoS its bag recorded, and a node subscribing to ``/tf_static`` transient local (as
+    every TF listener does) gets nothing from a volatile publisher, so the mounting,
+    written once, would never arrive. A ``rosbags`` ``Qos``."""
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
+
+    unset = QosTime(0, 0)  # RMW_DURATION_UNSPECIFIED
+    return Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE,
+               QosDurability.TRANSIENT_LOCAL, unset, unset, QosLiveliness.AUTOMATIC, unset,
+               False)
 
 
 class PlanBagWriter:
@@ -322,8 +352,9 @@ class PlanBagWriter:
         if self.sensors:
             topics += [(k, t, SENSOR_TYPES[k]) for k, t in SENSOR_TOPICS.items()]
         for key, topic, msgtype in topics:
-            self.connections[key] = self.writer.add_connection(topic, msgtype,
-                                                               typestore=self.typestore)
+            qos = [latched_qos()] if key == "tf_static" else []
+            self.connections[key] = self.writer.add_connection(
+                topic, msgtype, typestore=self.typestore, offered_qos_profiles=qos)
         return self
 
     def __exit__(self, *exc) -> None:
