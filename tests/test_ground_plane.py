@@ -289,6 +289,28 @@ def test_a_reset_tracker_replays_a_stream_as_a_fresh_one_does():
     assert a.camera_height_m == pytest.approx(1.2, abs=0.02)
 
 
+def test_the_tracker_draws_from_its_own_copy_of_a_generator_passed_in():
+    """A caller's Generator is left as it was: the tracker neither advances it nor, on a
+    reset, rewinds it (the caller's other draws would repeat); a reset still replays."""
+    k = CameraIntrinsics.default(160, 120)
+    depth = plane_depth(GroundPlane.from_mounting(1.0, 20.0), k)
+    depth = np.where(depth > 0, depth + np.random.default_rng(3).normal(0, 0.02, depth.shape),
+                     0.0).astype(np.float32)
+    mine = np.random.default_rng(11)
+    before = mine.bit_generator.state
+    tracker = GroundPlaneTracker(rng=mine)
+    first = tracker.update(depth, k)
+    assert mine.bit_generator.state == before  # not advanced
+    mine.random(5)  # the caller draws on
+    after = mine.bit_generator.state
+    tracker.reset()
+    assert mine.bit_generator.state == after  # not rewound
+    again = tracker.update(depth, k)
+    np.testing.assert_array_equal(again.normal, first.normal)  # the reset replays
+    seeded = GroundPlaneTracker(rng=11).update(depth, k)  # as the same seed does
+    np.testing.assert_array_equal(seeded.normal, first.normal)
+
+
 def test_no_level_plane_gives_none():
     k = CameraIntrinsics.default(160, 120)
     assert fit_ground_plane(np.zeros((120, 160), np.float32), k) is None

@@ -28,6 +28,7 @@ planes near it are hypotheses) and smooths the estimates.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -248,7 +249,9 @@ class GroundPlaneTracker:
     When a frame gives no plane near the prior, the last estimate is returned with its
     confidence scaled by ``1 - alpha``; after ``max_misses`` such frames in a row the
     tracker fits that frame without a prior (the ground may have changed, or the first
-    estimate was wrong). Extra keyword arguments go to :func:`fit_ground_plane`."""
+    estimate was wrong). ``rng``: a seed (None: 0) or a Generator, which the tracker
+    copies (it draws from and rewinds its own copy; the caller's is left as it was).
+    Extra keyword arguments go to :func:`fit_ground_plane`."""
 
     def __init__(self, alpha: float = 0.5, max_misses: int = 5,
                  rng: np.random.Generator | int | None = None, **fit_kwargs) -> None:
@@ -257,8 +260,9 @@ class GroundPlaneTracker:
         if max_misses < 0:
             raise InputError(f"ground-plane tracker: max_misses must be >= 0, got {max_misses}")
         self.alpha, self.max_misses = float(alpha), int(max_misses)
-        self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(
-            0 if rng is None else rng)
+        # a Generator passed in is copied: the tracker's draws and resets leave it alone
+        self.rng = copy.deepcopy(rng) if isinstance(rng, np.random.Generator) else \
+            np.random.default_rng(0 if rng is None else rng)
         self._rng_start = self.rng.bit_generator.state
         self.fit_kwargs = fit_kwargs
         self.reset()
