@@ -364,9 +364,11 @@ def test_resume_refuses_another_precision_and_reads_an_older_run_as_float32(tmp_
     recorded = json.loads((tmp_path / "run" / "run.json").read_text())
     assert recorded["precision"] == "fp32" and recorded["model"]
     capsys.readouterr()
-    assert main([*run, "--resume", "--precision", "fp16"]) == 2
+    # a run on a GPU in fp16 (fp16 is refused on a CPU), resumed here in fp32
+    (tmp_path / "run" / "run.json").write_text(json.dumps({**recorded, "precision": "fp16"}))
+    assert main([*run, "--resume"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.endswith("was run with precision = 'fp32', this run has 'fp16'")
+    assert err.endswith("was run with precision = 'fp16', this run has 'fp32'")
     del recorded["precision"]  # a run.json of before 2026-12-23
     (tmp_path / "run" / "run.json").write_text(json.dumps(recorded))
     assert main([*run, "--resume"]) == 0  # nothing left to run

@@ -6,7 +6,9 @@ unless ``--weights``: latency does not depend on the weights) on a synthetic seq
 each, so every timed frame after the first propagates the previous frame's features
 (encoding: resizing, and HHA with its plane fit when the config uses it; stage 1, flow +
 warp, ROI, stage 2, on the ROI cut-out with ``model.stage2.roi_crop``). Reports the
-median of ``--runs`` timed steps after ``--warmup`` untimed ones.
+median of ``--runs`` timed steps after ``--warmup`` untimed ones. With
+``--no-propagation`` (or a network without flow) no frame propagates: the loop is timed
+without the flow and warp (``"propagation": false`` in the report).
 
 ``--precision fp32 int8`` times each precision in the same run (onnxruntime; INT8:
 ``--onnx-dir``'s graphs, from ``smallobstacle export --precision int8``; ``fp32 fp16``
@@ -34,8 +36,10 @@ import torch
 
 from smallobstacle.benchmarks.machine import cpu_info
 from smallobstacle.commands._common import (
+    add_backend_argument,
     add_network_arguments,
     check_device,
+    check_precision,
     network_segmenter,
     parse_size,
 )
@@ -49,11 +53,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", nargs="+", choices=("fp32", "fp16", "int8"),
                         default=["fp32"],
                         help="one or more, timed in this order in the same run (fp16: "
-                             "--backend torch, float16 autocast, for a GPU; int8: "
+                             "--backend torch, float16 autocast, on a CUDA GPU: --device "
+                             "cuda; int8: "
                              "--backend onnxruntime)")
     parser.add_argument("--onnx-dir", default=None, metavar="DIR",
                         help="the INT8 graphs (smallobstacle export --precision int8)")
-    parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
+    add_backend_argument(parser)
     parser.add_argument("--runs", type=int, default=20, help="timed frames")
     parser.add_argument("--warmup", type=int, default=3, help="untimed frames first")
     parser.add_argument("--threads", type=int, default=2, help="torch / onnxruntime threads")
@@ -92,6 +97,8 @@ def run(args: argparse.Namespace) -> dict:
     if args.runs < 1 or args.warmup < 0 or args.threads < 1:
         raise InputError("--runs and --threads must be >= 1, --warmup >= 0")
     check_device(args.device)
+    for precision in args.precision:  # every one before the first is timed
+        check_precision(precision, args.backend, args.device, device_flag=True)
     torch.set_num_threads(args.threads)
     # no random-init notice
     logging.getLogger("smallobstacle.segmenters.network").setLevel(logging.ERROR)
@@ -112,12 +119,19 @@ def run(args: argparse.Namespace) -> dict:
               "precision": next(iter(runs)), "resolution": f"{w}x{h}",
               "frame_size": f"{size[1]}x{size[0]}",
               "depth_encoding": seg.model_config.depth_encoding,
+              "propagation": _propagates(seg),
               "stage2_size": "x".join(map(str, seg.model_config.stage2_size[::-1])),
               **first, "params": params, "device": _device(args), "cpu": cpu_info(),
               "torch_threads": torch.get_num_threads()}
     if len(runs) > 1:
         report["by_precision"] = runs
     return report
+
+
+def _propagates(seg) -> bool:
+    """Whether ``seg`` propagates features between frames (Eq. 1): a flow network, and
+    not ``model.flow.propagate: false`` (``--no-propagation``)."""
+    return bool(seg.flow_config.propagate and seg.backend.has_flow)
 
 
 def _time(seg, args: argparse.Namespace, size: tuple[int, int], precision: str) -> dict:
@@ -130,7 +144,8 @@ def _time(seg, args: argparse.Namespace, size: tuple[int, int], precision: str) 
     from smallobstacle.planning.backhalf import BackHalf
 
     # the synthetic frames are no real video: a trained flow net may call them scene cuts;
-    # time the propagating path on every frame (its cost does not depend on the flow)
+    # time the propagating path on every frame (its cost does not depend on the flow);
+    # without propagation (--no-propagation) every frame runs on its own
     seg.flow_config = dataclasses.replace(seg.flow_config, scene_cut=math.inf)
     back_half = BackHalf(postprocess_config(seg.config), planning_config(seg.config))
     frames = synthetic_sequence(args.warmup + args.runs + 1, size)
@@ -141,7 +156,7 @@ def _time(seg, args: argparse.Namespace, size: tuple[int, int], precision: str) 
     for i, frame in enumerate(tqdm(frames[1:], desc=f"bench model {args.backend} {precision}",
                                    unit="frame", leave=False)):
         result = seg.step(frame)
-        if not result.propagated:
+        if result.propagated != _propagates(seg):
             raise RuntimeError("bench model: a moving sequence was not propagated")
         t = back_half.run(result.road, ground, result.stage2 == OBSTACLE)[2]["total"]
         if i >= args.warmup:

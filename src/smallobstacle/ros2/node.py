@@ -15,9 +15,13 @@ defaults), runs the pipeline on each pair, and publishes, stamped like the colou
   (given or estimated); a cloud nobody subscribes to is not built.
 
 The mounting comes from ``--camera-height-m`` / ``--camera-pitch-deg``, else the TF
-tree (``/tf_static`` and ``/tf``: the transform ``--robot-frame`` → the colour image's
-``frame_id``, :func:`~smallobstacle.sources.odometry.mounting_of`), else the
-ground-plane tracker estimates it from the depth. A pair that cannot be decoded or
+tree (``/tf_static`` and ``/tf`` at the image's stamp: the transform ``--robot-frame`` →
+the colour image's optical frame, found from its ``frame_id`` by REP 103's names;
+:mod:`smallobstacle.sources.ros_frames`), else the ground-plane tracker estimates it
+from the depth. The tree's camera offset (the camera's ground point in
+``--robot-frame``) carries the plan's Path and the clouds into ``--robot-frame`` and
+places the memory's points: a camera 0.3 m ahead of ``base_link`` publishes its path
+and points 0.3 m ahead. A pair that cannot be decoded or
 segmented publishes a ``stop`` plan (zero Twist, empty Path) and the node goes on.
 
 **Obstacle memory** (as ``simulate``'s): with odometry (``--odometry topic``, a
@@ -28,7 +32,7 @@ the robot with :class:`~smallobstacle.planning.control.Driver`: the plan's comma
 the memory's guard, which turns a motion that would touch a remembered obstacle (one the
 camera no longer shows, 1.5 m ahead and nearer) into a detour, a turn or a stop. A frame
 with no pose within 0.2 s plans without the memory (counted, said once); odometry that
-jumps (a reset) clears the memory, with a warning (:mod:`smallobstacle.sources.odometry`).
+jumps (a reset) clears the memory, with a warning (:mod:`smallobstacle.geometry.poses`).
 ``--odometry none``, or no odometry arriving: the plan's Twist rule alone.
 
 ``rclpy`` is not on PyPI: it comes with a ROS 2 installation (``source
@@ -59,7 +63,6 @@ import sys
 
 import numpy as np
 
-from smallobstacle.commands._common import add_network_arguments, network_segmenter
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.ros2.messages import (
     CAMERA_FRAME,
@@ -73,9 +76,16 @@ from smallobstacle.ros2.messages import (
     twist_message,
     velocity_message,
 )
-from smallobstacle.sources.odometry import mounting_of, stamp_ns_of
+from smallobstacle.segmenters.from_args import (
+    add_backend_argument,
+    add_network_arguments,
+    network_segmenter,
+)
+from smallobstacle.sources.ros_frames import stamp_ns_of
 
 log = logging.getLogger(__name__)
+
+TF_HISTORY = 500  # /tf transforms kept per edge (10 s at 50 Hz) for lookups at a stamp
 
 RCLPY_HINT = ("rclpy is not importable: run smallobstacle-ros2 inside a ROS 2 environment "
               "(source /opt/ros/<distro>/setup.bash); rclpy is not on PyPI")
@@ -105,7 +115,7 @@ class StreamPlanner:
         camera: the user's camera flags (intrinsics until a CameraInfo arrives, mounting).
         rule, robot_frame, camera_frame, overlay: as the outputs need.
         cloud: publish the costmap clouds (a bool, or a callable asked every frame).
-        odometry: a :class:`~smallobstacle.sources.odometry.PoseHistory` fed by
+        odometry: a :class:`~smallobstacle.geometry.poses.PoseHistory` fed by
             :meth:`odom` / :meth:`tf`, with ``driver`` the
             :class:`~smallobstacle.planning.control.GuardedDriver` (module docstring: the
             obstacle memory); None: no memory, the Twist rule alone.
@@ -118,7 +128,8 @@ class StreamPlanner:
                  overlay: bool = True, cloud=True, odometry=None, driver=None,
                  goal_yaw: float | None = None) -> None:
         from smallobstacle.geometry.camera import CameraFlags, CameraGeometry
-        from smallobstacle.sources.odometry import TransformTree
+        from smallobstacle.geometry.transforms import TransformTree
+        from smallobstacle.sources.ros_frames import CameraFrames
 
         self.pipeline, self.make = pipeline, make
         self.camera = camera or CameraFlags()
@@ -127,42 +138,50 @@ class StreamPlanner:
         self.overlay = overlay
         self.cloud = cloud  # bool, or a callable saying whether anyone subscribes now
         self.odometry, self.driver, self.goal_yaw = odometry, driver, goal_yaw
-        self.tree = TransformTree()  # /tf_static and /tf: the camera's mounting
+        # /tf_static and /tf (the last TF_HISTORY transforms of each edge): the mounting
+        self.camera_frames = CameraFrames("smallobstacle-ros2", self.camera, robot_frame,
+                                          TransformTree(size=TF_HISTORY))
+        self.tree = self.camera_frames.tree
         if (odometry is None) != (driver is None):
             raise InputError("StreamPlanner: odometry and driver come together")
-        self.info = None
+        self.drive = None  # the driver over the stream: one step every driver.dt seconds
+        if driver is not None:
+            from smallobstacle.planning.stream_driver import StreamDriver
+
+            self.drive = StreamDriver(1.0 / driver.driver.dt, odometry, driver,
+                                      goal_yaw=goal_yaw, who="smallobstacle-ros2")
         self.frames = 0
         self.stops = 0
 
     def odom(self, msg) -> None:
         """Take a ``nav_msgs/Odometry`` (its pose, the odometry frame)."""
-        from smallobstacle.sources.odometry import odometry_pose
+        from smallobstacle.sources.ros_frames import odometry_pose
 
         self._pose(*odometry_pose(msg))
 
-    def tf(self, msg, parent: str = "odom") -> None:
-        """Take a ``tf2_msgs/TFMessage`` from ``/tf``: its ``parent`` → robot-frame
-        transforms as poses, every transform into the tree (the mounting)."""
-        from smallobstacle.sources.odometry import tf_poses
+    def tf(self, msg, parent: str | None = "odom") -> None:
+        """Take a ``tf2_msgs/TFMessage`` from ``/tf``: every transform into the tree (the
+        mounting, by stamp) and its ``parent`` → robot-frame transforms as poses (None:
+        none). Transforms with a zero or non-finite quaternion are skipped and counted
+        (``tree.skipped``, one warning)."""
+        from smallobstacle.sources.ros_frames import tf_poses
 
         self.tree.add(msg)
-        for pose in tf_poses(msg, parent, self.robot_frame):
+        for pose in tf_poses(msg, parent, self.robot_frame) if parent is not None else ():
             self._pose(*pose)
 
     def tf_static(self, msg) -> None:
-        """Take a ``tf2_msgs/TFMessage`` from ``/tf_static`` (the camera's mounting)."""
-        self.tree.add(msg)
+        """Take a ``tf2_msgs/TFMessage`` from ``/tf_static`` (the camera's mounting, fixed)."""
+        self.tree.add(msg, static=True)
 
     def _pose(self, stamp_ns: int, x: float, y: float, yaw: float) -> None:
-        if self.odometry is not None and self.odometry.add(stamp_ns, x, y, yaw):
-            log.warning("smallobstacle-ros2: the odometry jumped (a reset?): obstacle "
-                        "memory cleared")
-            self.driver.reset()
+        if self.drive is not None:  # a jump clears the memory, with a warning
+            self.drive.pose(stamp_ns, x, y, yaw)
 
     @property
     def unposed(self) -> int:
-        """Frames planned without the memory: no pose near their stamp."""
-        return 0 if self.driver is None else self.driver.unposed
+        """Driver steps planned without the memory: no pose near their frame's stamp."""
+        return 0 if self.drive is None else self.drive.unposed
 
     @property
     def memory(self):
@@ -171,18 +190,19 @@ class StreamPlanner:
         return None if self.driver is None else self.driver.memory
 
     def _command(self, frame: Frame, result, stamp_ns: int) -> tuple[float, float]:
-        """The driver's ``(v, w)`` for this frame, guarded by the memory when posed."""
+        """The driver's ``(v, w)`` for this frame (a step every ``driver.dt`` seconds of
+        the stamps, the last step's command between), guarded by the memory when posed
+        (:class:`~smallobstacle.planning.stream_driver.StreamDriver`: base_link's pose
+        nearest the stamp, composed with the frame's camera offset)."""
         from smallobstacle.pipeline import ground_model
 
-        pose = self.odometry.at(stamp_ns)
-        if pose is None and self.unposed == 0:
-            log.warning("smallobstacle-ros2: no odometry pose near frame %d's stamp: "
-                        "planning without the obstacle memory (counted)", self.frames)
-        heading = None
-        if pose is not None and self.goal_yaw is not None:
-            heading = math.remainder(pose[2] - self.goal_yaw, 2 * math.pi)
-        return self.driver.command(result.plan, pose, result.seg.road, frame.depth,
-                                   ground_model(frame), stamp_ns * 1e-9, heading=heading)
+        return self.drive.command(frame, result.plan, result.seg.road, ground_model(frame),
+                                  stamp_ns, self.drive.at(stamp_ns))
+
+    @property
+    def info(self):
+        """The latest calibrated ``CameraInfo``'s ``(intrinsics, width, height)``, or None."""
+        return self.camera_frames.info
 
     def camera_info(self, msg) -> None:
         """Keep the latest calibrated ``CameraInfo``'s intrinsics."""
@@ -190,42 +210,28 @@ class StreamPlanner:
 
         info = camera_info_intrinsics(msg)
         if info is not None:
-            self.info = info
+            self.camera_frames.info = info
 
     def frame(self, colour_msg, depth_msg, colour_type: str = "sensor_msgs/msg/Image",
               depth_type: str = "sensor_msgs/msg/Image") -> Frame:
-        """The :class:`Frame` of one colour / depth pair (decoded as the bag reader does)."""
-        from smallobstacle.geometry.camera import resolve_intrinsics
+        """The :class:`Frame` of one colour / depth pair (decoded and built as the bag
+        reader does: :class:`~smallobstacle.sources.ros_frames.CameraFrames`)."""
         from smallobstacle.sources.rosbag import decode_colour, decode_depth
 
         rgb, depth = decode_colour(colour_msg, colour_type), decode_depth(depth_msg, depth_type)
-        h, w = depth.shape
-        if rgb.shape[:2] != (h, w):
-            import cv2
-
-            rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
-        found = None
-        if self.info is not None:
-            found, iw, ih = self.info
-            found = found.scaled(w / iw, h / ih) if (iw, ih) != (w, h) and iw and ih else found
-        intrinsics, _ = resolve_intrinsics(found, self.camera, w, h)
-        stamp_ns = stamp_ns_of(colour_msg)
-        mounting = self.tree.lookup(self.robot_frame, colour_msg.header.frame_id)
-        height, pitch = (None, None) if mounting is None else mounting_of(mounting)
-        return Frame(rgb, depth, intrinsics, timestamp=stamp_ns * 1e-9,
-                     camera_height_m=height, camera_pitch_deg=pitch,
-                     name=f"ros2/{self.frames:06d}", extras={"stamp_ns": stamp_ns})
+        return self.camera_frames.frame(rgb, depth, stamp_ns_of(colour_msg),
+                                        colour_msg.header.frame_id, f"ros2/{self.frames:06d}")
 
     def step(self, colour_msg, depth_msg, colour_type: str = "sensor_msgs/msg/Image",
              depth_type: str = "sensor_msgs/msg/Image") -> dict:
         """Plan on one pair; a pair that fails yields a ``stop`` plan (logged, counted)."""
-        from smallobstacle.pipeline import costmap_cloud
+        from smallobstacle.pipeline import costmap_cloud, robot_path
         from smallobstacle.planning.apf import stop_plan
         from smallobstacle.viz import draw_overlay
 
         stamp_ns = stamp_ns_of(colour_msg)
         self.frames += 1
-        image = cloud = command = None
+        image = cloud = command = frame = None
         try:
             frame = self.geometry.mount(self.frame(colour_msg, depth_msg, colour_type,
                                                    depth_type))
@@ -242,7 +248,8 @@ class StreamPlanner:
             log.warning("smallobstacle-ros2: frame %d: stop: %s: %s", self.frames,
                         type(e).__name__, e)
             plan = stop_plan()
-        out = {"path": path_message(plan, stamp_ns, self.make, self.robot_frame),
+        path = plan if frame is None else robot_path(frame, plan)  # the camera's offset
+        out = {"path": path_message(path, stamp_ns, self.make, self.robot_frame),
                "cmd_vel": (twist_message(plan, self.rule, self.make) if command is None
                            else velocity_message(*command, self.make))}
         if image is not None:
@@ -260,6 +267,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--depth-topic", default="/camera/aligned_depth_to_color/image_raw")
     p.add_argument("--info-topic", default="/camera/color/camera_info")
     add_network_arguments(p)  # --model (default: the shipped model), --config, --weights
+    add_backend_argument(p)  # as run's: --backend onnxruntime --precision int8 --onnx-dir DIR
     p.add_argument("--segmenter", choices=("network",), default="network")
     p.add_argument("--max-time-diff", type=float, default=0.02, metavar="S")
     p.add_argument("--robot-frame", default=ROBOT_FRAME)
@@ -321,8 +329,8 @@ def main(argv: list[str] | None = None) -> int:
     latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     node.create_subscription(TFMessage, "/tf_static", planner.tf_static, latched)
     node.create_subscription(TFMessage, "/tf",  # the mounting, and with --odometry tf poses
-                             lambda msg: planner.tf(msg, args.odom_frame)
-                             if args.odometry == "tf" else planner.tf_static(msg), 50)
+                             lambda msg: planner.tf(msg, args.odom_frame
+                                                    if args.odometry == "tf" else None), 50)
     subs = [message_filters.Subscriber(node, Image, t) for t in (args.rgb_topic,
                                                                   args.depth_topic)]
     sync = message_filters.ApproximateTimeSynchronizer(subs, 10, args.max_time_diff)
@@ -350,7 +358,7 @@ def _planner(args: argparse.Namespace) -> StreamPlanner:
     from smallobstacle.pipeline import Pipeline
     from smallobstacle.planning.backhalf import BackHalf
 
-    segmenter = network_segmenter(args)  # the shipped model unless told otherwise
+    segmenter = network_segmenter(args, backend=args.backend)  # the shipped model by default
     cfg = segmenter.config
     camera = CameraFlags(args.fx, args.fy, args.cx, args.cy, args.camera_height_m,
                          args.camera_pitch_deg)
@@ -369,8 +377,8 @@ def memory_driver(plan_cfg, robot_length_m: float = 0.5, rule: TwistRule | None 
     """The node's ``(PoseHistory, GuardedDriver)``: the robot ``robot_length_m`` x
     ``planning.robot_width_m``, the Twist rule's speed, yaw-rate limit and look-ahead, its
     recovery turn over ``rotate_time_s`` (the driver's step), ``planning.rotate_deg``."""
+    from smallobstacle.geometry.poses import PoseHistory
     from smallobstacle.planning.control import Driver, GuardedDriver, Robot
-    from smallobstacle.sources.odometry import PoseHistory
 
     rule = rule or TwistRule()
     robot = Robot(length_m=robot_length_m, width_m=plan_cfg.robot_width_m,
