@@ -1,7 +1,7 @@
 """A robot's recording without a robot (issue 21, item 4): ``simulate --out-bag`` records an
 episode as a robot would (colour, depth, camera info, odometry, TF), and ``run --source
 BAG`` replays it through the same pipeline and driver with the same plans and commands;
-the TF mounting and the odometry the bag reader takes from it (sources/odometry.py)."""
+the TF mounting and the odometry the bag reader takes from it (geometry/transforms.py)."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from smallobstacle.cli import main
 from smallobstacle.frame import InputError
+from smallobstacle.geometry.transforms import TransformTree, mounting_of, mounting_transform
 from smallobstacle.ros2.messages import rosbags_factory, tf_message
-from smallobstacle.sources.odometry import TransformTree, mounting_of, mounting_transform
 from smallobstacle.sources.rosbag import RosBag
 
 TS = get_typestore(Stores.ROS2_HUMBLE)
@@ -121,15 +121,16 @@ def test_the_mounting_comes_off_a_tf_chain():
                          ("camera_link", "camera_optical", (0.0, 0.0, 0.0),
                           optical.as_quat())], 5, make))
     m = tree.lookup("base_link", "camera_optical")
-    height, pitch = mounting_of(m)
-    assert height == pytest.approx(1.0) and pitch == pytest.approx(10.0)
+    mounting = mounting_of(m)
+    assert mounting.height_m == pytest.approx(1.0) and mounting.pitch_deg == pytest.approx(10.0)
+    np.testing.assert_allclose(mounting.offset, [0.1, 0.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(m[:3, 3], [0.1, 0.0, 1.0])
     # the optical axis points ahead and down, its x axis to the robot's right
     np.testing.assert_allclose(m[:3, 2], [math.cos(math.radians(10)), 0,
                                           -math.sin(math.radians(10))], atol=1e-12)
     np.testing.assert_allclose(m[:3, 0], [0, -1, 0], atol=1e-12)
     assert tree.lookup("odom", "camera_optical") is None
-    assert mounting_of(tree.lookup("base_link", "camera_link"))[1] == pytest.approx(-80.0)
+    assert mounting_of(tree.lookup("base_link", "camera_link")).pitch_deg == pytest.approx(-80.0)
 
 
 def test_odometry_that_jumps_clears_runs_memory(recording, tmp_path, caplog, capsys):
@@ -182,12 +183,12 @@ def test_the_node_replays_the_recording_to_simulates_commands(recording):
     the odometry frame's +x) its Twist is the command simulate drove, to 1e-9."""
     from smallobstacle.config import load_config, planning_config, postprocess_config
     from smallobstacle.geometry.ground import GroundModel
+    from smallobstacle.geometry.poses import PoseHistory
     from smallobstacle.pipeline import Pipeline
     from smallobstacle.planning.backhalf import BackHalf
     from smallobstacle.planning.control import GuardedDriver, camera_driver
     from smallobstacle.ros2.node import StreamPlanner
     from smallobstacle.segmenters.range import RangeSegmenter
-    from smallobstacle.sources.odometry import PoseHistory
 
     bag = recording[0]
     cfg = load_config("compact")

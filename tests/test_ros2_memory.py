@@ -1,4 +1,4 @@
-"""The ROS 2 node's obstacle memory (ros2/node.py, sources/odometry.py): a recorded drive
+"""The ROS 2 node's obstacle memory (ros2/node.py, geometry/poses.py): a recorded drive
 towards a box that leaves the camera's view, replayed as rosbags messages; odometry from
 nav_msgs/Odometry and TF; jumps and missing poses."""
 
@@ -15,6 +15,7 @@ from test_hha import HEIGHT_M, PITCH_DEG, K, render_floor_and_box
 from smallobstacle.config import load_config, planning_config, postprocess_config
 from smallobstacle.frame import InputError
 from smallobstacle.geometry.camera import CameraFlags
+from smallobstacle.geometry.poses import PoseHistory
 from smallobstacle.pipeline import Pipeline
 from smallobstacle.planning.backhalf import BackHalf
 from smallobstacle.planning.control import GUARD_HORIZON_S, arc, sweep_times
@@ -22,7 +23,6 @@ from smallobstacle.planning.memory import footprint_hits
 from smallobstacle.ros2.messages import rosbags_factory
 from smallobstacle.ros2.node import StreamPlanner, memory_driver
 from smallobstacle.segmenters.range import RangeSegmenter
-from smallobstacle.sources.odometry import PoseHistory
 
 TS = typestore(False)
 T = TS.types

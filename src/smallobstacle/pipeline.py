@@ -50,11 +50,30 @@ def ground_model(frame: Frame) -> GroundModel | None:
 def costmap_cloud(frame: Frame, result: PipelineResult):
     """The frame's marking and clearing points for a costmap
     (:func:`smallobstacle.geometry.cloud.obstacle_cloud` on the segmenter's binary road
-    and the frame's depth, robot frame), or None when the mounting is unknown."""
-    from smallobstacle.geometry.cloud import obstacle_cloud
+    and the frame's depth), in the robot frame (``base_link``: the frame's camera offset
+    applied, :func:`~smallobstacle.geometry.poses.camera_offset`), or None when the
+    mounting is unknown."""
+    from smallobstacle.geometry.cloud import Cloud, obstacle_cloud
+    from smallobstacle.geometry.poses import camera_offset, transform_points
 
     ground = ground_model(frame)
-    return None if ground is None else obstacle_cloud(result.seg.road, frame.depth, ground)
+    if ground is None:
+        return None
+    cloud, offset = obstacle_cloud(result.seg.road, frame.depth, ground), camera_offset(frame)
+    return Cloud(transform_points(cloud.obstacles, offset), transform_points(cloud.free, offset))
+
+
+def robot_path(frame: Frame, plan: Plan) -> Plan:
+    """``plan`` with its metric path in the robot frame (``base_link``: the frame's camera
+    offset applied, :func:`~smallobstacle.geometry.poses.camera_offset`), for a published
+    ``nav_msgs/Path``; the plan itself stays in the frame under the camera."""
+    import dataclasses
+
+    from smallobstacle.geometry.poses import camera_offset, transform_points
+
+    if plan.path_m is None:
+        return plan
+    return dataclasses.replace(plan, path_m=transform_points(plan.path_m, camera_offset(frame)))
 
 
 class Pipeline:

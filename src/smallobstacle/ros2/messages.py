@@ -387,10 +387,10 @@ class PlanBagWriter:
     def write_sensors(self, frame: Frame, pose, command: tuple[float, float],
                       stamp_ns: int) -> None:
         """What the robot's sensors published for ``frame``: ``/tf_static`` once (the
-        mounting, :func:`~smallobstacle.sources.odometry.mounting_transform`), ``/tf``
+        mounting, :func:`~smallobstacle.geometry.transforms.mounting_transform`), ``/tf``
         and ``/odom`` at ``pose`` ``(x, y, yaw)`` driving ``command`` ``(v, w)``, the
         camera info, colour (``rgb8``) and depth (``32FC1``), all stamped ``stamp_ns``."""
-        from smallobstacle.sources.odometry import mounting_transform
+        from smallobstacle.geometry.transforms import mounting_transform
 
         make = self.make
         if not self._static:

@@ -25,16 +25,20 @@ without a depth image close enough, an undecodable image or an unsupported encod
 skipped with a warning and counted (:attr:`RosBag.skip_log`). When colour and depth
 differ in size the colour image is resized to the depth image's (notice once).
 
-Odometry and mounting (a robot's recording; :mod:`smallobstacle.sources.odometry`): the
-poses of a ``nav_msgs/Odometry`` topic (``odom_topic``, default the bag's only one), else
-of the ``odom_frame`` → ``robot_frame`` transforms on ``/tf``, are read in a first pass
-over those topics; each frame carries the pose nearest its stamp within
-:data:`POSE_MAX_AGE_S` as ``extras["odometry"]`` ``[x, y, yaw]`` (absent without one).
-The camera's mounting comes from the transform ``robot_frame`` → the colour image's
-``frame_id`` on ``/tf_static`` (or ``/tf``), composed along the tree: the frame's
-``camera_height_m`` / ``camera_pitch_deg`` (``mounting`` ``source``), else unknown
-(flags or the ground-plane estimate, :mod:`smallobstacle.geometry.camera`). Which
-topics gave them is logged once.
+Odometry and mounting (a robot's recording): the poses of a ``nav_msgs/Odometry`` topic
+(``odom_topic``; by default the bag's only one, or of several ``/odom`` else the first by
+name, with a warning naming them), else of the ``odom_frame`` → ``robot_frame``
+transforms on ``/tf``, are read in a first pass over those topics
+(:class:`~smallobstacle.geometry.poses.PoseHistory`); each frame carries the pose nearest
+its stamp within :data:`POSE_MAX_AGE_S` as ``extras["odometry"]`` ``[x, y, yaw]`` (absent
+without one). The same pass fills the TF tree (``/tf_static`` fixed, ``/tf`` by stamp;
+:class:`~smallobstacle.geometry.transforms.TransformTree`), from which
+:class:`~smallobstacle.sources.ros_frames.CameraFrames` takes each frame's mounting at
+its stamp: ``robot_frame`` → the colour image's optical frame (found from its
+``frame_id`` by REP 103's names), the frame's ``camera_height_m`` / ``camera_pitch_deg``
+(``mounting`` ``source``) and ``extras["camera_offset"]``, else unknown (flags or the
+ground-plane estimate, :mod:`smallobstacle.geometry.camera`, whose flags also win over
+the tree's values). Which topics gave them is logged once.
 
 Each frame: ``timestamp`` (seconds), ``extras``: ``stamp_ns`` (the colour stamp,
 nanoseconds, to stamp outputs exactly), ``sequence`` (the bag's name), ``rgb_topic``,
@@ -56,13 +60,10 @@ import cv2
 import numpy as np
 
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.geometry.camera import CameraFlags, intrinsics_notice, resolve_intrinsics
-from smallobstacle.sources.odometry import (
-    TransformTree,
-    mounting_of,
-    odometry_pose,
-    tf_poses,
-)
+from smallobstacle.geometry.camera import CameraFlags
+from smallobstacle.geometry.poses import PoseHistory
+from smallobstacle.geometry.transforms import TransformTree
+from smallobstacle.sources.ros_frames import CameraFrames, odometry_pose, tf_poses
 from smallobstacle.sources.stream import MAX_TIME_DIFF_S, SkipLog
 
 log = logging.getLogger(__name__)
@@ -234,8 +235,8 @@ class RosBag:
             self._choose_topics(reader, rgb_topic, depth_topic, info_topic)
             self.info = self._read_info(reader)
             self._read_poses(reader, odom_topic)
-        self._noticed = False
-        self._mountings: dict[str, tuple[float, float] | None] = {}
+        self.camera_frames = CameraFrames(self.name, camera, robot_frame, self.tree)
+        self.camera_frames.info = self.info
 
     @classmethod
     def from_spec(cls, spec: str, limit: int | None = None, **options) -> RosBag:
@@ -323,9 +324,9 @@ class RosBag:
         return None
 
     def _read_poses(self, reader, odom_topic: str | None) -> None:
-        """The first pass (module docstring): ``self.pose_stamps`` ``(N,)`` int64 ns and
-        ``self.poses`` ``(N, 3)`` float64 ``(x, y, yaw)`` by stamp, ``self.tree`` the
-        TF tree, ``self.odometry_source`` what gave the poses (None: nothing)."""
+        """The first pass (module docstring): ``self.poses`` the robot's poses
+        (a :class:`PoseHistory` of them all), ``self.tree`` the TF tree,
+        ``self.odometry_source`` what gave the poses (None: nothing)."""
         by_topic = {c.topic: c for c in reader.connections}
         odometry = sorted(t for t, c in by_topic.items() if c.msgtype == ODOMETRY)
         if odom_topic is not None and by_topic.get(odom_topic) is None:
@@ -334,8 +335,11 @@ class RosBag:
         if odom_topic is not None and by_topic[odom_topic].msgtype != ODOMETRY:
             raise InputError(f"bag {self.path}: topic {odom_topic!r} is a "
                              f"{by_topic[odom_topic].msgtype}, not a {ODOMETRY}")
-        if odom_topic is None and len(odometry) == 1:
-            odom_topic = odometry[0]
+        if odom_topic is None and odometry:
+            odom_topic = "/odom" if "/odom" in odometry else odometry[0]
+            if len(odometry) > 1:
+                log.warning("%s: several nav_msgs/Odometry topics (%s): took %s (name one "
+                            "with --odom-topic)", self.name, ", ".join(odometry), odom_topic)
         conns = [c for c in reader.connections if c.msgtype == TF
                  or c.topic == odom_topic]
         poses, tf, self.tree = [], [], TransformTree()
@@ -348,42 +352,20 @@ class RosBag:
             if conn.topic == odom_topic:
                 poses.append(odometry_pose(msg))
             else:
-                self.tree.add(msg)
+                self.tree.add(msg, static=conn.topic.rpartition("/")[2] == "tf_static")
                 tf += tf_poses(msg, self.odom_frame, self.robot_frame)
         self.odometry_source = None
         if poses:
             self.odometry_source = f"odometry {odom_topic}"
         elif tf:
             poses, self.odometry_source = tf, f"tf {self.odom_frame} -> {self.robot_frame}"
-        poses.sort(key=lambda p: p[0])
-        self.pose_stamps = np.array([p[0] for p in poses], np.int64)
-        self.poses = np.array([p[1:] for p in poses], np.float64).reshape(-1, 3)
+        self.poses = PoseHistory.recorded(poses, POSE_MAX_AGE_S)
+        if self.tree.skipped:
+            log.warning("%s: %d TF transforms skipped (zero or non-finite)", self.name,
+                        self.tree.skipped)
         if self.odometry_source:
             log.warning("%s: robot poses from %s (%d)", self.name, self.odometry_source,
                         len(poses))
-
-    def pose_at(self, stamp_ns: int) -> np.ndarray | None:
-        """The ``(x, y, yaw)`` pose nearest ``stamp_ns`` within :data:`POSE_MAX_AGE_S`."""
-        if not len(self.pose_stamps):
-            return None
-        k = int(np.searchsorted(self.pose_stamps, stamp_ns))
-        near = [j for j in (k - 1, k) if 0 <= j < len(self.pose_stamps)]
-        j = min(near, key=lambda j: abs(int(self.pose_stamps[j]) - stamp_ns))
-        if abs(int(self.pose_stamps[j]) - stamp_ns) > POSE_MAX_AGE_S * 1e9:
-            return None
-        return self.poses[j]
-
-    def mounting(self, frame_id: str) -> tuple[float, float] | None:
-        """``(height m, pitch deg)`` of the camera frame ``frame_id`` below the robot frame
-        on the TF tree, or None (logged once per frame id)."""
-        if frame_id not in self._mountings:
-            m = self.tree.lookup(self.robot_frame, frame_id) if frame_id else None
-            self._mountings[frame_id] = None if m is None else mounting_of(m)
-            if m is not None:
-                h, p = self._mountings[frame_id]
-                log.warning("%s: camera mounting from TF %s -> %s: %.3f m, pitch %.2f deg",
-                            self.name, self.robot_frame, frame_id, h, p)
-        return self._mountings[frame_id]
 
     # -------------------------------------------------------------------- reading
     def __iter__(self) -> Iterator[Frame]:
@@ -445,29 +427,12 @@ class RosBag:
 
     def _frame(self, name: str, stamp: int, msg, msgtype: str, depth_stamp: int, depth_msg,
                depth_type: str) -> Frame:
-        rgb = decode_colour(msg, msgtype)
-        depth = decode_depth(depth_msg, depth_type)
-        h, w = depth.shape
-        if rgb.shape[:2] != (h, w):
-            if not self._noticed:
-                log.warning("%s: colour %dx%d resized to the depth image's %dx%d (are they "
-                            "registered?)", self.name, rgb.shape[1], rgb.shape[0], w, h)
-            rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
-        found = None
-        if self.info is not None:
-            found, iw, ih = self.info
-            if (iw, ih) != (w, h) and iw > 0 and ih > 0:
-                found = found.scaled(w / iw, h / ih)
-        intrinsics, origin = resolve_intrinsics(found, self.camera, w, h)
-        if not self._noticed:
-            intrinsics_notice(self.name, origin, intrinsics, self.camera)
-            self._noticed = True
-        extras = {"stamp_ns": stamp, "sequence": self.path.stem,
-                  "rgb_topic": self.rgb_topic, "depth_topic": self.depth_topic,
+        extras = {"sequence": self.path.stem, "rgb_topic": self.rgb_topic,
+                  "depth_topic": self.depth_topic,
                   "depth_time_diff_s": (depth_stamp - stamp) * 1e-9}
-        pose = self.pose_at(stamp)
+        pose = self.poses.at(stamp)
         if pose is not None:
             extras["odometry"] = [float(v) for v in pose]
-        height, pitch = self.mounting(msg.header.frame_id) or (None, None)
-        return Frame(rgb, depth, intrinsics, timestamp=stamp * 1e-9, name=name,
-                     camera_height_m=height, camera_pitch_deg=pitch, extras=extras)
+        return self.camera_frames.frame(decode_colour(msg, msgtype),
+                                        decode_depth(depth_msg, depth_type), stamp,
+                                        msg.header.frame_id, name, extras)
