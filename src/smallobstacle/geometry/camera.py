@@ -14,18 +14,31 @@ over the stream). The estimate is used when its confidence reaches ``min_confide
 plane was found) and ``frame.extras["mounting"]`` says where the mounting came from
 (``flags``, ``source``, ``estimated``, ``unknown``, or a mix such as
 ``flags+estimated``). :meth:`CameraGeometry.mount` does this frame by frame.
+
+One ground plane per frame: every user of the plane on a stream (the mounting estimate
+here, the network's HHA and its 2 cm rule, the range detector, the fused segmenter) asks
+:func:`ground_plane`, which fits it once per frame with the stream's tracker and hands
+the same :class:`~smallobstacle.geometry.plane.GroundPlane` to each.
+:meth:`CameraGeometry.mount` attaches a :class:`StreamPlane` to the frame
+(``frame.extras["stream_plane"]``); the first user's request fits it, the others read
+that fit. A frame without one (a segmenter used alone) is fitted by the asking
+segmenter's own tracker, as before; :func:`with_stream_plane` lets a segmenter that
+combines others share its own fit with them.
 """
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 from dataclasses import dataclass
 
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.geometry.plane import GroundPlaneTracker
+from smallobstacle.geometry.plane import GroundPlane, GroundPlaneTracker
 
 log = logging.getLogger(__name__)
+
+STREAM_PLANE = "stream_plane"  # the frame.extras key of the frame's StreamPlane
 
 
 @dataclass(frozen=True)
@@ -114,7 +127,9 @@ class CameraGeometry:
 
     def mount(self, frame: Frame) -> Frame:
         """``frame`` with ``camera_height_m`` / ``camera_pitch_deg`` set where they can be
-        (in place, returned for chaining)."""
+        and the stream's plane attached (``extras["stream_plane"]``, fitted here only when
+        the mounting is unknown, else at its first user's request); in place, returned
+        for chaining."""
         height, pitch = self.flags.camera_height_m, self.flags.camera_pitch_deg
         origins = ["flags"] if height is not None or pitch is not None else []
         if (height is None and frame.camera_height_m is not None) or (
@@ -122,8 +137,9 @@ class CameraGeometry:
             origins.append("source")
         height = frame.camera_height_m if height is None else height
         pitch = frame.camera_pitch_deg if pitch is None else pitch
+        frame.extras[STREAM_PLANE] = StreamPlane(self.tracker, frame.depth, frame.intrinsics)
         if height is None or pitch is None:
-            plane = self.tracker.update(frame.depth, frame.intrinsics)
+            plane = ground_plane(frame)
             frame.extras["ground_plane"] = None if plane is None else plane.to_json()
             if plane is not None and plane.confidence >= self.min_confidence \
                     and -90 < plane.camera_pitch_deg < 90:
@@ -136,3 +152,45 @@ class CameraGeometry:
         frame.camera_height_m, frame.camera_pitch_deg = height, pitch
         frame.extras["mounting"] = "+".join(origins) or "unknown"
         return frame
+
+
+class StreamPlane:
+    """The stream's ground plane on one frame, fitted once: the first :meth:`get` updates
+    the stream's ``tracker`` on this frame's ``depth`` (``(H, W)`` metres) and
+    ``intrinsics``; every later :meth:`get` returns that same plane (or None). Ask it
+    while the frame is the stream's newest (the tracker follows the frames in order)."""
+
+    def __init__(self, tracker: GroundPlaneTracker, depth, intrinsics: CameraIntrinsics
+                 ) -> None:
+        self.tracker, self.depth, self.intrinsics = tracker, depth, intrinsics
+        self.fitted = False
+        self.plane: GroundPlane | None = None
+
+    def get(self) -> GroundPlane | None:
+        if not self.fitted:
+            self.plane = self.tracker.update(self.depth, self.intrinsics)
+            self.fitted = True
+        return self.plane
+
+
+def ground_plane(frame: Frame, tracker: GroundPlaneTracker | None = None
+                 ) -> GroundPlane | None:
+    """The ground plane of ``frame``: the stream's (``frame.extras["stream_plane"]``, fitted
+    once for all its users), else ``tracker``'s update on the frame's depth (a segmenter
+    used alone tracks its own), else None."""
+    shared = frame.extras.get(STREAM_PLANE)
+    if shared is not None:
+        return shared.get()
+    return None if tracker is None else tracker.update(frame.depth, frame.intrinsics)
+
+
+def with_stream_plane(frame: Frame, tracker: GroundPlaneTracker) -> Frame:
+    """``frame`` when it carries the stream's plane, else a shallow copy (the same arrays,
+    its own ``extras``) whose plane ``tracker`` fits at the first request: so the
+    segmenters one segmenter combines share one fit per frame."""
+    if STREAM_PLANE in frame.extras:
+        return frame
+    shared = copy.copy(frame)
+    shared.extras = {**frame.extras, STREAM_PLANE: StreamPlane(tracker, frame.depth,
+                                                                frame.intrinsics)}
+    return shared

@@ -158,9 +158,18 @@ def hha_ground(depth: np.ndarray, intrinsics: CameraIntrinsics, tracker: GroundP
 
     Never raises on a frame without readings: the tracker then has no plane and the
     mounting stands in."""
-    plane = tracker.update(depth, intrinsics)
-    if plane is not None and plane.confidence >= MIN_CONFIDENCE:
-        return plane, "tracked"
+    return choose_ground(tracker.update(depth, intrinsics), mounting, default_mounting)
+
+
+def choose_ground(tracked: GroundPlane | None,
+                  mounting: tuple[float | None, float | None] = (None, None),
+                  default_mounting: tuple[float, float] = DEFAULT_MOUNTING
+                  ) -> tuple[GroundPlane, str]:
+    """:func:`hha_ground`'s rule on a plane tracked already (``tracked``: the tracker's
+    estimate after this frame, or None), e.g. the stream's shared one
+    (:func:`smallobstacle.geometry.camera.ground_plane`)."""
+    if tracked is not None and tracked.confidence >= MIN_CONFIDENCE:
+        return tracked, "tracked"
     height, pitch = mounting
     if height is not None and pitch is not None and height > 0:
         return GroundPlane.from_mounting(height, pitch, confidence=0.0), "mounting"

@@ -29,6 +29,11 @@ called road become obstacle in ``stage2`` (road pixels lie inside the Eq. 3 ROI)
 price of the union is the geometric detector's false positives on the road (noise,
 flat distractors it misreads); ``added`` keeps the last frame's added pixels so a caller
 that knows the truth can count them (``smallobstacle simulate`` does).
+
+Both segmenters see one ground plane per frame: the stream's when the frame carries one
+(:func:`smallobstacle.geometry.camera.ground_plane`), else the one the range detector's
+tracker fits, handed to the semantic segmenter too
+(:func:`~smallobstacle.geometry.camera.with_stream_plane`), so the plane is fitted once.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ import numpy as np
 
 from smallobstacle import labels
 from smallobstacle.frame import Frame, InputError
+from smallobstacle.geometry.camera import with_stream_plane
 from smallobstacle.geometry.plane import heights_above
 from smallobstacle.segmenters.base import Segmenter, SegResult
 from smallobstacle.segmenters.range import RangeSegmenter
@@ -131,7 +137,10 @@ class FusedSegmenter:
         return keep[ids]
 
     def step(self, frame: Frame) -> SegResult:
-        """Segment one frame: both segmenters step, the confident obstacles leave the road."""
+        """Segment one frame: both segmenters step on one ground plane (the stream's, else
+        the range detector's tracker fits it once for both), the confident obstacles
+        leave the road."""
+        frame = with_stream_plane(frame, self.geometric.tracker)
         seg = self.semantic.step(frame)
         t0 = time.perf_counter()
         self.geometric.step(frame)

@@ -28,10 +28,16 @@ the ``(1, 1, h, w)`` depth. The cost is in ``timings_ms["encoding"]``.
 
 With ``model.obstacle_min_height_m: h`` (``--obstacle-min-height-m``; beyond the paper)
 stage 2's obstacle pixels whose depth reading lies within ``h`` of the ground plane (the
-plane HHA uses: tracked, else the mounting, else ``model.hha_mounting``;
+plane HHA uses, when it is tracked or the frame's mounting; never against the assumed
+``model.hha_mounting``, which may lie centimetres off the real floor;
 :func:`smallobstacle.geometry.plane.heights_at`) become road: a component the network
 spreads over the flat ground round an obstacle shrinks to what stands up, and a stain it
 takes for an obstacle goes. Pixels without a reading keep the network's class.
+
+The ground plane is the stream's, fitted once per frame for every user
+(:func:`smallobstacle.geometry.camera.ground_plane`: the plane
+:meth:`~smallobstacle.geometry.camera.CameraGeometry.mount` attached); a frame without
+one is fitted by the segmenter's own tracker.
 
 With ``model.stages: 1`` (``--one-stage``, the ablation's one-stage row) stage 2 does not
 run: stage 1's road classes are the road, the non-road pixels inside their Eq. 3 ROI the
@@ -66,7 +72,8 @@ from torch import Tensor
 
 from smallobstacle.crop import crop_box, crop_intrinsics, cut, paste
 from smallobstacle.frame import Frame, InputError
-from smallobstacle.geometry.hha import hha, hha_ground
+from smallobstacle.geometry.camera import ground_plane
+from smallobstacle.geometry.hha import choose_ground, hha
 from smallobstacle.geometry.plane import GroundPlaneTracker, heights_at
 from smallobstacle.labels import OBSTACLE, ROAD, ROAD_SCENE_CLASSES, road_class_ids
 from smallobstacle.models.config import ModelConfig, model_config
@@ -89,6 +96,7 @@ MODEL_FORMAT = "smallobstacle-model-v1"
 # (README, "The default model", gives the commands).
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "weights" / "compact.safetensors"
 PRECISIONS = ("fp32", "fp16", "int8")  # fp16: torch autocast; int8: onnxruntime's graphs
+GIVEN_PLANES = ("tracked", "mounting")  # the planes the 2 cm rule runs against (not "default")
 
 
 def build_two_stage(mc: ModelConfig, fc: FlowConfig | None = None) -> TwoStageNet:
@@ -358,8 +366,8 @@ class NetworkSegmenter:
         b = self.backend
         plane, plane_source = None, None
         if self.tracker is not None:  # HHA, outside the graphs (geometry.hha.hha_ground)
-            plane, plane_source = hha_ground(
-                frame.depth, frame.intrinsics, self.tracker,
+            plane, plane_source = choose_ground(
+                ground_plane(frame, self.tracker),
                 (frame.camera_height_m, frame.camera_pitch_deg), self.model_config.hha_mounting)
         hha_plane = plane if self.model_config.depth_encoding == "hha" else None
         rgb, depth = b.inputs(*to_tensors(frame, self.size, self.model_config.max_depth,
@@ -389,7 +397,8 @@ class NetworkSegmenter:
             stage2 = _resize_nearest(stage2_classes(logits2[0], roi), frame_size)
         else:
             stage2 = self._segment2_crop(frame, _resize_nearest(roi, frame_size), hha_plane)
-        if self.model_config.obstacle_min_height_m is not None and plane is not None:
+        if (self.model_config.obstacle_min_height_m is not None
+                and plane_source in GIVEN_PLANES):
             stage2 = flat_obstacles_to_road(stage2, frame.depth, frame.intrinsics, plane,
                                             self.model_config.obstacle_min_height_m)
         t6 = time.perf_counter()

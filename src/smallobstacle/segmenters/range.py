@@ -22,7 +22,9 @@ each pixel's reading is classified by its height above that plane
 (Eq. 3); ``stage2`` = road 0, obstacle 1 (not road inside the ROI), others 2; ``scene`` all
 255 (no scene classes, so ``eval`` reports no mIoU1). A frame with no plane (too few
 readings) falls back to the plane of the frame's known mounting (``camera_height_m``,
-``camera_pitch_deg``), else everything is not road.
+``camera_pitch_deg``), else everything is not road. The plane is the stream's when the
+frame carries one (:func:`smallobstacle.geometry.camera.ground_plane`, fitted once per
+frame for every user), else the segmenter's own tracker's.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import numpy as np
 
 from smallobstacle import labels
 from smallobstacle.frame import Frame, InputError
+from smallobstacle.geometry.camera import ground_plane
 from smallobstacle.geometry.plane import GroundPlane, GroundPlaneTracker, heights_above
 from smallobstacle.roi import road_roi
 from smallobstacle.segmenters.base import SegResult
@@ -49,7 +52,8 @@ class RangeSegmenter:
         fill_window: the square neighbourhood (pixels at 640 wide, scaled with the frame's
             width, odd and at least 3) from which pixels without a reading are filled; 0
             leaves them all not road.
-        tracker: the ground-plane tracker (default :class:`GroundPlaneTracker()`).
+        tracker: the ground-plane tracker of frames that carry no stream plane (default
+            :class:`GroundPlaneTracker()`).
     """
 
     scene_classes = ()  # predicts no scene classes
@@ -94,7 +98,7 @@ class RangeSegmenter:
         if not isinstance(frame, Frame):
             raise InputError(f"RangeSegmenter.step: expected a Frame, got {type(frame).__name__}")
         t0 = time.perf_counter()
-        plane = self.tracker.update(frame.depth, frame.intrinsics)
+        plane = ground_plane(frame, self.tracker)
         if plane is None and frame.camera_height_m is not None \
                 and frame.camera_pitch_deg is not None:
             plane = GroundPlane.from_mounting(frame.camera_height_m, frame.camera_pitch_deg,
