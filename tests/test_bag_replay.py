@@ -5,6 +5,8 @@ the TF mounting and the odometry the bag reader takes from it (geometry/transfor
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import logging
 import math
@@ -16,6 +18,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from smallobstacle.cli import main
+from smallobstacle.commands.simulate import BAG_START_NS
 from smallobstacle.frame import InputError
 from smallobstacle.geometry.transforms import TransformTree, mounting_of, mounting_transform
 from smallobstacle.ros2.messages import rosbags_factory, tf_message
@@ -39,6 +42,41 @@ def _rewritten(bag: Path, out: Path, edit) -> Path:
     return out
 
 
+def _restamped(bag: Path, out: Path, factor: float) -> Path:
+    """A copy of ``bag`` at ``out`` with time after its start (:data:`BAG_START_NS`)
+    scaled by ``factor``: every header stamp and message time (a camera ``1 / factor``
+    times as fast over the same frames and poses); ``run``'s own topics dropped."""
+    from rosbags.rosbag2 import Reader, Writer
+
+    def scaled(ns: int) -> int:
+        return BAG_START_NS + round((ns - BAG_START_NS) * factor)
+
+    def restamp(header) -> None:
+        ns = scaled(header.stamp.sec * 10**9 + header.stamp.nanosec)
+        header.stamp.sec, header.stamp.nanosec = divmod(ns, 10**9)
+
+    with Reader(bag) as reader, Writer(out, version=9) as writer:
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=TS)
+                 for c in reader.connections if not c.topic.startswith("/smallobstacle")}
+        for c, t, raw in reader.messages():
+            if c.id not in conns:
+                continue
+            msg = TS.deserialize_cdr(raw, c.msgtype)
+            for header in ([tf.header for tf in msg.transforms] if hasattr(msg, "transforms")
+                           else [msg.header]):
+                restamp(header)
+            writer.write(conns[c.id], scaled(t), TS.serialize_cdr(msg, c.msgtype))
+    return out
+
+
+def _run_summary(bag: Path, out: Path, capsys) -> tuple[dict, list[dict]]:
+    capsys.readouterr()
+    assert main(["run", "--source", str(bag), "--segmenter", "range", "--out", str(out),
+                 "--no-images", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    return summary, [json.loads(x) for x in (out / "plans.jsonl").read_text().splitlines()]
+
+
 def _messages(bag: Path, topic: str) -> dict[int, object]:
     with AnyReader([bag], default_typestore=TS) as reader:
         conns = [c for c in reader.connections if c.topic == topic]
@@ -56,13 +94,15 @@ def recording(tmp_path_factory):
                  "range", "--size", "160x120", "--goal-m", "4", "--obstacles", "5,8",
                  "--out-bag", str(bag), "--out", str(root / "sim")]) == 0
     episode = json.loads((root / "sim" / "episodes.jsonl").read_text().splitlines()[0])
-    assert main(["run", "--source", str(bag), "--segmenter", "range", "--out", str(out),
-                 "--out-bag", str(replay), "--no-images", "--json"]) == 0
-    return bag, out, replay, episode
+    with contextlib.redirect_stdout(io.StringIO()) as printed:
+        assert main(["run", "--source", str(bag), "--segmenter", "range", "--out", str(out),
+                     "--out-bag", str(replay), "--no-images", "--json"]) == 0
+    summary = json.loads(printed.getvalue().strip().splitlines()[-1])
+    return bag, out, replay, episode, summary
 
 
 def test_simulate_records_what_a_robot_publishes(recording):
-    bag, _, _, episode = recording
+    bag, _, _, episode, _ = recording
     source = RosBag(bag)
     frames = list(source)
     assert len(frames) == episode["steps"] == 53 and episode["outcome"] == "goal"
@@ -87,15 +127,17 @@ def test_simulate_records_what_a_robot_publishes(recording):
 
 
 def test_run_on_the_recording_gives_simulates_plans_and_commands(recording):
-    bag, out, replay, episode = recording
+    bag, out, replay, episode, summary = recording
     recorded = _messages(bag, "/smallobstacle/cmd_vel")
     replayed = _messages(replay, "/smallobstacle/cmd_vel")
     assert sorted(recorded) == sorted(replayed) and len(recorded) == 53
     v = np.array([[m.linear.x, m.angular.z] for _, m in sorted(recorded.items())])
     v2 = np.array([[m.linear.x, m.angular.z] for _, m in sorted(replayed.items())])
     np.testing.assert_allclose(v2, v, atol=1e-9)
-    # the memory's guard acted on this episode: the replay reproduces its detours too
-    assert episode["guarded"] == 20
+    # the memory's guard acted on this episode: the replay's guard changed the same steps,
+    # one driver step per frame (frames 0.25 s apart, the 4 Hz control rate)
+    assert episode["guarded"] > 0 and summary["driving"]["guarded"] == episode["guarded"]
+    assert summary["driving"]["steps"] == summary["driving"]["frames"] == 53
     report = [json.loads(line) for line in (out / "plans.jsonl").read_text().splitlines()]
     assert [r["status"] for r in report].count("blocked") == episode["statuses"]["blocked"]
     np.testing.assert_allclose([r["command"] for r in report], v, atol=1e-6)
@@ -217,3 +259,36 @@ def test_the_node_replays_the_recording_to_simulates_commands(recording):
     assert node.stops == 0 and node.unposed == 0 and len(commands) == 53
     np.testing.assert_allclose(commands, recorded, atol=1e-9)
     assert node.driver.guarded == 20
+
+
+@pytest.mark.parametrize("camera_hz", [15.0, 5.0])
+def test_run_steps_the_driver_at_the_control_rate_at_any_camera_rate(recording, tmp_path,
+                                                                     capsys, camera_hz):
+    """The recording restamped as a camera at 15 Hz and at 5 Hz (the same 53 frames and
+    poses, 1/15 s or 1/5 s apart): the driver steps about duration x 4 times (the 4 Hz
+    control rate), not once per frame, and each record between two steps carries the last
+    step's command."""
+    bag = _restamped(recording[0], tmp_path / "restamped", 4.0 / camera_hz)
+    summary, records = _run_summary(bag, tmp_path / "run", capsys)
+    duration_s = 52 / camera_hz
+    commands = [tuple(r["command"]) for r in records]
+    changes = sum(a != b for a, b in zip(commands, commands[1:], strict=False))
+    assert len(commands) == 53 and 0 < changes <= duration_s * 4.0
+    driving = summary["driving"]
+    assert driving["frames"] == 53 and driving["jumps"] == 0 and driving["unposed"] == 0
+    assert abs(driving["steps"] - duration_s * 4.0) <= 1.0
+    assert changes < driving["steps"]  # a command changes only at a step
+
+
+def test_a_one_second_gap_in_the_frames_at_driving_speed_is_no_jump(recording, tmp_path,
+                                                                   capsys):
+    """The camera drops out for 1 s (frames 47-50) while the robot drives on at its 0.5 m/s:
+    the poses of frames 46 and 51, 1.25 s apart, lie farther apart than the 0.5 m floor
+    of a jump, yet they are no reset (a robot at walking speed covers that)."""
+    start, end = BAG_START_NS + 47 * 250_000_000, BAG_START_NS + 51 * 250_000_000
+    gap = _rewritten(recording[0], tmp_path / "gap", lambda topic, t, raw: None if (
+        topic.startswith("/camera/") and start <= t < end) else raw)
+    poses = np.array(recording[3]["trajectory"])
+    assert np.hypot(*(poses[51, :2] - poses[46, :2])) == pytest.approx(0.625, abs=1e-3)
+    summary, records = _run_summary(gap, tmp_path / "run", capsys)
+    assert summary["driving"]["frames"] == 49 and summary["driving"]["jumps"] == 0

@@ -129,11 +129,14 @@ def test_with_memory_the_command_stops_or_turns_and_never_heads_into_the_box(rep
 
 def test_tf_poses_a_jump_clears_the_memory_and_a_missing_pose_is_counted(caplog):
     p = planner(True)
-    stamp, x, colour, depth, _ = drive(5)  # the box 1.5 m ahead, within the memory's 2 m
+    stamp, x, colour, depth, _ = drive(0)
     p.tf(tf_msg(stamp, x, parent="map"))  # not odom -> base_link: ignored
     with caplog.at_level(logging.WARNING):
         p.step(colour, depth)
     assert p.unposed == 1 and p.memory is None and "without the obstacle memory" in caplog.text
+    # the node's driver steps once a second (its dt): the next step 1 s later, the box
+    # 1.0 m ahead, within the memory's 2 m
+    stamp, x, colour, depth, _ = drive(10)
     p.tf(tf_msg(stamp, x))
     p.step(colour, depth)
     assert p.unposed == 1 and len(p.memory.points) > 0

@@ -23,14 +23,19 @@ the input).
 known mounting; :mod:`smallobstacle.sources.rosbag`): each plan is turned into the
 command the robot would be given, as ``simulate`` drives its robot
 (:class:`smallobstacle.planning.control.GuardedDriver` on
-:func:`~smallobstacle.planning.control.camera_driver`: one step every ``1 /
---control-hz`` seconds, recovery turns no farther than 90 deg from ``--goal-yaw-deg``
-in the odometry frame, and with ``--memory``, the default, the obstacle memory's guard
-and detour). The record carries ``command`` ``[v, w]`` (m/s, rad/s) and ``odometry``
-``[x, y, yaw]``, the bag's ``/smallobstacle/cmd_vel`` the same command; odometry that
-jumps (a reset) clears the memory (said, counted in ``driving.jumps``); a frame with no
-pose within 0.2 s of its stamp, once driving has begun, is commanded without the memory
-(said once, counted in ``driving.unposed``; its record's ``odometry`` is null). A bag recorded
+:func:`~smallobstacle.planning.control.camera_driver`, through
+:class:`~smallobstacle.planning.stream_driver.StreamDriver`: one step every ``1 /
+--control-hz`` seconds of the frames' stamps, whatever the camera's rate, the last step's
+command held between; its look-ahead from each sequence's own mounting; recovery turns no
+farther than 90 deg from ``--goal-yaw-deg`` in the odometry frame, and with ``--memory``,
+the default, the obstacle memory's guard and detour). The record carries ``command``
+``[v, w]`` (m/s, rad/s) and ``odometry`` ``[x, y, yaw]``, the bag's
+``/smallobstacle/cmd_vel`` the same command; ``driving.steps`` counts the driver's steps;
+odometry that jumps (a reset: farther than 0.5 m plus 2 m/s times the time since the last
+pose, or back in time) clears the memory (said, counted in ``driving.jumps``); a step
+with no pose within 0.2 s of its frame's stamp, once driving has begun, is commanded
+without the memory (said once, counted in ``driving.unposed``; the record's ``odometry``
+is null). A bag recorded
 by ``simulate --out-bag`` thus gives the plans and commands ``simulate`` drove (the
 segmenter's plane tracker starting as there: ``--segmenter range`` on an episode of
 ``--seed 0``, the network on a run's first episode). Without odometry, ``command`` is
@@ -128,8 +133,9 @@ def add_stream_arguments(parser: argparse.ArgumentParser) -> None:
                        help="with odometry: guard each command with the obstacle memory "
                             "(default: on)")
     group.add_argument("--control-hz", type=float, default=None,
-                       help="with odometry: the driver's control rate (default: 4, "
-                            "simulate's)")
+                       help="with odometry: the driver's control rate, one step every "
+                            "1/HZ s of the frames' stamps, the command held between "
+                            "(default: 4, simulate's)")
     group.add_argument("--goal-yaw-deg", type=float, default=0.0,
                        help="with odometry: the goal's direction in the odometry frame "
                             "(recovery turns stay within 90 deg of it; default: 0, +x)")
@@ -158,12 +164,15 @@ def _camera_and_stream(args: argparse.Namespace):
 
 
 class _Drive:
-    """The robot's driver over a recording with odometry (module docstring: Driving);
-    built at the first frame with a pose and a mounting."""
+    """The robot's driver over a recording with odometry (module docstring: Driving): a
+    :class:`~smallobstacle.planning.stream_driver.StreamDriver` stepping every ``1 /
+    --control-hz`` seconds, built at the first frame with a pose and a mounting (again
+    at each new sequence's), fed each frame's own pose."""
 
     def __init__(self, args: argparse.Namespace) -> None:
-        from smallobstacle.planning.control import CONTROL_HZ
-        from smallobstacle.sources.odometry import PoseHistory
+        from smallobstacle.geometry.poses import PoseHistory
+        from smallobstacle.planning.control import CONTROL_HZ, GuardedDriver, camera_driver
+        from smallobstacle.planning.stream_driver import StreamDriver
 
         hz = CONTROL_HZ if args.control_hz is None else args.control_hz
         if not (math.isfinite(hz) and hz > 0):
@@ -171,54 +180,44 @@ class _Drive:
         if not math.isfinite(args.goal_yaw_deg):
             raise InputError(f"--goal-yaw-deg must be a finite number, got "
                              f"{args.goal_yaw_deg}")
-        self.dt, self.memory = 1.0 / hz, args.memory
-        self.goal_yaw = math.radians(args.goal_yaw_deg)
-        self.driver = None
-        self.history = PoseHistory()  # for its jumps
-        self.frames = self.jumps = 0
+        self.memory = args.memory
+
+        def build(ground, width: int, height: int) -> GuardedDriver:
+            return GuardedDriver(camera_driver(ground, width, height, dt=1.0 / hz),
+                                 memory=self.memory)
+
+        self.stream = StreamDriver(hz, PoseHistory(), build=build,
+                                   goal_yaw=math.radians(args.goal_yaw_deg))
+
+    @property
+    def driver(self):
+        """The :class:`~smallobstacle.planning.control.GuardedDriver` (None until built)."""
+        return self.stream.driver
+
+    @property
+    def frames(self) -> int:
+        return self.stream.frames
 
     def reset(self) -> None:
-        """A new sequence: forget the memory, the recovery and the poses."""
-        if self.driver is not None:
-            self.driver.reset()
-        self.history.reset()
+        """A new sequence: forget the memory, the recovery and the poses; the driver is
+        built again from the sequence's own mounting."""
+        self.stream.reset()
 
     def command(self, frame, result) -> tuple[float, float] | None:
-        """The ``(v, w)`` the robot is given for this frame, or None without a pose or a
-        mounting (before the first frame with both)."""
+        """The ``(v, w)`` the robot is given for this frame, or None before the first frame
+        with a pose and a mounting."""
         from smallobstacle.pipeline import ground_model
-        from smallobstacle.planning.control import GuardedDriver, camera_driver
         from smallobstacle.ros2.messages import frame_stamp_ns
 
+        stamp = frame_stamp_ns(frame)
         pose = frame.extras.get("odometry")
-        ground = ground_model(frame)
-        if pose is None and self.driver is not None:  # driving, but no pose near the frame
-            if self.driver.unposed == 0:
-                log.warning("run: frame %s: no odometry pose within 0.2 s: planning without "
-                            "the obstacle memory (counted in driving.unposed)", frame.name)
-            self.frames += 1
-            return self.driver.command(result.plan)
-        if pose is None or (self.driver is None and ground is None):
-            return None
-        if self.driver is None:
-            self.driver = GuardedDriver(camera_driver(ground, frame.width, frame.height,
-                                                      dt=self.dt), memory=self.memory)
-        if self.history.add(frame_stamp_ns(frame), *pose):
-            log.warning("run: frame %s: the odometry jumped (a reset?): obstacle memory "
-                        "cleared", frame.name)
-            self.driver.reset()
-            self.jumps += 1
-        self.frames += 1
-        heading = math.remainder(pose[2] - self.goal_yaw, 2 * math.pi)
-        return self.driver.command(result.plan, pose, result.seg.road, frame.depth, ground,
-                                   frame.timestamp, heading=heading)
+        if pose is not None:
+            self.stream.pose(stamp, *pose)
+        return self.stream.command(frame, result.plan, result.seg.road, ground_model(frame),
+                                   stamp, None if pose is None else tuple(pose))
 
     def to_json(self) -> dict:
-        driver = self.driver
-        return {"frames": self.frames, "guarded": 0 if driver is None else driver.guarded,
-                "jumps": self.jumps, "unposed": 0 if driver is None else driver.unposed,
-                "memory": self.memory}
-
+        return {**self.stream.to_json(), "memory": self.memory}
 
 
 def _with_skips(source):
