@@ -30,9 +30,13 @@ segmented publishes a ``stop`` plan (zero Twist, empty Path) and the node goes o
 :class:`~smallobstacle.planning.memory.ObstacleMemory` (odometry frame) and commands
 the robot with :class:`~smallobstacle.planning.control.Driver`: the plan's command, then
 the memory's guard, which turns a motion that would touch a remembered obstacle (one the
-camera no longer shows, 1.5 m ahead and nearer) into a detour, a turn or a stop. A frame
+camera no longer shows, 1.5 m ahead and nearer) into a detour, a turn or a stop. The
+driver steps once every ``dt`` (:func:`memory_driver`: the Twist rule's
+``rotate_time_s``, 1 s) of the frames' stamps, whatever the camera's rate, and the frames
+between get the last step's command (:mod:`smallobstacle.planning.stream_driver`). A step
 with no pose within 0.2 s plans without the memory (counted, said once); odometry that
-jumps (a reset) clears the memory, with a warning (:mod:`smallobstacle.geometry.poses`).
+jumps (a reset: farther than 0.5 m plus 2 m/s times the time since the last pose, or back
+in time) clears the memory, with a warning (:mod:`smallobstacle.geometry.poses`).
 ``--odometry none``, or no odometry arriving: the plan's Twist rule alone.
 
 ``rclpy`` is not on PyPI: it comes with a ROS 2 installation (``source
@@ -376,7 +380,8 @@ def _planner(args: argparse.Namespace) -> StreamPlanner:
 def memory_driver(plan_cfg, robot_length_m: float = 0.5, rule: TwistRule | None = None):
     """The node's ``(PoseHistory, GuardedDriver)``: the robot ``robot_length_m`` x
     ``planning.robot_width_m``, the Twist rule's speed, yaw-rate limit and look-ahead, its
-    recovery turn over ``rotate_time_s`` (the driver's step), ``planning.rotate_deg``."""
+    recovery turn over ``rotate_time_s`` (the driver's step: :class:`StreamPlanner` steps
+    it once every ``rotate_time_s`` seconds of the frames' stamps), ``planning.rotate_deg``."""
     from smallobstacle.geometry.poses import PoseHistory
     from smallobstacle.planning.control import Driver, GuardedDriver, Robot
 
