@@ -97,3 +97,20 @@ def test_a_stream_of_only_bad_frames_says_why(tmp_path, capsys):
                  str(tmp_path / "run")])
     assert code == 2
     assert "yielded no frames (1 skipped: {'unmatched timestamp': 1})" in capsys.readouterr().err
+
+
+def test_an_existing_out_bag_is_refused_before_anything_is_written(tmp_path, capsys):
+    """``--out-bag`` naming a folder that exists (or the ``--out`` folder itself) stops
+    ``run`` before its first output: no ``--out`` folder, no config.yaml."""
+    root = tum_folder(tmp_path / "tum", frames=(0,))
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    out = tmp_path / "run"
+    code = main(["run", "--source", f"tum:{root}", "--segmenter", "range", "--out", str(out),
+                 "--out-bag", str(bag)])
+    assert code == 2 and f"--out-bag {bag}: already exists" in capsys.readouterr().err
+    assert not out.exists()
+    code = main(["run", "--source", f"tum:{root}", "--segmenter", "range", "--out", str(out),
+                 "--out-bag", str(out)])
+    assert code == 2 and "the --out folder itself" in capsys.readouterr().err
+    assert not out.exists()

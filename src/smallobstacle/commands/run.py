@@ -61,6 +61,7 @@ import json
 import logging
 import math
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
@@ -287,6 +288,12 @@ def run(args: argparse.Namespace) -> int:
         counts = Counter(getattr(source, "skipped", None) or {})
         counts.update(item.reason for item in leading)
         _no_frames(args.source, counts, leading[0].detail if leading else None)
+    # Every output checked before the first is written: a bag folder that exists already
+    # (or is --out itself) is refused before config.yaml is written.
+    if args.out_bag and Path(args.out_bag).resolve() == Path(args.out).resolve():
+        raise InputError(f"--out-bag {args.out_bag}: the --out folder itself (a bag is written "
+                         "to a new folder)")
+    bag = PlanBagWriter(args.out_bag) if args.out_bag else contextlib.nullcontext()
     out = output_dir(args.out, cfg, args.config)
 
     statuses: Counter[str] = Counter()
@@ -294,7 +301,6 @@ def run(args: argparse.Namespace) -> int:
     totals: list[float] = []
     distances: list[float] = []
     details: list[str] = []  # of the skipped frames, in order
-    bag = PlanBagWriter(args.out_bag) if args.out_bag else contextlib.nullcontext()
 
     def stop(k: int, name: str, reason: str, detail: str, stamp_ns: int | None) -> None:
         """A frame that could not be read or segmented: a stop record, and on we go."""
