@@ -65,6 +65,26 @@ def test_flat_non_road_is_neither_marked_nor_cleared_and_a_drop_is_marked():
     assert len(plain.free) - len(cloud.free) == (marking | hole)[::2, ::2].sum()  # uncleared
 
 
+def test_a_reading_below_the_floor_beyond_the_drop_range_is_noise_not_a_drop():
+    """A far reading 10 % too long lies 12 cm below the floor: within ``drop_range_m``
+    (3 m) a drop, beyond it the sensor's noise (3 sigma of a structured-light sensor
+    exceeds 5 cm past about 3.25 m), no phantom drop for the costmap."""
+    depth, surface, road = _scene()
+    floor = (surface == 0) & (depth > 0)
+    near, far = floor & (depth > 1.5) & (depth < 2.5), floor & (depth > 3.5) & (depth < 6.0)
+    assert near[::2, ::2].sum() > 200 and far[::2, ::2].sum() > 200
+    noisy = depth.copy()
+    noisy[near | far] *= 1.1
+    cloud = obstacle_cloud(road, noisy, GROUND, stride=2)
+    drops = cloud.obstacles[cloud.obstacles[:, 2] < -0.05]
+    assert len(drops) == near[::2, ::2].sum()
+    assert np.hypot(drops[:, 0], drops[:, 1]).max() < 3.0
+    ungated = obstacle_cloud(road, noisy, GROUND, stride=2, drop_range_m=np.inf)
+    assert (ungated.obstacles[:, 2] < -0.05).sum() == (near | far)[::2, ::2].sum()
+    gated = obstacle_cloud(road, noisy, GROUND, stride=2, drop_range_m=2.0)
+    assert 0 < (gated.obstacles[:, 2] < -0.05).sum() < len(drops)
+
+
 def test_cloud_message_follows_the_pointcloud2_definition_read_with_plain_numpy():
     depth, _, road = _scene()
     cloud = obstacle_cloud(road, depth, GROUND)
