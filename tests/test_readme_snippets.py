@@ -57,3 +57,26 @@ def test_snippet_runs_in_a_fresh_interpreter(name, code):
     result = subprocess.run([sys.executable, "-c", INPUTS + code], capture_output=True,
                             text=True, timeout=300, cwd=ROOT)
     assert result.returncode == 0, f"{name}:\n{result.stderr[-2000:]}"
+
+
+def test_the_readme_replay_recipe_runs_as_written(tmp_path):
+    """The README's ``simulate --out-bag`` / ``run --source`` recipe, line by line as a user
+    types it (``smallobstacle`` = this interpreter's ``-m smallobstacle``), in an empty
+    folder: the recording is made and replayed, every frame driven (a command per plan)."""
+    import json
+    import shlex
+
+    blocks = re.findall(r"```bash\n(.*?)```", (ROOT / "README.md").read_text(), re.S)
+    recipe = [b for b in blocks if "--out-bag episode" in b and "--source episode" in b]
+    assert len(recipe) == 1, "the README's replay recipe (a bash block) is missing"
+    lines = [line for line in recipe[0].splitlines() if line.strip()]
+    assert [line.split()[:2] for line in lines] == [["smallobstacle", "simulate"],
+                                                    ["smallobstacle", "run"]]
+    for line in lines:
+        result = subprocess.run([sys.executable, "-m", *shlex.split(line)],
+                                capture_output=True, text=True, timeout=600, cwd=tmp_path)
+        assert result.returncode == 0, f"{line}:\n{result.stderr[-2000:]}"
+    plans = [json.loads(r) for r in (tmp_path / "runs/replay/plans.jsonl").read_text()
+             .splitlines()]
+    assert len(plans) > 5 and all("command" in p for p in plans)
+    assert (tmp_path / "replay" / "metadata.yaml").is_file()

@@ -37,8 +37,8 @@ with no pose within 0.2 s of its frame's stamp, once driving has begun, is comma
 without the memory (said once, counted in ``driving.unposed``; the record's ``odometry``
 is null). A bag recorded
 by ``simulate --out-bag`` thus gives the plans and commands ``simulate`` drove (the
-segmenter's plane tracker starting as there: ``--segmenter range`` on an episode of
-``--seed 0``, the network on a run's first episode). Without odometry, ``command`` is
+segmenter starting as there: ``simulate`` resets it at each episode, ``run`` at the
+bag's first frame). Without odometry, ``command`` is
 absent and the bag's Twist follows the plan (:func:`smallobstacle.ros2.messages.
 twist_command`).
 
