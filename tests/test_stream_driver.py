@@ -171,3 +171,37 @@ def test_the_node_steps_its_driver_at_the_control_rate(steps):
     assert steps == pytest.approx([START_NS * 1e-9 + k / 30 for k in stepped], abs=1e-9)
     assert [k for k in range(60) if k == 0 or commands[k] != commands[k - 1]] == stepped
     assert node.unposed == 0
+
+
+def test_the_nodes_wedged_robot_loses_the_margin_after_stuck_s_seconds_at_any_frame_rate():
+    """The node's driver (memory_driver: a 1 s step) beside a kerb that closes in within
+    the 3 cm margin, the robot standing still, frames at 30 Hz: the straight plan's
+    command is guarded off until the robot has stood STUCK_S seconds by the frames'
+    stamps, then passes on every frame (the footprint alone is checked), not after 5
+    frames."""
+    from smallobstacle.config import load_config, planning_config
+    from smallobstacle.planning.control import STUCK_S
+    from smallobstacle.planning.memory import ObstacleMemory
+    from smallobstacle.ros2.node import StreamPlanner, memory_driver
+
+    poses, driver = memory_driver(planning_config(load_config("compact")))
+    memory = ObstacleMemory(GroundModel(K, 1.2, 15.0), stride=1)
+    x = np.linspace(-0.6, 1.0, 81)
+    memory.points = np.column_stack([x, -0.285 + 0.03 * np.clip(x, 0.0, None)])
+    driver.memory = memory
+    node = StreamPlanner(None, None, odometry=poses, driver=driver, goal_yaw=0.0)
+    straight = Plan("reached", (0, 0), np.zeros((3, 2)),
+                    np.array([[1.45, 0.0], [2.0, 0.0], [3.0, 0.0]]), 0.0, 1)
+    plain = driver.driver.command(straight)
+    driver.driver.reset()
+    still = SimpleNamespace(plan=straight, seg=SimpleNamespace(road=None))
+    passed = []
+    for stamp, _ in stream(30.0, 7.0):
+        node._pose(stamp, 0.0, 0.0, 0.0)
+        if node._command(frame(stamp, None), still, stamp) == plain:
+            passed.append((stamp - START_NS) * 1e-9)
+    assert plain[0] > 0 and passed  # the plain command: straight ahead
+    # the step whose 1 s command brings the time stood to STUCK_S (steps may come a tenth
+    # of a step early), not the 5th frame (0.13 s)
+    assert STUCK_S - 1.1 - 1e-6 <= passed[0] <= STUCK_S + 1e-6
+    assert passed == pytest.approx(np.arange(passed[0], 7.0, 1 / 30)[:len(passed)], abs=1e-6)
