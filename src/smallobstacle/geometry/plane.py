@@ -175,10 +175,36 @@ def fit_ground_plane(depth: np.ndarray, intrinsics: CameraIntrinsics,
     if len(points) < 30:
         return None
     scored = rng.choice(len(points), min(max_points, len(points)), replace=False)
+    normals, offsets = _hypotheses(points, index, scored, rng, hypotheses, window)
+    level = _level(normals, offsets, prior, max_tilt_deg, prior_tilt_deg, prior_jump_m)
+    normals, offsets = normals[level], offsets[level]
+    if len(normals) == 0:
+        return None
+    best = _lowest_candidate(points[scored], normals, offsets, threshold_m, range_ref_m,
+                             min_inlier_fraction, lower_plane_m)
+    if best is None:
+        return None
+    refined = _refine(points, normals[best], float(offsets[best]), threshold_m, range_ref_m)
+    if refined is None:
+        return None
+    normal, offset = refined
+    inliers = np.count_nonzero(np.abs(points @ normal + offset)
+                               <= _tolerance(points, threshold_m, range_ref_m))
+    fraction = inliers / len(points)
+    if fraction < min_inlier_fraction or normal @ IMAGE_UP <= 0:
+        return None
+    coverage = inliers / index.size  # the share of the whole image seen as this ground
+    return GroundPlane(normal, offset, fraction, min(1.0, coverage / full_confidence_coverage))
 
-    # Hypotheses from random triples, all at once: normals (K, 3), offsets (K,). The
-    # second and third points lie within ``window`` grid cells of the first, so that a
-    # triple usually falls on one surface.
+
+def _hypotheses(points: np.ndarray, index: np.ndarray, scored: np.ndarray,
+                rng: np.random.Generator, hypotheses: int, window: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Plane hypotheses from random triples of ``points`` ``(N, 3)``, all at once: unit
+    normals ``(K, 3)`` pointing up (the camera on the positive side) and offsets ``(K,)``
+    >= 0. Each triple is a point of ``scored`` and two others at most ``window`` cells
+    away from it on the grid ``index`` (:func:`_grid_points`), so that a triple usually
+    falls on one surface; degenerate triples are left out."""
     first = rng.choice(scored, hypotheses)
     cells = np.argwhere(index >= 0)  # (N, 2) grid (row, col) of each point, in order
     near = cells[first][:, None, :] + rng.integers(-window, window + 1, (hypotheses, 2, 2))
@@ -191,19 +217,30 @@ def fit_ground_plane(depth: np.ndarray, intrinsics: CameraIntrinsics,
     normals = normals[keep] / norms[keep, None]
     offsets = -np.einsum("kj,kj->k", normals, triples[keep, 0])
     normals[offsets < 0] *= -1  # the camera on the positive side: normals point up
-    offsets = np.abs(offsets)
-    if prior is None:
-        level = normals @ IMAGE_UP >= math.cos(math.radians(max_tilt_deg))
-    else:
-        level = ((normals @ prior.normal >= math.cos(math.radians(prior_tilt_deg)))
-                 & (np.abs(offsets - prior.offset) <= prior_jump_m))
-    normals, offsets = normals[level], offsets[level]
-    if len(normals) == 0:
-        return None
+    return normals, np.abs(offsets)
 
-    # Score (MSAC): the truncated squared residual in units of the tolerance, lower is
-    # better; support: the inlier count.
-    sample = points[scored]
+
+def _level(normals: np.ndarray, offsets: np.ndarray, prior: GroundPlane | None,
+           max_tilt_deg: float, prior_tilt_deg: float, prior_jump_m: float) -> np.ndarray:
+    """``(K,)`` bool: the hypotheses that may be the ground: within ``prior_tilt_deg`` and
+    ``prior_jump_m`` of ``prior``, or without one within ``max_tilt_deg`` of the image's
+    up direction."""
+    if prior is None:
+        return normals @ IMAGE_UP >= math.cos(math.radians(max_tilt_deg))
+    return ((normals @ prior.normal >= math.cos(math.radians(prior_tilt_deg)))
+            & (np.abs(offsets - prior.offset) <= prior_jump_m))
+
+
+def _lowest_candidate(sample: np.ndarray, normals: np.ndarray, offsets: np.ndarray,
+                      threshold_m: float, range_ref_m: float, min_inlier_fraction: float,
+                      lower_plane_m: float) -> int | None:
+    """The index of the chosen hypothesis, scored on the points ``sample`` ``(N, 3)``, or
+    None when none has the support: MSAC (the truncated squared residual in units of the
+    tolerance, lower is better; support: the inlier count), starting from the best
+    candidate (support at least ``min_inlier_fraction``) and, while another candidate's
+    inliers lie on average ``lower_plane_m`` below it (a desk top above the floor),
+    moving down to the best of those. A tilted hypothesis through the same floor has its
+    inliers on the floor, so only a genuinely lower plane counts."""
     tolerance = _tolerance(sample, threshold_m, range_ref_m)
     residual = np.square((sample @ normals.T + offsets) / tolerance[:, None])   # (N, K)
     inliers = residual <= 1.0
@@ -212,10 +249,6 @@ def fit_ground_plane(depth: np.ndarray, intrinsics: CameraIntrinsics,
     candidate = support >= min_inlier_fraction * len(sample)
     if not candidate.any():
         return None
-    # Start from the best level plane; while another candidate's inliers lie mostly below
-    # it (a desk top above the floor), move down to the best of those. A tilted
-    # hypothesis through the same floor has its inliers on the floor, so only a
-    # genuinely lower plane counts.
     best = int(np.argmin(np.where(candidate, cost, np.inf)))
     for _ in range(len(support)):
         height = sample @ normals[best] + offsets[best]
@@ -224,22 +257,22 @@ def fit_ground_plane(depth: np.ndarray, intrinsics: CameraIntrinsics,
         if not below.any():
             break
         best = int(np.argmin(np.where(below, cost, np.inf)))
-    normal, offset = normals[best], float(offsets[best])
+    return best
 
-    # Refine on all grid points, the tolerance narrowing from REFINE_WIDENING times the
-    # threshold (so that nearby hypotheses of one plane converge to the same fit).
+
+def _refine(points: np.ndarray, normal: np.ndarray, offset: float, threshold_m: float,
+            range_ref_m: float) -> tuple[np.ndarray, float] | None:
+    """The plane ``(normal, offset)`` refined by weighted least squares on its inliers
+    among all grid ``points``, the tolerance narrowing from :data:`REFINE_WIDENING` times
+    the threshold (so that nearby hypotheses of one plane converge to the same fit);
+    None when fewer than 3 inliers are left."""
     tolerance = _tolerance(points, threshold_m, range_ref_m)
     for widening in REFINE_WIDENING:
         inliers = np.abs(points @ normal + offset) <= widening * tolerance
         if inliers.sum() < 3:
             return None
         normal, offset = _least_squares(points[inliers], tolerance[inliers] ** -2.0)
-    inliers = np.count_nonzero(np.abs(points @ normal + offset) <= tolerance)
-    fraction = inliers / len(points)
-    if fraction < min_inlier_fraction or normal @ IMAGE_UP <= 0:
-        return None
-    coverage = inliers / index.size  # the share of the whole image seen as this ground
-    return GroundPlane(normal, offset, fraction, min(1.0, coverage / full_confidence_coverage))
+    return normal, offset
 
 
 class GroundPlaneTracker:
