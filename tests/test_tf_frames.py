@@ -278,3 +278,39 @@ def test_geometry_mounting_offset_round_trips():
     pts = transform_points(np.array([[1.0, 0.0, 0.5]], np.float32), (0.3, 0.1, math.pi / 2))
     assert pts.dtype == np.float32
     np.testing.assert_allclose(pts, [[0.3, 1.1, 0.5]], atol=1e-6)
+
+
+# ------------------------------------------------------------- one Frame builder
+def test_the_bag_and_the_node_build_the_same_frame(tmp_path):
+    """Colour at 640x480 and its CameraInfo, depth at 320x240, the mounting on /tf_static:
+    one rule (sources/ros_frames.py) for the bag reader and the node."""
+    stamp = STAMP
+    depth, _, _ = render_floor_and_box(box=BOX)
+    rgb = np.random.default_rng(0).integers(0, 255, (2 * H, 2 * W, 3), np.uint8)
+    colour = image_msg(TS, stamp, rgb, "rgb8")
+    depth_msg = image_msg(TS, stamp, depth.astype(np.float32), "32FC1")
+    for msg in (colour, depth_msg):
+        msg.header.frame_id = "camera_link"
+    info = info_msg(TS, stamp, K.scaled(2.0, 2.0), 2 * W, 2 * H, ros1=False)
+    static = [("base_link", "camera_link", (0.25, -0.05, HEIGHT_M), body_quaternion(PITCH_DEG))]
+    bag = write_bag(tmp_path / "bag", [
+        ("/tf_static", "tf2_msgs/msg/TFMessage", stamp, tf_message(static, stamp, MAKE)),
+        ("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", stamp, info),
+        ("/camera/color/image_raw", "sensor_msgs/msg/Image", stamp, colour),
+        ("/camera/aligned_depth_to_color/image_raw", "sensor_msgs/msg/Image", stamp,
+         depth_msg)])
+    a = next(iter(RosBag(bag)))
+    p = planner()
+    p.camera_info(info)
+    p.tf_static(tf_message(static, stamp, MAKE))
+    b = p.frame(colour, depth_msg)
+    assert a.rgb.shape == (H, W, 3)
+    np.testing.assert_array_equal(a.rgb, b.rgb)
+    np.testing.assert_array_equal(a.depth, b.depth)
+    assert a.intrinsics == b.intrinsics
+    assert a.intrinsics.fx == pytest.approx(K.fx) and a.intrinsics.cx == pytest.approx(K.cx)
+    assert (a.camera_height_m, a.camera_pitch_deg) == (b.camera_height_m, b.camera_pitch_deg)
+    assert a.camera_pitch_deg == pytest.approx(PITCH_DEG)
+    assert a.extras["camera_offset"] == b.extras["camera_offset"]
+    np.testing.assert_allclose(a.extras["camera_offset"], [0.25, -0.05, 0.0], atol=1e-12)
+    assert a.extras["stamp_ns"] == b.extras["stamp_ns"] == stamp
