@@ -8,8 +8,13 @@
 * :mod:`~smallobstacle.geometry.camera`: each frame's intrinsics and mounting, from the
   source, the user's flags or the tracked plane (:class:`CameraGeometry`);
 * :mod:`~smallobstacle.geometry.hha`: Gupta et al.'s HHA encoding of depth for the
-  network's depth branch.
+  network's depth branch;
+* :mod:`~smallobstacle.geometry.transforms`: a robot's TF tree (rigid transforms by stamp)
+  and the camera's mounting on it, its ground point's offset from ``base_link`` included
+  (:func:`camera_mounting`, REP 103's optical frames);
+* :mod:`~smallobstacle.geometry.poses`: planar odometry poses over time
+  (:class:`PoseHistory`) and their composition (:func:`compose_pose`).
 
-It imports only :mod:`smallobstacle.frame` (and numpy, OpenCV), so the readers, the
+It imports only :mod:`smallobstacle.frame` (and numpy, scipy, OpenCV), so the readers, the
 planner and the models all build on it, never the reverse.
 """
