@@ -474,3 +474,81 @@ def test_a_robot_wedged_against_a_kerb_is_guarded_without_the_margin_until_it_mo
     assert driver.guard(v, w, np.array([0.2, 0.0, 0.0]), memory, straight) != (v, w)  # moved
     driver.reset()
     assert driver.guard(v, w, np.zeros(3), memory, straight) != (v, w)  # a new episode
+
+
+def box_view(x_m: float, half_width_m: float, height_m: float):
+    """``(road, depth)`` of a box whose front face stands ``x_m`` ahead, ``2 half_width_m``
+    wide and ``height_m`` high, on a floor the segmenter calls road (the face not)."""
+    rows, cols = np.mgrid[0:H, 0:W]
+    face = face_depth(x_m)
+    _, y, z = GROUND.pixel_to_robot(rows, cols, face)
+    box = (z >= 0.0) & (z <= height_m) & (np.abs(y) <= half_width_m) & (face > 0)
+    return (~box).astype(np.uint8), np.where(box, face, plane_depth(0.0)).astype(np.float32)
+
+
+def test_a_point_a_nearer_obstacle_hides_is_kept_until_seen_at_its_own_range():
+    """A box remembered 2 m ahead, then a taller one 1.55 m ahead hides the ground under
+    it (its pixels now read the nearer face, 27 cm up where the far box's foot was): the
+    far box was not seen again and stays. Seen again at its own range it is renewed; the
+    floor read at the expected range there forgets it, as before."""
+    far_road, far_depth = box_view(2.0, 0.1, 0.3)
+    near_road, near_depth = box_view(1.55, 0.3, 1.0)
+    memory = ObstacleMemory(GROUND, stride=1, behind_m=0.0, keep_m=3.0)
+    memory.update(far_road, (0.0, 0.0, 0.0), t=0.0, depth=far_depth)
+    far = memory.points.copy()
+    assert len(far) > 10
+    np.testing.assert_allclose(far[:, 0], 2.0, atol=1e-6)
+    memory.update(near_road, (0.0, 0.0, 0.0), t=5.0, depth=near_depth)  # hold_s long past
+    hidden = memory.points[np.abs(memory.points[:, 0] - 2.0) < 1e-6]
+    assert len(hidden) == len(far)  # hidden, not seen again: kept
+    assert np.abs(memory.points[:, 0] - 1.55).min() < 1e-6  # and the near box is added
+    memory.update(far_road, (0.0, 0.0, 0.0), t=6.5, depth=far_depth)  # near box gone
+    np.testing.assert_array_equal(np.sort(memory.points, axis=0), np.sort(far, axis=0))
+    assert (memory.seen_s == 6.5).all()  # seen again at its own range: replaced
+    memory.update(np.ones((H, W), np.uint8), (0.0, 0.0, 0.0), t=8.0,
+                  depth=plane_depth(0.0))  # the floor at the expected range: gone
+    assert len(memory.points) == 0
+
+
+def test_a_reading_below_the_floor_beyond_the_drop_range_is_not_remembered_as_a_drop():
+    """One rule with the costmap cloud: a floor reading 10 % too long lies 12 cm below the
+    ground, a drop up to ``drop_range_m`` (3 m) of depth, the sensor's noise beyond."""
+    depth = plane_depth(0.0)
+    noisy = (depth * 1.1).astype(np.float32)
+    gated = ObstacleMemory(GROUND, stride=2, keep_m=8.0, behind_m=0.0)
+    gated.update(np.ones((H, W), np.uint8), (0.0, 0.0, 0.0), depth=noisy)
+    ungated = ObstacleMemory(GROUND, stride=2, keep_m=8.0, behind_m=0.0,
+                             drop_range_m=np.inf)
+    ungated.update(np.ones((H, W), np.uint8), (0.0, 0.0, 0.0), depth=noisy)
+    rows = np.arange(0, H, 2)
+    reading = noisy[rows, 0]
+    assert (reading[reading > 0] > 3.0).sum() > 10  # rows with readings beyond 3 m
+    assert len(gated.points) > 100
+    assert len(ungated.points) > len(gated.points) + 100
+    x_far = GROUND.pixel_to_robot(np.array([0]), np.array([W // 2]), np.array([3.0]))[0]
+    assert gated.points[:, 0].max() <= float(x_far[0]) + 0.05
+    with pytest.raises(InputError, match="drop_range_m > 0"):
+        ObstacleMemory(GROUND, drop_range_m=0.0)
+
+
+def test_the_wedged_test_counts_seconds_not_calls():
+    """The kerb of outdoor seed 20 guarded at a camera's 30 Hz (and at 1 Hz) with a 0.25 s
+    driver step: the margin goes after STUCK_S seconds of guarded steps (the last step's
+    dt included: the steps from t - 4.75 s to t), not after STUCK_S / dt = 20 calls; a
+    time stamp earlier than the last starts the history again."""
+    from smallobstacle.planning.control import STUCK_S
+
+    robot = Robot()
+    straight = reached([[1.45, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    memory = ObstacleMemory(GROUND, stride=1)
+    x = np.linspace(-0.6, 1.0, 81)
+    memory.points = np.column_stack([x, -0.285 + 0.03 * np.clip(x, 0.0, None)])
+    for hz in (30.0, 1.0):
+        driver = Driver(robot, 0.25, 1.45)
+        v, w = driver.command(straight)
+        passed = [driver.guard(v, w, np.zeros(3), memory, straight, t=k / hz) == (v, w)
+                  for k in range(int(STUCK_S * hz) + 2)]
+        first = passed.index(True)
+        assert first == math.ceil((STUCK_S - 0.25) * hz - 1e-9), hz
+        assert not any(passed[:first]) and all(passed[first:])
+        assert driver.guard(v, w, np.zeros(3), memory, straight, t=0.0) != (v, w)  # back

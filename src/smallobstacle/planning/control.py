@@ -180,8 +180,9 @@ class Driver:
         self.detour_spin = 0.0  # the sign of the detour's last motion if a turn on the spot
         self.heading: float | None = None  # the last command's heading from the goal, rad
         self.spins = 0  # recovery turns on the spot since a plan was last followed
-        # the robot's (x, y) at the last STUCK_S of guarded steps (odometry frame)
-        self.recent: deque[tuple[float, float]] = deque(maxlen=max(1, round(STUCK_S / self.dt)))
+        # (t, x, y) of the guarded steps of the last STUCK_S seconds (odometry frame)
+        self.recent: deque[tuple[float, float, float]] = deque()
+        self.guard_steps = 0  # guarded steps so far: their time when none is given
 
     def command(self, plan: Plan, heading: float | None = None) -> tuple[float, float]:
         """``(v m/s, w rad/s, positive = left)`` executing ``plan`` for one step;
@@ -208,7 +209,7 @@ class Driver:
         return self.robot.limit(0.0, math.radians(self.turn_deg) / self.dt)
 
     def guard(self, v: float, w: float, state, memory: ObstacleMemory,
-              plan: Plan | None = None) -> tuple[float, float]:
+              plan: Plan | None = None, t: float | None = None) -> tuple[float, float]:
         """``(v, w)`` if its motion over the step and :data:`GUARD_HORIZON_S` more keeps
         the footprint (grown by :data:`GUARD_MARGIN_M`) off every obstacle point in
         ``memory`` (those it already covers aside: no motion avoids them); else:
@@ -252,7 +253,9 @@ class Driver:
         turns; the memory's volumes keep that detour out of a box's unseen side).
 
         A robot **wedged** in, that has moved less than :data:`STUCK_M` over the last
-        :data:`STUCK_S` of guarded steps, is guarded without the margin (the footprint
+        :data:`STUCK_S` seconds of guarded steps (:meth:`_wedged`; ``t``: this step's time,
+        seconds, None: the guarded steps so far times ``dt``, as ``simulate`` steps exactly
+        ``dt``), is guarded without the margin (the footprint
         itself, the cost-to-go's radius its half width) until it moves on: beside a kerb
         that closes in ahead, within the margin of it, every turn and every forward arc
         sweeps a corner into the margin, and the detour creeps forward and backs up in
@@ -261,44 +264,83 @@ class Driver:
         had such a stretch, and 3 of the 683 episodes of ``sim-v5`` that reached their goal.
 
         A ``stop`` plan (a frame that could not be segmented) stands still, detour or not."""
-        self.recent.append((float(state[0]), float(state[1])))
+        wedged = self._wedged(state, t)
         if plan is not None and plan.status == "stop":
             return 0.0, 0.0  # a frame that could not be segmented: stand still, whatever
-        r = self.robot
-        wedged = (len(self.recent) == self.recent.maxlen
-                  and math.dist(self.recent[0], self.recent[-1]) < STUCK_M)
         margin = 0.0 if wedged else GUARD_MARGIN_M
-        size = (r.length_m, r.width_m, margin)
         horizon = self.dt + GUARD_HORIZON_S
         held = self._held_goal(state)
         # a detour under way ends only when the plan is clear for DETOUR_RELEASE_S more
         release = horizon if held is None else horizon + DETOUR_RELEASE_S
+        clear = self._clear_test(state, memory, margin, release)
+        ahead = self._plan_point(v, plan)
+        closed = ahead is not None and len(memory.near(
+            odometry_frame(ahead, state)[0], self.robot.width_m / 2 + margin)) > 0
+        spinning = v == 0 and w != 0 and self.spins >= SPIN_DETOUR_TURNS and held is None
+        if clear(v, w, release) and (held is None or (v > 0 and not closed)) and not spinning:
+            self.detour_goal, self.detour_spin = None, 0.0
+            return v, w
+        # the segmenter called road what the memory holds there: towards the goal instead
+        goals = [held] if held is not None else [None if closed else ahead,
+                                                 self._goal_point(v, w)]
+        detour = self._detour_to_first(goals, state, memory, w, clear, horizon, margin)
+        if detour is not None:
+            return detour
+        self.detour_goal, self.detour_spin = None, 0.0
+        return self._recover(state, memory, clear)
+
+    def _detour_to_first(self, goals, state, memory: ObstacleMemory, w: float, clear,
+                         horizon: float, margin: float) -> tuple[float, float] | None:
+        """:meth:`guard`'s step 1: the detour towards the first of ``goals`` (robot-frame
+        points, None skipped) that has one (:meth:`_detour`), which becomes the detour
+        under way; None when none has."""
+        for goal in (g for g in goals if g is not None):
+            best = self._detour(state, memory, goal, w, clear, horizon, margin)
+            if best is not None:
+                self.detour_goal = tuple(float(a) for a in odometry_frame(goal, state)[0])
+                return best
+        return None
+
+    def _wedged(self, state, t: float | None) -> bool:
+        """Record this guarded step at ``state``, time ``t`` (seconds; None: the guarded
+        steps so far times ``dt``), and whether the robot is wedged (:meth:`guard`): it has
+        been guarded for :data:`STUCK_S` seconds, this step's ``dt`` included (the steps
+        from ``t - (STUCK_S - dt)`` to ``t``), and lies less than :data:`STUCK_M` from
+        where it was at the first of them (the last step at or before that time). A time
+        earlier than the last step's starts the history again."""
+        t = self.guard_steps * self.dt if t is None else float(t)
+        self.guard_steps += 1
+        if self.recent and t < self.recent[-1][0]:
+            self.recent.clear()
+        self.recent.append((t, float(state[0]), float(state[1])))
+        start = t - (STUCK_S - self.dt) + 1e-9  # (exact steps: 1e-9 s for rounding)
+        while len(self.recent) >= 2 and self.recent[1][0] <= start:
+            self.recent.popleft()  # keep the last step at or before the start, no older
+        t0, x0, y0 = self.recent[0]
+        return t0 <= start and math.dist((x0, y0), (float(state[0]), float(state[1]))) < STUCK_M
+
+    def _clear_test(self, state, memory: ObstacleMemory, margin: float, release: float):
+        """``clear(v, w, seconds)``: whether the motion ``(v, w)`` from ``state`` keeps the
+        footprint grown by ``margin`` off the memory's obstacle points for ``seconds``
+        (those it covers at ``state`` aside: no motion avoids them, the truth decides
+        those); the points are those a motion of up to ``release`` seconds can reach."""
+        r = self.robot
+        size = (r.length_m, r.width_m, margin)
         reach = (r.max_speed_mps * release
                  + math.hypot(r.length_m / 2, r.width_m / 2) + margin)
         points = memory.near(state, reach + 0.05)
-        # Points the footprint already covers no motion avoids: the truth decides those.
         points = points[~in_footprint(points, state, *size)[0]]
 
         def clear(v_: float, w_: float, seconds: float) -> bool:
             states = arc(state, v_, w_, sweep_times(v_, w_, seconds))
             return not footprint_hits(points, states, *size)
 
-        ahead = self._plan_point(v, plan)
-        closed = ahead is not None and len(memory.near(odometry_frame(ahead, state)[0],
-                                                       r.width_m / 2 + margin)) > 0
-        spinning = v == 0 and w != 0 and self.spins >= SPIN_DETOUR_TURNS and held is None
-        if clear(v, w, release) and (held is None or (v > 0 and not closed)) and not spinning:
-            self.detour_goal, self.detour_spin = None, 0.0
-            return v, w
-        # the segmenter called road what the memory holds there: towards the goal instead
-        goals = ([held] if held is not None
-                 else [None if closed else ahead, self._goal_point(v, w)])
-        for goal in (g for g in goals if g is not None):
-            best = self._detour(state, memory, goal, w, clear, horizon, margin)
-            if best is not None:
-                self.detour_goal = tuple(float(a) for a in odometry_frame(goal, state)[0])
-                return best
-        self.detour_goal, self.detour_spin = None, 0.0
+        return clear
+
+    def _recover(self, state, memory: ObstacleMemory, clear) -> tuple[float, float]:
+        """:meth:`guard`'s step 2: a recovery turn on the spot that is ``clear`` over the
+        step (the recovery's direction, or :meth:`_turn_away`), the other turn, backing
+        up at :data:`GUARD_REVERSE_MPS`, else standing still."""
         turn = self.turn_deg
         if turn == 0.0:
             turn = self._turn_away(state, memory)
@@ -306,7 +348,7 @@ class Driver:
             w_turn = math.radians(deg) / self.dt
             if clear(0.0, w_turn, self.dt):
                 self.turn_deg = deg
-                return r.limit(0.0, w_turn)
+                return self.robot.limit(0.0, w_turn)
         if clear(-GUARD_REVERSE_MPS, 0.0, self.dt):
             return -GUARD_REVERSE_MPS, 0.0
         return 0.0, 0.0
@@ -433,12 +475,14 @@ class GuardedDriver:
 
     def command(self, plan: Plan, pose=None, road: np.ndarray | None = None,
                 depth: np.ndarray | None = None, ground: GroundModel | None = None,
-                t: float = 0.0, heading: float | None = None) -> tuple[float, float]:
+                t: float | None = None, heading: float | None = None
+                ) -> tuple[float, float]:
         """``(v m/s, w rad/s)`` for ``plan`` at ``pose`` ``(x, y, yaw)`` (None: unknown);
         ``road`` ``(H, W)`` the segmenter's binary road before the morphology and
         ``depth`` ``(H, W)`` metres of the same frame (None when it could not be
-        segmented), ``t`` its time (s), ``heading`` the robot's yaw from the goal's
-        direction (rad, if known)."""
+        segmented), ``t`` its time (s; the memory's clock and the guard's, whose wedged
+        test counts seconds; None: the memory's 0 and the guard's steps times ``dt``),
+        ``heading`` the robot's yaw from the goal's direction (rad, if known)."""
         v, w = self.driver.command(plan, heading=heading)
         self.unposed += pose is None
         if pose is None or not self.use_memory:
@@ -448,9 +492,9 @@ class GuardedDriver:
                 self.memory = ObstacleMemory(ground, keep_m=self.keep_m,
                                              max_height_m=self.driver.robot.height_m)
             self.memory.set_ground(ground)
-            self.memory.update(road, pose, t, depth)
+            self.memory.update(road, pose, 0.0 if t is None else t, depth)
         if self.memory is None:
             return v, w
-        safe = self.driver.guard(v, w, pose, self.memory, plan)
+        safe = self.driver.guard(v, w, pose, self.memory, plan, t)
         self.guarded += safe != (v, w)
         return safe

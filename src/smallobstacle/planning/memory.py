@@ -36,9 +36,13 @@ robot is about to make against it, as a robot's local costmap does:
   may cross it (a costmap's minimum obstacle height, with the semantics as a cost);
   everything higher stays an obstacle, and so does any pixel, road or not, the depth
   puts more than ``drop_m`` below the ground (a drop: the kerb down to the car road,
-  which the segmenter may call road). A
+  which the segmenter may call road; up to ``drop_range_m``, 3 m of depth: farther, that
+  is the sensor's noise as often, the costmap cloud's rule). A
   stored point the current frame sees again (it projects inside the image, below the
-  horizon) is replaced by what the frame shows there, except
+  horizon, and the pixel's depth reading, if any, reaches the point's range: one that
+  stands more than ``FLAT_M`` above the ground there lies on something nearer, which
+  hides the point, and a hidden point is unseen and kept like one out of view, its
+  ``hold_s`` clock not renewed) is replaced by what the frame shows there, except
   that one last seen as an obstacle less than ``hold_s`` ago is kept (a detection that
   flickers from frame to frame, or that the morphology thins, is not forgotten at
   once); points farther than ``keep_m`` from the robot are dropped, and of the points
@@ -48,8 +52,9 @@ robot is about to make against it, as a robot's local costmap does:
   by a reading also blocks ``behind_m`` (0.3 m by default, a brick's or a carton's
   depth; 0: faces only) behind it along the viewing direction (from the robot's
   position when it was seen), one point per ``CELL_M``: a detour round a remembered box
-  cannot cut into the side the camera never saw. A later frame that sees road there
-  replaces them like any stored point.
+  cannot cut into the side the camera never saw. While the face stands in front of
+  them they are hidden (kept); a later frame that sees road there replaces them like any
+  stored point.
 * **hits** (each command): whether the robot's footprint rectangle, grown by
   ``margin_m``, covers a stored point at any of the poses of a motion
   (:func:`footprint_hits`; :meth:`ObstacleMemory.near` narrows the points to those a
@@ -64,14 +69,14 @@ import cv2
 import numpy as np
 
 from smallobstacle.frame import InputError
-from smallobstacle.geometry.cloud import DROP_M, FLAT_M
+from smallobstacle.geometry.cloud import DROP_M, DROP_RANGE_M, FLAT_M
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.roi import predicted_obstacles
 
 CELL_M = 0.02   # one remembered point per cell of this size (the newest)
 # FLAT_M: non-road measured within this of the ground lies flat: crossed at a cost;
-# DROP_M: any pixel measured this far below the ground is a drop: an obstacle (one rule
-# with the costmap cloud, smallobstacle.geometry.cloud)
+# DROP_M: any pixel measured this far below the ground, up to DROP_RANGE_M of depth, is a
+# drop: an obstacle (one rule with the costmap cloud, smallobstacle.geometry.cloud)
 WINDOW_PX = 9   # a pixel without depth takes the nearest reading this close; flat needs all flat
 BEHIND_M = 0.3  # a measured face point blocks this much behind it (the unseen volume)
 
@@ -139,7 +144,9 @@ class ObstacleMemory:
     goes to ``flat_points`` (0: all are obstacles); ``window_px`` (odd; an even one is
     rounded up): a pixel without a reading takes the nearest one this close, and a flat
     pixel needs all non-road this close flat too; ``drop_m``: any pixel measured more
-    than this below the ground is a drop, an obstacle, whatever the segmenter says;
+    than this below the ground, up to ``drop_range_m`` of depth (beyond, the sensor's
+    noise: :mod:`smallobstacle.geometry.cloud`), is a drop, an obstacle, whatever the
+    segmenter says;
     ``behind_m``: how far behind each measured face point the obstacle is taken to extend
     (module docstring, volumes).
     """
@@ -147,15 +154,17 @@ class ObstacleMemory:
     def __init__(self, ground: GroundModel, keep_m: float = 2.0, hold_s: float = 1.0,
                  stride: int = 2, borders: bool = True, max_height_m: float = 1.3,
                  flat_m: float = FLAT_M, window_px: int = WINDOW_PX,
-                 drop_m: float = DROP_M, behind_m: float = BEHIND_M) -> None:
+                 drop_m: float = DROP_M, behind_m: float = BEHIND_M,
+                 drop_range_m: float = DROP_RANGE_M) -> None:
         if not (keep_m > 0 and hold_s >= 0 and int(stride) >= 1
                 and 0 <= flat_m < max_height_m and int(window_px) >= 1 and drop_m > 0
-                and behind_m >= 0):
+                and behind_m >= 0 and drop_range_m > 0):
             raise InputError(f"obstacle memory: need keep_m > 0, hold_s >= 0, stride >= 1, "
-                             f"0 <= flat_m < max_height_m, window_px >= 1, drop_m > 0 and "
-                             f"behind_m >= 0, got {keep_m}, {hold_s}, {stride}, {flat_m}, "
-                             f"{max_height_m}, {window_px}, {drop_m}, {behind_m}")
-        self.behind_m = float(behind_m)
+                             f"0 <= flat_m < max_height_m, window_px >= 1, drop_m > 0, "
+                             f"behind_m >= 0 and drop_range_m > 0, got {keep_m}, {hold_s}, "
+                             f"{stride}, {flat_m}, {max_height_m}, {window_px}, {drop_m}, "
+                             f"{behind_m}, {drop_range_m}")
+        self.behind_m, self.drop_range_m = float(behind_m), float(drop_range_m)
         self.ground, self.keep_m, self.stride = ground, float(keep_m), int(stride)
         self.hold_s, self.borders = float(hold_s), bool(borders)
         self.max_height_m, self.flat_m = float(max_height_m), float(flat_m)
@@ -201,9 +210,9 @@ class ObstacleMemory:
         point. ``flat``: measured within ``flat_m`` of the ground, and so is every non-road
         pixel of the grid within the window (the low rim of an obstacle stays one); ``low``:
         not above ``max_height_m``; ``drop``: its own reading more than ``drop_m`` below the
-        ground, whatever the segmenter called it (a kerb's edge, a stair: no footprint goes
-        there); ``placed``: the point comes from a reading (its own or the window's), not
-        the ray."""
+        ground (up to ``drop_range_m`` of depth), whatever the segmenter called it (a
+        kerb's edge, a stair: no footprint goes there); ``placed``: the point comes from a
+        reading (its own or the window's), not the ray."""
         d = np.asarray(depth, np.float32)
         valid = np.isfinite(d) & (d > 0)
         kernel = np.ones((self.window_px, self.window_px), np.uint8)
@@ -218,8 +227,8 @@ class ObstacleMemory:
         raised = (hit & ~level).reshape(grid_shape).view(np.uint8)
         k = max(1, self.window_px // self.stride) | 1
         raised = cv2.dilate(raised, np.ones((k, k), np.uint8)).ravel() > 0
-        return (x, y, level & ~raised, ~use | (pz < self.max_height_m),
-                own & (pz < -self.drop_m), use)
+        drop = own & (pz < -self.drop_m) & (at <= self.drop_range_m)
+        return x, y, level & ~raised, ~use | (pz < self.max_height_m), drop, use
 
     def update(self, road: np.ndarray, pose, t: float = 0.0,
                depth: np.ndarray | None = None) -> None:
@@ -235,13 +244,8 @@ class ObstacleMemory:
         keep = np.zeros(len(stored), bool)
         if len(stored):  # into the robot frame: drop the re-observed and the far
             fx, fy = (a[0] for a in robot_frame(stored, (x0, y0, yaw)))
-            r, q = self.ground.ground_to_pixel(fx, fy)
-            seen = (np.isfinite(r) & (r > self.ground.horizon_row) & (r > -0.5)
-                    & (r < h - 0.5) & (q > -0.5) & (q < w - 0.5))  # on a pixel of the frame
+            seen, again = self._seen(fx, fy, obstacle, depth)
             held = t - seen_s < self.hold_s
-            ri = np.clip(np.nan_to_num(r), 0, h - 1).round().astype(int)
-            qi = np.clip(np.nan_to_num(q), 0, w - 1).round().astype(int)
-            again = seen & obstacle[ri, qi]  # the frame shows it again: re-added below
             keep = (~seen | (held & ~again)) & (np.hypot(fx, fy) <= self.keep_m)
         rows, cols, gx, gy, grid_shape = self._grid((h, w))
         hit = obstacle[rows, cols]
@@ -261,6 +265,28 @@ class ObstacleMemory:
                                         np.concatenate([seen_s[hard], now[~flat]]))
         self.flat_points, self.flat_seen_s = thin(np.concatenate([stored[soft], new[flat]]),
                                                   np.concatenate([seen_s[soft], now[flat]]))
+
+    def _seen(self, x: np.ndarray, y: np.ndarray, obstacle: np.ndarray,
+              depth: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Which stored points, at robot-frame ``(x, y)`` ``(G,)``, this frame sees:
+        ``(seen, again)`` ``(G,)`` bool. ``seen``: the point projects onto a pixel below the
+        horizon, and that pixel's reading, where ``depth`` has one, reaches the point's
+        own range: a reading standing more than :data:`FLAT_M` above the ground there
+        (the memory's noise rule) stops short of it on something nearer that hides it
+        (module docstring), and the point is unseen; ``again``: seen, and the pixel is
+        non-``obstacle`` ``(H, W)`` bool's (the frame shows it again)."""
+        h, w = obstacle.shape
+        r, q = self.ground.ground_to_pixel(x, y)
+        seen = (np.isfinite(r) & (r > self.ground.horizon_row) & (r > -0.5)
+                & (r < h - 0.5) & (q > -0.5) & (q < w - 0.5))  # on a pixel of the frame
+        ri = np.clip(np.nan_to_num(r), 0, h - 1).round().astype(int)
+        qi = np.clip(np.nan_to_num(q), 0, w - 1).round().astype(int)
+        if depth is not None:
+            d = np.asarray(depth, np.float64)[ri, qi]
+            read = seen & np.isfinite(d) & (d > 0)
+            _, _, z = self.ground.pixel_to_robot(ri, qi, np.where(read, d, 0.0))
+            seen &= ~(read & (z > FLAT_M))  # hidden behind a nearer reading
+        return seen, seen & obstacle[ri, qi]
 
     def _volumes(self, x: np.ndarray, y: np.ndarray, flat: np.ndarray, placed: np.ndarray):
         """The robot-frame points ``(x, y)`` with, behind each ``placed`` one that is not
