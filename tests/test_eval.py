@@ -30,7 +30,7 @@ CLASSES = ["floor", "wall"]
 KEYS = {"miou1", "miou2", "odr", "nofp", "odr_refined", "nofp_refined", "odr_refined_off_road",
         "odr_headline_by_size", "odr_by_size",
         "odr_by_distance", "hausdorff_m", "temporal_consistency", "fps", "frames",
-        "segmenter", "model", "network", "data", "skipped"}
+        "segmenter", "model", "network", "data", "skipped", "overrides", "config_sha256"}
 
 
 def _truth() -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -9,7 +9,13 @@ import pytest
 from tinydata import tiny_dataset
 
 from smallobstacle.cli import main
-from smallobstacle.config import PostprocessConfig, load_config, postprocess_config
+from smallobstacle.commands._common import config_sha256
+from smallobstacle.config import (
+    DEFAULT_CONFIG,
+    PostprocessConfig,
+    load_config,
+    postprocess_config,
+)
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.pipeline import Pipeline
@@ -121,9 +127,20 @@ def test_pipeline_hands_stage2_obstacles_to_the_keep_mode():
 def test_eval_set_picks_the_mode_and_refuses_network_keys(tmp_path, capsys):
     data = tiny_dataset(tmp_path / "d", frames=2)
     args = ["eval", "--segmenter", "ground-truth", "--data", str(data), "--json"]
-    assert main([*args, "--set", "postprocess.mode=ground"]) == 0
-    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert report["frames"] == 2
+    reports = {}
+    for mode in ("ground", "paper", None):
+        assert main([*args, *(["--set", f"postprocess.mode={mode}"] if mode else [])]) == 0
+        reports[mode] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert reports[mode]["frames"] == 2
+    # the back half the report measured: the overrides and the config they resolve to
+    assert reports["ground"]["overrides"] == {"postprocess.mode": "ground"}
+    assert reports[None]["overrides"] == {}
+    cfg = load_config(DEFAULT_CONFIG)
+    for mode, report in reports.items():
+        if mode:
+            cfg_mode = {**cfg, "postprocess": {**cfg["postprocess"], "mode": mode}}
+        assert report["config_sha256"] == config_sha256(cfg_mode if mode else cfg), mode
+    assert len({r["config_sha256"] for r in reports.values()}) == 3
     assert main([*args, "--set", "model.width=64"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.endswith("--set model.width: only postprocess.*, planning.* keys here (the "

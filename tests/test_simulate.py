@@ -356,6 +356,32 @@ def test_resume_refuses_a_run_with_other_settings(tmp_path, capsys):
     assert "--resume continues the run in --out" in capsys.readouterr().err
 
 
+def test_resume_refuses_a_run_with_other_set_overrides_and_accepts_the_same(tmp_path, capsys):
+    out = tmp_path / "run"
+    ground = ["--set", "postprocess.mode=ground"]
+    assert main([*TINY_RUN, "--episodes", "1", "--out", str(out), *ground]) == 0
+    recorded = json.loads((out / "run.json").read_text())
+    assert recorded["overrides"] == {"postprocess.mode": "ground"}
+    assert len(recorded["config_sha256"]) == 64
+    capsys.readouterr()
+    for other, shown in (([], "{}"), (["--set", "postprocess.mode=paper"],
+                                      "{'postprocess.mode': 'paper'}")):
+        assert main([*TINY_RUN, "--episodes", "1", "--out", str(out), "--resume", *other]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.endswith(f"{out} was run with overrides = {{'postprocess.mode': 'ground'}}, "
+                            f"this run has {shown}"), err
+        assert "\n" not in err
+    assert main([*TINY_RUN, "--episodes", "2", "--out", str(out), "--resume", *ground]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["summary"]["indoor"]["oracle"]["episodes"] == 2
+    assert len((out / "episodes.jsonl").read_text().splitlines()) == 2  # one kept, one new
+    del recorded["overrides"], recorded["config_sha256"]  # a run.json of before 2026-12-25
+    (out / "run.json").write_text(json.dumps(recorded))
+    assert main([*TINY_RUN, "--episodes", "1", "--out", str(out), "--resume", *ground]) == 2
+    assert "was run with overrides = {}, this run has {'postprocess.mode': 'ground'}" in (
+        capsys.readouterr().err)
+
+
 def test_resume_refuses_another_precision_and_reads_an_older_run_as_float32(tmp_path, capsys):
     run = ["simulate", "--scenario", "indoor", "--perception", "ours", "--size", "160x120",
            "--goal-m", "2", "--obstacles", "1", "--episodes", "1", "--json", "--out",

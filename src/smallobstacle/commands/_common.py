@@ -99,17 +99,13 @@ def add_set_argument(parser: argparse.ArgumentParser,
     parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help=text)
 
 
-def apply_sets(cfg: dict, items: list[str],
-               sections: tuple[str, ...] | None = BACK_HALF_SECTIONS) -> dict:
-    """A copy of ``cfg`` with each ``KEY=VALUE`` of ``items`` set (``VALUE`` read as YAML);
-    an :class:`InputError` for a malformed item or a key outside ``sections``."""
-    import copy
-
+def set_items(items: list[str],
+              sections: tuple[str, ...] | None = BACK_HALF_SECTIONS) -> list[tuple[str, object]]:
+    """``--set KEY=VALUE ...`` read: ``(key, value)`` pairs in order (``VALUE`` read as
+    YAML); an :class:`InputError` for a malformed item or a key outside ``sections``."""
     import yaml
 
-    from smallobstacle.config import set_key
-
-    cfg = copy.deepcopy(cfg)
+    pairs = []
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
@@ -119,9 +115,35 @@ def apply_sets(cfg: dict, items: list[str],
             raise InputError(f"--set {key}: only {', '.join(k + '.*' for k in sections)} keys "
                              "here (the network's keys come with the model)")
         try:
-            set_key(cfg, key, yaml.safe_load(value))
+            pairs.append((key, yaml.safe_load(value)))
         except yaml.YAMLError:
             raise InputError(f"--set {item!r}: the value is not valid YAML") from None
+    return pairs
+
+
+def apply_sets(cfg: dict, items: list[str],
+               sections: tuple[str, ...] | None = BACK_HALF_SECTIONS) -> dict:
+    """A copy of ``cfg`` with each ``KEY=VALUE`` of ``items`` set (:func:`set_items`)."""
+    import copy
+
+    from smallobstacle.config import set_key
+
+    cfg = copy.deepcopy(cfg)
+    for key, value in set_items(items, sections):
+        set_key(cfg, key, value)
     return cfg
 
 
+def set_values(items: list[str],
+               sections: tuple[str, ...] | None = BACK_HALF_SECTIONS) -> dict:
+    """The overrides ``items`` apply, as ``{key: value}`` (a key given twice: its last
+    value): what a run records, to tell runs of different settings apart."""
+    return dict(set_items(items, sections))
+
+
+def config_sha256(cfg: dict) -> str:
+    """SHA-256 (hex) of the resolved config ``cfg`` (its JSON with sorted keys): equal for
+    equal settings, whatever file and overrides they came from."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()

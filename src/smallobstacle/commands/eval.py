@@ -6,7 +6,9 @@ half, reset at each sequence start) and is scored by
 the segmenter's road image and on the refined road the planner sees, ODR by obstacle size
 and distance, the Hausdorff distance of the planned path (Table 3), temporal consistency
 and the frame rate. Prints a table (percentages as in the paper) and, with ``--json``, one
-JSON object last (fractions 0-1; ``null`` for what the data cannot support).
+JSON object last (fractions 0-1; ``null`` for what the data cannot support), with the
+``--set`` overrides applied (``overrides``, ``{key: value}``) and ``config_sha256``, the
+SHA-256 of the resolved config the back half ran (runs of different settings differ).
 
 Segmenters: ``network`` (``--model FILE``: a model file with its config inside;
 ``--config C --weights W``: a config and safetensors weights; neither: the shipped
@@ -30,9 +32,11 @@ from smallobstacle.commands._common import (
     add_network_arguments,
     add_set_argument,
     apply_sets,
+    config_sha256,
     emit,
     network_config,
     network_segmenter,
+    set_values,
 )
 from smallobstacle.config import planning_config, postprocess_config
 from smallobstacle.evaluation import Evaluator, planning_range_m
@@ -216,6 +220,8 @@ def run(args: argparse.Namespace) -> int:
     result, evaluator = evaluate(segmenter, cfg, args.data, args.max_frames, args.range_m,
                                  args.min_area_px, args.path_range_m)
     result["segmenter"] = args.segmenter
+    result["overrides"] = set_values(args.set)
+    result["config_sha256"] = config_sha256(cfg)
     print(format_table(result, evaluator))
     if args.json:
         emit(result, True)

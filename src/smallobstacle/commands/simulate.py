@@ -50,11 +50,13 @@ from smallobstacle.commands._common import (
     add_set_argument,
     apply_sets,
     check_device,
+    config_sha256,
     emit,
     network_config,
     network_segmenter,
     output_dir,
     output_file,
+    set_values,
 )
 from smallobstacle.frame import InputError
 
@@ -336,17 +338,24 @@ def _perceptions() -> tuple[str, ...]:
     return PERCEPTIONS
 
 
-# What defines a run's episodes: --resume continues only a run with the same values.
+# What defines a run's episodes: --resume continues only a run with the same values
+# (``overrides``: the --set values; ``config_sha256``: the resolved config they give).
 RUN_KEYS = ("scenarios", "perception", "seed", "size", "blur", "partial",
             "heading_limit_deg", "memory", "clearance_m", "goal_m", "obstacles", "config", "model",
-            "precision")
+            "precision", "overrides", "config_sha256")
 
 
-def _recorded(run: dict, key: str):
+def _recorded(run: dict, key: str, now=None):
     """``run[key]`` of a ``run.json``; one written before ``precision`` was recorded ran
-    its network (if any: ``model`` names it) in float32."""
+    its network (if any: ``model`` names it) in float32, one written before the
+    overrides were is read as without any (so a resume with some is refused), and its
+    missing ``config_sha256`` as this run's (``now``)."""
     if key == "precision" and key not in run:
         return "fp32" if run.get("model") else None
+    if key == "overrides" and key not in run:
+        return {}
+    if key == "config_sha256" and key not in run:
+        return now
     return run.get(key)
 
 
@@ -360,7 +369,7 @@ def _resume_records(out: Path, run: dict) -> dict[tuple, dict]:
     for key in RUN_KEYS:
         if key in ("scenarios", "perception"):
             continue  # a resumed run may add or drop scenarios and modes
-        if _recorded(before, key) != run.get(key):
+        if _recorded(before, key, run.get(key)) != run.get(key):
             raise InputError(f"--resume: {out} was run with {key} = {_recorded(before, key)!r}, "
                              f"this run has {run.get(key)!r}")
     return read_episodes(path) if path.exists() else {}
@@ -400,7 +409,8 @@ def run(args: argparse.Namespace) -> int:
                 "goal_m": list(_pair(args.goal_m, float, "--goal-m")),
                 "obstacles": list(_pair(args.obstacles, int, "--obstacles")),
                 "config": cfg.get("name"), "model": getattr(network, "model_sha256", None),
-                "precision": None if network is None else network.precision}
+                "precision": None if network is None else network.precision,
+                "overrides": set_values(args.set), "config_sha256": config_sha256(cfg)}
     out, done = None, {}
     if args.out:
         out = Path(args.out)
