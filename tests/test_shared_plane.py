@@ -79,7 +79,7 @@ def test_one_fit_per_frame_for_the_mounting_the_network_and_the_range_detector(f
         assert frame.extras["ground_plane"] == alone.extras["ground_plane"]
         np.testing.assert_array_equal(fused.geometric.plane.normal, alone_range.plane.normal)
         assert fused.geometric.plane.offset == alone_range.plane.offset
-        assert net.plane_source == "tracked"
+        assert shared.plane_source == net.plane_source == "tracked"
         expected = net.stage2.copy()
         added = fused.confident(plain) & (net.road != 0)
         expected[added] = labels.OBSTACLE

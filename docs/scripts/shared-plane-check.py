@@ -19,11 +19,12 @@ once more per frame in the segmenter. Cases, each run with the old code and then
 Every plan is captured in the command's own process (``Pipeline.step`` wrapped) with the
 segmentation's ``plane_source`` and the frame's mounting. Compared per frame: ``status``,
 ``destination``, ``path_px``, ``rotate_deg`` and the mounting; for ``eval`` also its
-report (``fps`` left out). A frame whose plan differs is listed with the old
-``plane_source``: ``default`` marks the 2 cm rule's change (it no longer runs against the
-assumed ``model.hha_mounting``, issue 33 item 9), anything else would be the shared
-plane's. Prints one line per case and writes ``OUT/report.json``; exit status 1 when any
-plan differs on a frame whose plane was not the default.
+report (``fps`` left out). A frame whose plan differs is listed with its
+``plane_source``, old and new (the old fused segmenter gave none): ``default`` marks the
+2 cm rule's change (it no longer runs against the assumed ``model.hha_mounting``, issue
+33 item 9), anything else would be the shared plane's. Prints one line per case and
+writes ``OUT/report.json``; exit status 1 when any plan differs on a frame whose plane
+was not the default.
 
 ``--max-frames N`` cuts every command to its first N frames (a quick look); ``--only``
 picks cases by name. ``--new`` another checkout's ``src`` (e.g. the old commit with only
@@ -173,7 +174,8 @@ def main() -> int:
         result = compare(runs["old"], runs["new"])
         result["command"] = argv
         report[name] = result
-        sharing = [f for f in result["frames_differing"] if f["old_plane_source"] != "default"]
+        sharing = [f for f in result["frames_differing"]
+                   if "default" not in (f["old_plane_source"], f["new_plane_source"])]
         bad += len(sharing) + (result["frames"][0] != result["frames"][1])
         print(f"{name:<40} frames {result['frames'][1]:>4}  differing "
               f"{len(result['frames_differing']):>3} (default plane "

@@ -152,4 +152,5 @@ class FusedSegmenter:
         fusion_ms = 1000.0 * (time.perf_counter() - t0)
         timings = {**seg.timings_ms, "fusion": fusion_ms,
                    "total": seg.timings_ms.get("total", 0.0) + fusion_ms}
-        return SegResult(seg.scene, seg.roi, stage2, road, timings, seg.propagated)
+        return SegResult(seg.scene, seg.roi, stage2, road, timings, seg.propagated,
+                         seg.plane_source)
