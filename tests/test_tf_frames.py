@@ -314,3 +314,29 @@ def test_the_bag_and_the_node_build_the_same_frame(tmp_path):
     assert a.extras["camera_offset"] == b.extras["camera_offset"]
     np.testing.assert_allclose(a.extras["camera_offset"], [0.25, -0.05, 0.0], atol=1e-12)
     assert a.extras["stamp_ns"] == b.extras["stamp_ns"] == stamp
+
+
+def test_run_out_bag_publishes_its_path_in_base_link_for_a_camera_ahead_of_it(tmp_path,
+                                                                             capsys):
+    """``run --out-bag`` on a bag whose camera sits LEVER from base_link: the recorded
+    Path is plans.jsonl's path (the frame under the camera) shifted by (0.3, 0.1)."""
+    from rosbags.highlevel import AnyReader
+
+    optical = Rotation.from_quat(body_quaternion(PITCH_DEG)) * Rotation.from_quat(
+        optical_quaternion())
+    bag = camera_bag(tmp_path / "lever", [("base_link", OPTICAL, (*LEVER, HEIGHT_M),
+                                           optical.as_quat())], frames=1, frame_id=OPTICAL)
+    out, plans_bag = tmp_path / "run", tmp_path / "plans"
+    assert main(["run", "--source", str(bag), "--segmenter", "range", "--out", str(out),
+                 "--out-bag", str(plans_bag), "--no-images", "--json"]) == 0
+    capsys.readouterr()
+    plan = json.loads((out / "plans.jsonl").read_text().splitlines()[0])
+    under_camera = np.array(plan["path_m"], dtype=float)
+    with AnyReader([plans_bag], default_typestore=TS) as reader:
+        connection = next(c for c in reader.connections if c.topic.endswith("/path"))
+        msg = reader.deserialize(next(reader.messages([connection]))[2], connection.msgtype)
+    published = np.array([(q.pose.position.x, q.pose.position.y) for q in msg.poses])
+    assert msg.header.frame_id == "base_link" and len(published) == len(under_camera) > 1
+    # plans.jsonl rounds to the millimetre
+    np.testing.assert_allclose(published - under_camera, np.tile(LEVER, (len(published), 1)),
+                               atol=1e-3)

@@ -255,7 +255,7 @@ def _segmenter(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from smallobstacle.geometry.camera import CameraGeometry
-    from smallobstacle.pipeline import Pipeline, costmap_cloud
+    from smallobstacle.pipeline import Pipeline, costmap_cloud, robot_path
     from smallobstacle.planning.apf import stop_plan
     from smallobstacle.planning.backhalf import BackHalf
     from smallobstacle.ros2.messages import PlanBagWriter, frame_stamp_ns
@@ -358,7 +358,8 @@ def run(args: argparse.Namespace) -> int:
                 save_png(out / f"overlay_{k:06d}.png", overlay)
             if args.out_bag:
                 bag.write(result.plan, frame_stamp_ns(frame), overlay,
-                          costmap_cloud(frame, result), command)
+                          costmap_cloud(frame, result), command,
+                          path=robot_path(frame, result.plan))
     if getattr(source, "skip_log", None) is None:  # counted by the source, not in the stream
         skipped.update(getattr(source, "skipped", None) or {})
     if not totals:

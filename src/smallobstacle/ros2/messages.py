@@ -366,12 +366,16 @@ class PlanBagWriter:
                           self.typestore.serialize_cdr(msg, msgtype))
 
     def write(self, plan: Plan, stamp_ns: int, overlay: np.ndarray | None = None,
-              cloud=None, command: tuple[float, float] | None = None) -> None:
+              cloud=None, command: tuple[float, float] | None = None,
+              path: Plan | None = None) -> None:
         """One frame's messages, stamped (header and bag time) ``stamp_ns``; ``cloud`` a
         :class:`~smallobstacle.geometry.cloud.Cloud` (robot frame) or None; ``command``
-        the ``(v, w)`` the robot was given (default: the plan's Twist rule)."""
+        the ``(v, w)`` the robot was given (default: the plan's Twist rule); ``path`` the
+        plan whose ``path_m`` the Path publishes (default ``plan``; in ``base_link``:
+        :func:`smallobstacle.pipeline.robot_path`)."""
         make = self.make
-        messages = {"path": path_message(plan, stamp_ns, make, self.robot_frame),
+        messages = {"path": path_message(plan if path is None else path, stamp_ns, make,
+                                         self.robot_frame),
                     "cmd_vel": (twist_message(plan, self.rule, make) if command is None
                                 else velocity_message(*command, make))}
         if overlay is not None:
