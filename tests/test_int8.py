@@ -11,6 +11,7 @@ from tinydata import tiny_dataset
 from smallobstacle.cli import main
 from smallobstacle.export import net_fingerprint
 from smallobstacle.frame import InputError
+from smallobstacle.labels import OBSTACLE
 from smallobstacle.quantize import (
     MAX_FLOAT_GROUPS,
     TARGET_SQNR_DB,
@@ -103,16 +104,35 @@ def test_export_report_gives_parity_and_eval_deltas(int8_export, tmp_path, capsy
 
 
 def test_int8_segmenter_runs_frame_by_frame_close_to_float(int8_export):
+    import cv2
     root, config, weights, data, out = int8_export
     fp32 = NetworkSegmenter(tiny_config(), weights=weights, backend="onnxruntime")
     int8 = NetworkSegmenter(tiny_config(), weights=weights, backend="onnxruntime",
                             onnx_dir=out, precision="int8")
-    agree = []
+    torch.manual_seed(1)  # the control: a network of other weights, what broken graphs give
+    other = NetworkSegmenter(tiny_config(), net=build_two_stage_from(tiny_config()),
+                             backend="onnxruntime")
+
+    def obstacles(r):  # stage 2's obstacle components
+        return cv2.connectedComponents((r.stage2 == OBSTACLE).astype(np.uint8))[0] - 1
+
+    rows = []
     for frame in open_source(str(data)):
-        a, b = fp32.step(frame), int8.step(frame)
+        a, b, c = fp32.step(frame), int8.step(frame), other.step(frame)
         assert b.scene.shape == a.scene.shape == frame.depth.shape
-        agree.append(float((a.scene == b.scene).mean()))
-    assert np.mean(agree) > 0.5  # random weights: most scene pixels agree after rounding
+        rows.append([(a.scene == b.scene).mean(), (a.road == b.road).mean(),
+                     (a.road & b.road).sum() / max(1, (a.road | b.road).sum()),
+                     abs(obstacles(a) - obstacles(b)), (a.scene == c.scene).mean(),
+                     (a.road == c.road).mean(), a.road.mean()])
+    scene, road, road_iou, count_gap, scene_other, road_other, on_road = np.array(rows).T
+    assert on_road.min() > 0.02 and on_road.max() < 0.5  # float sees some road (~7 %)
+    # Measured on these 6 frames: scene 0.88-0.91 of the pixels, road 0.96-0.99 (IoU
+    # 0.64-0.88 of a road of 20-60 pixels); the other weights: scene 0.02-0.04, road 0.92
+    # (no road at all), so each bar below fails what broken graphs give.
+    assert scene.min() >= 0.85 and scene_other.max() < 0.1
+    assert road.min() >= 0.95 and road_other.max() < 0.95
+    assert road_iou.mean() >= 0.7
+    assert count_gap.max() <= 1  # the same obstacle count within one
 
 
 def test_int8_refuses_the_torch_backend_another_model_and_a_float_folder(int8_export, tmp_path,
@@ -153,6 +173,86 @@ def test_int8_export_bad_calibration_is_one_line(int8_export, tmp_path, capsys):
         err = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
         assert len(err) == 1 and message in err[0], err
     assert not (tmp_path / "o").exists()  # checked before anything was written
+
+
+def test_int8_export_checks_every_argument_before_the_first_graph(int8_export, tmp_path,
+                                                                   capsys):
+    import shutil
+    root, config, weights, data, done = int8_export
+    unlabelled = tmp_path / "unlabelled"
+    shutil.copytree(data, unlabelled)
+    shutil.rmtree(unlabelled / "seq000" / "label")
+    a_file = tmp_path / "a-file"
+    a_file.write_text("mine")
+    out = tmp_path / "o"
+    base = ["export", "--config", str(config), "--weights", str(weights), "--precision",
+            "int8", "--calibration", str(data), "--calibration-frames", "2"]
+    for extra, message in [
+            (["--out", str(out), "--eval-data", str(data), str(unlabelled)],
+             f"{unlabelled / 'seq000' / 'label'}: missing"),
+            (["--out", str(a_file)],
+             f"{a_file}: is an existing file; the export needs a folder"),
+            (["--out", str(a_file / "below")],
+             f"{a_file / 'below'}: cannot write the export folder: Not a directory"),
+            (["--out", str(done)],
+             f"{done}: holds an export already; name a new or empty folder"),
+            (["--out", str(out), "--one-stage"], "--one-stage: stage 2 would not run, so it "
+             "would have no calibration inputs")]:
+        assert main([*base, *extra]) == 2, extra
+        err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+        assert len(err) == 1 and message in err[0], (extra, err)
+        assert not out.exists() and a_file.read_text() == "mine"  # nothing was written
+    # what --one-stage would have run: the INT8 graphs' stage 1 alone
+    one_stage = {**tiny_config(), "model": {**tiny_config()["model"], "stages": 1}}
+    seg = NetworkSegmenter(one_stage, weights=weights, backend="onnxruntime", onnx_dir=done,
+                           precision="int8")
+    frame = next(iter(open_source(str(data))))
+    assert seg.step(frame).road.shape == frame.depth.shape
+
+
+def test_a_failed_int8_export_leaves_a_marked_folder_a_rerun_completes(int8_export, tmp_path,
+                                                                        monkeypatch, capsys):
+    import smallobstacle.commands.eval as eval_command
+    from smallobstacle.export import PARTIAL
+    root, config, weights, data, _ = int8_export
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")  # the user's: never removed
+    argv = ["export", "--config", str(config), "--weights", str(weights), "--out", str(out),
+            "--precision", "int8", "--calibration", str(data), "--calibration-frames", "2",
+            "--max-float-groups", "0", "--eval-data", str(data), "--eval-frames", "1", "--json"]
+
+    def stopped(*args, **kwargs):  # a failure after the graphs were written
+        raise InputError("stopped")
+
+    monkeypatch.setattr(eval_command, "evaluate", stopped)
+    assert main(argv) == 2
+    assert (out / "manifest.json").is_file() and (out / PARTIAL).is_file()
+    monkeypatch.undo()
+    capsys.readouterr()
+    assert main(argv) == 0  # the rerun takes the unfinished folder as ours
+    assert _report(capsys.readouterr().out)["eval"][0]["frames"] == 1
+    assert not (out / PARTIAL).exists() and (out / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["stage1_encoder.onnx", "flow.onnx", "stage1_decoder.onnx", "stage2.onnx",
+         "manifest.json", "notes.txt"])
+    assert main(argv) == 2  # finished now: refused, as any finished export
+    assert "holds an export already" in capsys.readouterr().err
+
+
+def test_calibration_frames_are_the_asked_number_from_uneven_sources(tmp_path):
+    from smallobstacle.quantize import calibration_frames, calibration_shares
+    assert calibration_shares([6, 100], 64) == [6, 58]  # the short one all it has
+    assert calibration_shares([10, 10, 10], 7) == [2, 2, 3]
+    assert calibration_shares([None, 3], 8) == [5, 3]  # a stream of unknown length
+    assert calibration_shares([2, 3], 9) == [2, 3]  # they hold fewer: all of them
+    short = tiny_dataset(tmp_path / "short", frames=2)
+    long = tiny_dataset(tmp_path / "long", frames=8)
+    frames = calibration_frames([open_source(str(short)), open_source(str(long))], 7)
+    # 2 frames of the short one, 5 of the long one: pairs at 0, 3 and (alone) 6
+    assert [f.name[-2:] for f in frames] == ["00", "01", "00", "01", "03", "04", "06"]
+    sequences = [f.extras["sequence"] for f in frames]
+    assert [sequences.index(s) for s in sequences] == [0, 0, 2, 2, 4, 4, 6]  # 4 starts
 
 
 def test_calibration_pairs_are_consecutive_and_spread(tmp_path):
@@ -345,7 +445,10 @@ def test_calibration_runs_in_equal_strides_and_minmax_over_strides_is_minmax_ove
         int8_export, tmp_path, monkeypatch):
     import smallobstacle.quantize as quantize
     from smallobstacle.quantize import calibration_stride, quantize_graph, record_feeds
-    assert [calibration_stride(n, 16) for n in (96, 48, 4, 47, 18, 1)] == [16, 16, 4, 1, 9, 1]
+    # the fewest strides of at most 16, as equal as can be: 47 = 16 + 16 + 15, 33 = 3 x 11
+    # (a prime count used to fall to strides of one feed)
+    assert [calibration_stride(n, 16) for n in (96, 48, 4, 47, 18, 1, 33, 17)] == [
+        16, 16, 4, 16, 9, 1, 11, 9]
     root, config, weights, data, _ = int8_export
     seg = NetworkSegmenter(tiny_config(), weights=weights, backend="onnxruntime",
                            onnx_dir=tmp_path / "fp32")
@@ -363,3 +466,23 @@ def test_calibration_runs_in_equal_strides_and_minmax_over_strides_is_minmax_ove
         written[stride] = (tmp_path / f"{stride}.onnx").read_bytes()
     assert ranges == [(0, 6), (0, 2), (2, 4), (4, 6)]
     assert written[6] == written[2]
+    ranges.clear()  # five feeds in strides of two: a shorter last one, the same ranges
+    for stride in (5, 2):
+        monkeypatch.setattr(quantize, "CALIBRATION_STRIDE", stride)
+        quantize_graph(src, tmp_path / f"5-{stride}.onnx", feeds[:5], max_float_groups=0)
+    assert ranges == [(0, 5), (0, 2), (2, 4), (4, 6)]
+    assert (tmp_path / "5-5.onnx").read_bytes() == (tmp_path / "5-2.onnx").read_bytes()
+    assert (tmp_path / "5-5.onnx").read_bytes() != written[6]  # the sixth feed counted
+
+
+def test_the_ros2_node_runs_the_int8_graphs_with_backend_onnxruntime(int8_export):
+    from smallobstacle.ros2.node import _planner, parser
+    root, config, weights, data, out = int8_export
+    net = ["--config", str(config), "--weights", str(weights), "--precision", "int8",
+           "--onnx-dir", str(out)]
+    seg = _planner(parser().parse_args([*net, "--backend", "onnxruntime"])).pipeline.segmenter
+    assert (seg.backend_name, seg.precision) == ("onnxruntime", "int8")
+    frame = next(iter(open_source(str(data))))
+    assert seg.step(frame).road.shape == frame.depth.shape
+    with pytest.raises(InputError, match="add --backend onnxruntime"):
+        _planner(parser().parse_args(net))

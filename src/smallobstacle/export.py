@@ -45,10 +45,12 @@ untested, so an untrained network is given random heads first
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import inspect
 import io
 import json
+import os
 import tempfile
 import warnings
 from pathlib import Path
@@ -68,6 +70,46 @@ PRECISIONS = ("fp32", "int8")  # float graphs, or smallobstacle.quantize's INT8 
 FEATURES = [f"f{i}" for i in range(N_SKIPS + 1)]
 PREVIOUS = [f"p{i}" for i in range(N_SKIPS)]
 SKIPS = [f"s{i}" for i in range(N_SKIPS)]
+# The marker ``smallobstacle export`` keeps in its --out folder while it writes there
+# (:func:`writing`): a folder holding it is an export of ours left unfinished.
+PARTIAL = ".partial"
+
+
+def check_export_dir(out_dir: str | Path, finished_ok: bool = True) -> Path:
+    """Check before any work that ``out_dir`` can take an export, writing nothing: an
+    existing file (or a file on the way to it), a place that cannot be written or, unless
+    ``finished_ok``, a finished export (``manifest.json`` without the :data:`PARTIAL`
+    marker of an unfinished one) is an :class:`InputError`."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: is an existing file; the export needs a folder")
+    if not finished_ok and (out / "manifest.json").exists() and not (out / PARTIAL).exists():
+        raise InputError(f"{out}: holds an export already; name a new or empty folder")
+    existing = out
+    while not existing.exists():  # the nearest folder that is there: it gets ours
+        existing = existing.parent
+    if not existing.is_dir():
+        raise InputError(f"{out}: cannot write the export folder: Not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise InputError(f"{out}: cannot write the export folder: Permission denied")
+    return out
+
+
+@contextlib.contextmanager
+def writing(out_dir: str | Path):
+    """Write an export into the folder ``out_dir`` (created) as one step: the
+    :data:`PARTIAL` marker is there until the block ends without an error, so a rerun
+    after a failure (or a kill) takes the folder as ours, unfinished, and writes over
+    its files; nothing else in the folder is removed."""
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / PARTIAL).write_text("smallobstacle export is writing here; an export that "
+                                   "stopped leaves this file, and a rerun writes over it\n")
+    except OSError as e:
+        raise InputError(f"{out}: cannot write the export folder: {e.strerror or e}") from None
+    yield out
+    (out / PARTIAL).unlink()
 
 
 class _Encoder(nn.Module):

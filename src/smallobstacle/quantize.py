@@ -14,8 +14,9 @@ parts to ``out_dir``:
    per-channel INT8 weights, UINT8 activations (the pair onnxruntime's VNNI kernels
    use), MinMax calibration (or Percentile or Entropy: ``export --calibration-method``,
    :data:`CALIBRATION_METHODS`), after onnxruntime's ``quant_pre_process`` (shape inference
-   and graph optimisation). Calibration runs :data:`CALIBRATION_STRIDE` inputs at a time
-   and once per graph (the search's trials reuse its ranges).
+   and graph optimisation). Calibration runs at most :data:`CALIBRATION_STRIDE` inputs at
+   a time, in strides as equal as can be (:func:`calibration_stride`), and once per graph
+   (the search's trials reuse its ranges).
 3. **What stays in float**: the flow graph (:data:`FLOAT_GRAPHS`: its bilinear
    ``GridSample`` warp moves features by sub-pixel amounts that 8 bits would round
    away) and any graph the caller names (``export --keep-float``), copied unchanged;
@@ -111,11 +112,41 @@ def record_feeds(segmenter, frames: Iterable[Frame]) -> dict[str, list[dict[str,
     return feeds
 
 
+def calibration_shares(counts: list[int | None], asked: int) -> list[int]:
+    """The calibration frames to draw from each source of ``counts`` frames (None: a
+    stream of unknown length, taken to hold ``asked``): ``asked`` in all when they hold
+    that many, in shares as equal as the sources allow; a source shorter than its share
+    gives all it has, and the remainder comes from the longer ones."""
+    capacity = [asked if c is None else int(c) for c in counts]
+    shares, remaining = [0] * len(capacity), asked
+    order = sorted(range(len(capacity)), key=capacity.__getitem__)  # the shortest first
+    for k, i in enumerate(order):
+        left = len(order) - k
+        shares[i] = min(capacity[i], remaining if left == 1 else remaining // left)
+        remaining -= shares[i]
+    return shares
+
+
+def calibration_frames(sources: list[Iterable[Frame]], asked: int) -> list[Frame]:
+    """``asked`` calibration frames (fewer only when the sources hold fewer) from
+    ``sources`` (each with a ``count``, or None for a stream of unknown length), their
+    :func:`calibration_shares` each drawn by :func:`calibration_pairs`."""
+    counts = [getattr(source, "count", None) for source in sources]
+    frames: list[Frame] = []
+    for k, (source, count, share) in enumerate(zip(sources, counts, calibration_shares(
+            counts, asked), strict=True)):
+        for frame in calibration_pairs(source, share, share if count is None else count):
+            # the source in the pair's name: two datasets' seq000 are two sequences
+            frame.extras["sequence"] = f"{k}/{frame.extras['sequence']}"
+            frames.append(frame)
+    return frames
+
+
 def calibration_pairs(frames: Iterable[Frame], count: int, total: int) -> list[Frame]:
-    """``count`` frames (rounded up to pairs) from a stream of ``total``: consecutive pairs
-    spread evenly over it, each pair marked as a sequence start (``extras["sequence"]``
-    made unique), so a segmenter is reset before each. An :class:`InputError` when the
-    stream has fewer than ``count`` frames."""
+    """``count`` frames from a stream of ``total``: consecutive pairs spread evenly over
+    it (an odd ``count``'s last one a single frame), each pair marked as a sequence start
+    (``extras["sequence"]`` made unique), so a segmenter is reset before each. An
+    :class:`InputError` when the stream has fewer than ``count`` frames."""
     if total < count:
         raise InputError(f"calibration: {total} frames, fewer than the {count} asked "
                          "(--calibration-frames)")
@@ -128,7 +159,7 @@ def calibration_pairs(frames: Iterable[Frame], count: int, total: int) -> list[F
             pair = i if first else i - 1
             frame.extras["sequence"] = f"calibration-{pair}-{frame.extras.get('sequence')}"
             out.append(frame)
-        if len(out) >= 2 * pairs:
+        if len(out) >= count:
             break
     if len(out) < count:
         raise InputError(f"calibration: only {len(out)} frames could be read, fewer than the "
@@ -138,14 +169,16 @@ def calibration_pairs(frames: Iterable[Frame], count: int, total: int) -> list[F
 
 class _Reader:
     """onnxruntime's ``CalibrationDataReader`` protocol over recorded feeds, with the
-    ``set_range`` its strided calibration reads them by."""
+    ``set_range`` its strided calibration reads them by. onnxruntime wants a length that
+    ``stride`` divides; the reader gives the feeds' count rounded up to it, and the last
+    range reads the feeds that are left (a shorter last stride)."""
 
-    def __init__(self, feeds: list[dict[str, np.ndarray]]) -> None:
-        self._feeds = feeds
+    def __init__(self, feeds: list[dict[str, np.ndarray]], stride: int = 1) -> None:
+        self._feeds, self._stride = feeds, stride
         self._it = iter(feeds)
 
     def __len__(self) -> int:
-        return len(self._feeds)
+        return -(-len(self._feeds) // self._stride) * self._stride
 
     def set_range(self, start_index: int, end_index: int) -> None:
         self._it = iter(self._feeds[start_index:end_index])
@@ -158,9 +191,12 @@ class _Reader:
 
 
 def calibration_stride(count: int, most: int) -> int:
-    """The feeds onnxruntime's calibrators run at a time: the largest divisor of ``count``
-    up to ``most`` (its strided calibration wants equal strides)."""
-    return max(d for d in range(1, max(1, min(most, count)) + 1) if count % d == 0)
+    """The feeds onnxruntime's calibrators run at a time: the fewest strides of at most
+    ``most`` feeds that cover ``count``, as equal as can be, the last one shorter where
+    they cannot be equal (47 feeds, at most 16: 16, 16 and 15; a prime count no longer
+    falls to strides of one feed, each a pass of its own)."""
+    strides = max(1, -(-count // max(1, most)))
+    return max(1, -(-count // strides))
 
 
 def module_group(node: str, fine: bool = False) -> str:
@@ -259,7 +295,7 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
                  else {})
 
         def quantized(groups: list[str], path: Path) -> float:
-            reader = type("Reader", (_Reader, CalibrationDataReader), {})(feeds)
+            reader = type("Reader", (_Reader, CalibrationDataReader), {})(feeds, stride)
             try:
                 quantize_static(str(pre), str(path), reader, quant_format=QuantFormat.QDQ,
                                 per_channel=True, activation_type=QuantType.QUInt8,
@@ -301,7 +337,7 @@ def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
     ``min_sqnr_db``, ``max_float_groups``, ``reduce_range`` and ``calibration_method`` as in
     :func:`quantize_graph`); the graphs named in ``float_graphs`` are copied in float
     whole, as :data:`FLOAT_GRAPHS` are. Returns the manifest."""
-    from smallobstacle.export import _sha256
+    from smallobstacle.export import _sha256, check_export_dir
 
     backend = segmenter.backend
     float_manifest = backend.manifest
@@ -312,9 +348,7 @@ def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
                          f"{', '.join(float_manifest['graphs'])})")
     if float_manifest.get("precision", "fp32") != "fp32":
         raise InputError(f"{backend.dir}: already quantised; calibrate from the float graphs")
-    out = Path(out_dir)
-    if (out / "manifest.json").exists():
-        raise InputError(f"{out}: holds an export already; name a new or empty folder")
+    out = check_export_dir(out_dir, finished_ok=False)  # an unfinished one of ours is fine
     out.mkdir(parents=True, exist_ok=True)
     manifest = {**json.loads(json.dumps(float_manifest)), "precision": "int8",
                 "float_fingerprint": float_manifest["fingerprint"],

@@ -110,20 +110,17 @@ def build_segmenter(args: argparse.Namespace):
     return network_segmenter(args, backend=args.backend)
 
 
-def evaluate(segmenter, cfg: dict, data: str, max_frames: int | None = None,
-             range_m: float | None = None, min_area_px: float = 25.0,
-             path_range_m: float = 5.0, progress: bool = True) -> tuple[dict, Evaluator]:
-    """``segmenter`` and the back half of ``cfg`` scored on ``data`` (a dataset folder or a
-    labelled reader), at most ``max_frames`` frames. Returns ``(report, evaluator)``:
-    :meth:`Evaluator.report` with ``model``, ``data`` and ``skipped``."""
-    from smallobstacle.pipeline import Pipeline
-    from smallobstacle.planning.backhalf import BackHalf
+def labelled_source(data: str, max_frames: int | None = None) -> tuple:
+    """The frames ``data`` names (a dataset folder or a labelled reader), checked to carry
+    labels before any work (an :class:`InputError` in one line otherwise). Returns
+    ``(source, unavailable, scene_classes, scenario, total)``: the metrics the data cannot
+    support (``{metric: why}``), its scene class names, its scenario and its frame count
+    up to ``max_frames`` (None: unknown)."""
     from smallobstacle.sources import open_source
-    from smallobstacle.sources.base import with_sequence_starts
 
     if ":" in data and not Path(data).exists():  # a reader: sunrgbd:PATH, ...
         source = open_source(data, max_frames)
-        carried = source.ground_truth
+        carried = getattr(source, "ground_truth", frozenset())
         if "label" not in carried:
             raise InputError(f"{data}: no labels to evaluate against")
         unavailable = {metric: f"{data} carries no {need}" for metric, need in (
@@ -139,6 +136,20 @@ def evaluate(segmenter, cfg: dict, data: str, max_frames: int | None = None,
         scenario = dataset.meta.get("scenario")
         source = open_source(data, max_frames)
         total = min(len(dataset), max_frames or len(dataset))
+    return source, unavailable, scene_classes, scenario, total
+
+
+def evaluate(segmenter, cfg: dict, data: str, max_frames: int | None = None,
+             range_m: float | None = None, min_area_px: float = 25.0,
+             path_range_m: float = 5.0, progress: bool = True) -> tuple[dict, Evaluator]:
+    """``segmenter`` and the back half of ``cfg`` scored on ``data`` (a dataset folder or a
+    labelled reader), at most ``max_frames`` frames. Returns ``(report, evaluator)``:
+    :meth:`Evaluator.report` with ``model``, ``data`` and ``skipped``."""
+    from smallobstacle.pipeline import Pipeline
+    from smallobstacle.planning.backhalf import BackHalf
+    from smallobstacle.sources.base import with_sequence_starts
+
+    source, unavailable, scene_classes, scenario, total = labelled_source(data, max_frames)
     if scenario is None and range_m is None:
         print(f"eval: {data} names no scenario (meta.json 'scenario'): the headline ODR "
               f"counts obstacles within {planning_range_m(None):g} m, the indoor range; "

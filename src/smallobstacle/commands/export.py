@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 
 from smallobstacle.commands._common import add_network_arguments, emit, network_segmenter
 from smallobstacle.frame import InputError
@@ -47,7 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the quantisation (run-time preprocessing)")
     parser.add_argument("--calibration-frames", type=int, default=64, metavar="N",
                         help="calibration frames in all, in consecutive pairs spread over "
-                             "the data (default 64)")
+                             "the data, shared as evenly as the datasets allow (a short one "
+                             "gives all it has, the longer ones the rest; default 64)")
     parser.add_argument("--eval-data", nargs="+", default=None, metavar="DATA",
                         help="--precision int8: labelled datasets on which to report the "
                              "change of ODR, NOFP and mIoU2 from float to INT8")
@@ -77,21 +77,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from smallobstacle.export import export_onnx, parity, randomize_flow_heads
+    from smallobstacle.export import (
+        check_export_dir,
+        export_onnx,
+        parity,
+        randomize_flow_heads,
+        writing,
+    )
 
     log = logging.getLogger(__name__)
     if args.precision == "int8":
         check_int8_arguments(args)
+    else:
+        check_export_dir(args.out)
     seg = network_segmenter(args, random_ok=True)
     cfg, mc, net = seg.config, seg.model_config, seg.net
     if seg.model_sha256 is None:
         log.warning("no --weights: exporting a randomly initialised network")
         randomize_flow_heads(net)
+    with writing(args.out):  # a rerun after a failure writes over what this one left
+        if args.precision == "int8":
+            report = export_int8(seg, args)
+        else:
+            manifest = export_onnx(net, mc.size, args.out, mc.stage2_size)
+            report = parity(net, args.out)
     if args.precision == "int8":
-        emit(export_int8(seg, args), args.json)
+        emit(report, args.json)
         return 0
-    manifest = export_onnx(net, mc.size, args.out, mc.stage2_size)
-    report = parity(net, args.out)
     if report["compared_magnitude"].get("flow", 1.0) == 0.0:
         log.warning("the flow is 0 on the test frames: the parity check did not exercise "
                     "the warp")
@@ -103,11 +115,19 @@ def run(args: argparse.Namespace) -> int:
 
 
 def check_int8_arguments(args: argparse.Namespace) -> None:
-    """Every INT8 argument checked before any network is built (one-line errors)."""
+    """Every INT8 argument checked before any network is built (one-line errors): the
+    calibration data and counts, ``--eval-data`` (labelled), ``--out`` (a folder that
+    can be written, no finished export) and no ``--one-stage``."""
+    from smallobstacle.commands.eval import labelled_source
+    from smallobstacle.export import check_export_dir
     from smallobstacle.sources import open_source
 
     if not args.calibration:
         raise InputError("--precision int8 needs --calibration DATA (frames to calibrate on)")
+    if args.one_stage:
+        raise InputError("--one-stage: stage 2 would not run, so it would have no "
+                         "calibration inputs; export the INT8 graphs without it (run "
+                         "--one-stage then runs their stage 1 alone)")
     for flag, n, low in (("--calibration-frames", args.calibration_frames, 2),
                          ("--max-float-groups", args.max_float_groups, 0),
                          ("--eval-frames", args.eval_frames, 1), ("--threads", args.threads, 1)):
@@ -122,14 +142,15 @@ def check_int8_arguments(args: argparse.Namespace) -> None:
         raise InputError(f"--calibration: {available} frames in all, fewer than the "
                          f"{args.calibration_frames} asked (--calibration-frames)")
     for spec in args.eval_data or ():
-        open_source(spec)
+        labelled_source(spec, args.eval_frames)  # unlabelled data: refused here, not after
+    check_export_dir(args.out, finished_ok=False)
 
 
 def export_int8(seg, args: argparse.Namespace) -> dict:
     """Float export, calibration, INT8 graphs in ``args.out``, and the report."""
     from smallobstacle.commands.eval import evaluate
     from smallobstacle.quantize import (
-        calibration_pairs,
+        calibration_frames,
         int8_parity,
         quantize_export,
         record_feeds,
@@ -142,13 +163,8 @@ def export_int8(seg, args: argparse.Namespace) -> dict:
                                 backend="onnxruntime", threads=args.threads, **kw)
 
     fp32 = segmenter()
-    frames = []
-    share = math.ceil(args.calibration_frames / len(args.calibration))
-    for spec in args.calibration:
-        source = open_source(spec)
-        total = getattr(source, "count", None) or share
-        frames += calibration_pairs(source, min(share, total), total)
-    frames = frames[:args.calibration_frames + args.calibration_frames % 2]
+    frames = calibration_frames([open_source(spec) for spec in args.calibration],
+                                args.calibration_frames)
     feeds = record_feeds(fp32, frames)
     manifest = quantize_export(fp32, feeds, args.out, args.min_sqnr_db, args.max_float_groups,
                                args.reduce_range, args.keep_float, args.calibration_method)
