@@ -29,6 +29,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from smallobstacle.commands._common import (
+    add_backend_argument,
     add_network_arguments,
     add_set_argument,
     apply_sets,
@@ -52,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_network_arguments(parser)
     add_set_argument(parser)
     parser.add_argument("--segmenter", choices=SEGMENTERS, default="network")
-    parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
+    add_backend_argument(parser)
     parser.add_argument("--max-frames", type=int, default=None, help="stop after N frames")
     parser.add_argument("--range-m", type=float, default=None,
                         help="the headline ODR counts obstacles up to this far (default: "

@@ -46,6 +46,7 @@ import numpy as np
 from tqdm import tqdm
 
 from smallobstacle.commands._common import (
+    add_backend_argument,
     add_network_arguments,
     add_set_argument,
     apply_sets,
@@ -73,7 +74,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="perception mode(s), comma-separated (default: all four)")
     add_network_arguments(parser)  # the network of ours and fused; --config: the back half too
     add_set_argument(parser)
-    parser.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch")
+    add_backend_argument(parser)
     parser.add_argument("--device", default="cpu", help="torch device for the network")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     parser.add_argument("--size", default="320x240", metavar="WxH",
