@@ -24,7 +24,7 @@ from smallobstacle.planning.apf import (
 from smallobstacle.planning.destination import local_destination
 from smallobstacle.planning.morphology import refine_road
 from smallobstacle.planning.reference import plan_path_reference
-from smallobstacle.samples import road_mask
+from smallobstacle.planning.samples import road_mask
 
 CFG = PlanningConfig()
 

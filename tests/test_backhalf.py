@@ -18,7 +18,7 @@ from smallobstacle.planning.backhalf import (
 )
 from smallobstacle.planning.destination import local_destination
 from smallobstacle.planning.morphology import refine_road
-from smallobstacle.samples import road_mask
+from smallobstacle.planning.samples import road_mask
 
 FULL = PlanningConfig(plan_width_px=None)  # plan at the mask's own 640x480
 

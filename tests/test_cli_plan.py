@@ -12,7 +12,7 @@ import yaml
 
 from smallobstacle.cli import main
 from smallobstacle.config import PlanningConfig, PostprocessConfig, load_config
-from smallobstacle.samples import road_mask
+from smallobstacle.planning.samples import road_mask
 
 KEYS = ["width", "height", "planned_at", "sizes", "destination", "status", "rotate_deg",
         "path_px", "path_m", "latency_ms"]

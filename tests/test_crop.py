@@ -6,10 +6,10 @@ import pytest
 import torch
 from tinyconfig import tiny_config
 
-from smallobstacle.crop import OTHERS, crop_box, crop_intrinsics, cut, paste
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.models.config import model_config
-from smallobstacle.preprocess import IMAGENET_MEAN, IMAGENET_STD
+from smallobstacle.models.crop import OTHERS, crop_box, crop_intrinsics, cut, paste
+from smallobstacle.models.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from smallobstacle.segmenters.network import NetworkSegmenter, build_two_stage
 
 

@@ -17,7 +17,7 @@ from smallobstacle.planning.reference import (
     local_destination_reference,
     row_intervals_reference,
 )
-from smallobstacle.samples import KINDS, road_mask
+from smallobstacle.planning.samples import KINDS, road_mask
 
 RULES = ("paper", "reachable")
 

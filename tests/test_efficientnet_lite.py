@@ -22,8 +22,8 @@ from smallobstacle.models.efficientnet import (
     torch_names,
     weight_file,
 )
+from smallobstacle.models.preprocess import to_tensors
 from smallobstacle.models.rednet import load_backbone_weights, rednet
-from smallobstacle.preprocess import to_tensors
 
 COMPACT = {"decoder_channels": (96, 48, 32, 24, 16), "decoder_blocks": (1, 1, 1, 1, 1)}
 # learnable tensors of the packaged files (BN running stats and counters excluded)

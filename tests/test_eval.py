@@ -10,7 +10,7 @@ import pytest
 
 from smallobstacle import labels
 from smallobstacle.cli import main
-from smallobstacle.evaluation import Evaluator, obstacle_geometry, predicted_obstacles
+from smallobstacle.evaluation.evaluator import Evaluator, obstacle_geometry, predicted_obstacles
 from smallobstacle.frame import CameraIntrinsics, InputError
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.pipeline import Pipeline

@@ -5,7 +5,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from smallobstacle.evaluation import Evaluator, true_path_m
+from smallobstacle.evaluation.evaluator import Evaluator, true_path_m
 from smallobstacle.frame import CameraIntrinsics, Frame
 from smallobstacle.geometry.ground import GroundModel
 

@@ -10,7 +10,7 @@ import torch
 
 from smallobstacle.cli import main
 from smallobstacle.config import load_config
-from smallobstacle.export import (
+from smallobstacle.deployment.export import (
     GRAPHS,
     OrtBackend,
     export_onnx,

@@ -96,7 +96,7 @@ def test_sim_ground_truth_flow_warps_the_previous_frame_like_warp_labels_and_rem
     import cv2
     import numpy as np
 
-    from smallobstacle.metrics import warp_labels
+    from smallobstacle.evaluation.metrics import warp_labels
     from smallobstacle.sim.camera import CameraModel
     from smallobstacle.sim.world import World
 

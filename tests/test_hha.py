@@ -269,7 +269,7 @@ def test_one_training_step_per_encoding(data, tmp_path, encoding):
 
 
 def test_onnx_parity_with_hha_inputs(tmp_path):
-    from smallobstacle.export import export_onnx, parity
+    from smallobstacle.deployment.export import export_onnx, parity
 
     torch.manual_seed(0)
     net = build_two_stage(model_config(_hha_config()))

@@ -1,4 +1,5 @@
-"""INT8 graphs (smallobstacle.quantize, ``export --precision int8``) and ``--precision int8``."""
+"""INT8 graphs (smallobstacle.deployment.quantize, ``export --precision int8``) and
+``--precision int8``."""
 
 import json
 
@@ -9,10 +10,8 @@ from tinyconfig import SIZE, tiny_config, tiny_config_file
 from tinydata import tiny_dataset
 
 from smallobstacle.cli import main
-from smallobstacle.export import net_fingerprint
-from smallobstacle.frame import InputError
-from smallobstacle.labels import OBSTACLE
-from smallobstacle.quantize import (
+from smallobstacle.deployment.export import net_fingerprint
+from smallobstacle.deployment.quantize import (
     MAX_FLOAT_GROUPS,
     TARGET_SQNR_DB,
     calibration_pairs,
@@ -20,6 +19,8 @@ from smallobstacle.quantize import (
     node_groups,
     output_sqnr_db,
 )
+from smallobstacle.frame import InputError
+from smallobstacle.labels import OBSTACLE
 from smallobstacle.segmenters.network import NetworkSegmenter, build_two_stage, save_weights
 from smallobstacle.sources import open_source
 
@@ -213,7 +214,7 @@ def test_int8_export_checks_every_argument_before_the_first_graph(int8_export, t
 def test_a_failed_int8_export_leaves_a_marked_folder_a_rerun_completes(int8_export, tmp_path,
                                                                         monkeypatch, capsys):
     import smallobstacle.commands.eval as eval_command
-    from smallobstacle.export import PARTIAL
+    from smallobstacle.deployment.export import PARTIAL
     root, config, weights, data, _ = int8_export
     out = tmp_path / "o"
     out.mkdir()
@@ -241,7 +242,7 @@ def test_a_failed_int8_export_leaves_a_marked_folder_a_rerun_completes(int8_expo
 
 
 def test_calibration_frames_are_the_asked_number_from_uneven_sources(tmp_path):
-    from smallobstacle.quantize import calibration_frames, calibration_shares
+    from smallobstacle.deployment.quantize import calibration_frames, calibration_shares
     assert calibration_shares([6, 100], 64) == [6, 58]  # the short one all it has
     assert calibration_shares([10, 10, 10], 7) == [2, 2, 3]
     assert calibration_shares([None, 3], 8) == [5, 3]  # a stream of unknown length
@@ -380,7 +381,7 @@ def test_int8_calibration_method_is_an_option_recorded_in_the_manifest(int8_expo
     import onnx
     from onnx import numpy_helper
 
-    from smallobstacle.quantize import quantize_graph
+    from smallobstacle.deployment.quantize import quantize_graph
     root, config, weights, data, full = int8_export
 
     def activation_scales(folder):  # each QuantizeLinear's scalar scale, by tensor
@@ -422,7 +423,7 @@ def test_the_float_groups_search_calibrates_each_graph_once(int8_export, tmp_pat
     import importlib
     import inspect
 
-    from smallobstacle.quantize import quantize_graph, record_feeds
+    from smallobstacle.deployment.quantize import quantize_graph, record_feeds
     # the module, not onnxruntime.quantization's function of the same name
     ort_quantize = importlib.import_module("onnxruntime.quantization.quantize")
     if "calibration_cache_path" not in inspect.signature(ort_quantize.quantize_static).parameters:
@@ -443,8 +444,8 @@ def test_the_float_groups_search_calibrates_each_graph_once(int8_export, tmp_pat
 
 def test_calibration_runs_in_equal_strides_and_minmax_over_strides_is_minmax_over_all(
         int8_export, tmp_path, monkeypatch):
-    import smallobstacle.quantize as quantize
-    from smallobstacle.quantize import calibration_stride, quantize_graph, record_feeds
+    import smallobstacle.deployment.quantize as quantize
+    from smallobstacle.deployment.quantize import calibration_stride, quantize_graph, record_feeds
     # the fewest strides of at most 16, as equal as can be: 47 = 16 + 16 + 15, 33 = 3 x 11
     # (a prime count used to fall to strides of one feed)
     assert [calibration_stride(n, 16) for n in (96, 48, 4, 47, 18, 1, 33, 17)] == [

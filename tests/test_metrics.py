@@ -2,9 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import directed_hausdorff
 
-from smallobstacle.frame import InputError
-from smallobstacle.labels import IGNORE, OBSTACLE, OTHERS, ROAD
-from smallobstacle.metrics import (
+from smallobstacle.evaluation.metrics import (
     ConfusionMatrix,
     ObstacleScore,
     hausdorff_m,
@@ -15,6 +13,8 @@ from smallobstacle.metrics import (
     temporal_consistency,
     warp_labels,
 )
+from smallobstacle.frame import InputError
+from smallobstacle.labels import IGNORE, OBSTACLE, OTHERS, ROAD
 
 # ------------------------------------------------------------------------------ mIoU
 

@@ -40,7 +40,7 @@ def test_the_node_imports_no_command_module():
 
 
 def test_the_node_runs_the_network_on_onnxruntime_with_backend(tiny, tmp_path):
-    from smallobstacle.export import OrtBackend
+    from smallobstacle.deployment.export import OrtBackend
     from smallobstacle.ros2.node import _planner, parser
     from smallobstacle.sources import open_source
 

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.preprocess import (
+from smallobstacle.models.preprocess import (
     IMAGENET_MEAN,
     IMAGENET_STD,
     labels_to_tensor,
@@ -35,7 +35,7 @@ def test_rgb_is_imagenet_normalised_and_depth_is_metres_over_max_depth():
 
 
 def test_image_tensor_gives_the_normalising_arithmetic_s_very_numbers_for_every_byte():
-    from smallobstacle.preprocess import image_tensor
+    from smallobstacle.models.preprocess import image_tensor
 
     rng = np.random.default_rng(3)
     every_byte = np.arange(256, dtype=np.uint8).reshape(16, 16, 1)

@@ -9,10 +9,10 @@ import pytest
 
 from smallobstacle import labels
 from smallobstacle.cli import main
-from smallobstacle.evaluation import predicted_obstacles
+from smallobstacle.evaluation.evaluator import predicted_obstacles
+from smallobstacle.evaluation.metrics import ConfusionMatrix, instance_scores
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.geometry.ground import GroundModel
-from smallobstacle.metrics import ConfusionMatrix, instance_scores
 from smallobstacle.segmenters import Segmenter
 from smallobstacle.segmenters.range import RangeSegmenter
 

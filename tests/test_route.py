@@ -140,7 +140,7 @@ def test_the_route_on_cells_agrees_in_status_with_the_route_on_every_pixel():
 
     from smallobstacle.planning.destination import local_destination
     from smallobstacle.planning.morphology import refine_road
-    from smallobstacle.samples import KINDS, road_mask
+    from smallobstacle.planning.samples import KINDS, road_mask
 
     ground = GroundModel(CameraIntrinsics.default(), 1.2, 15.0)
     fine_cfg = dataclasses.replace(CFG, route_cell_px=1)

@@ -6,7 +6,7 @@ import pytest
 from smallobstacle.frame import InputError
 from smallobstacle.planning.destination import local_destination, road_breadth
 from smallobstacle.planning.morphology import refine_road
-from smallobstacle.samples import KINDS, road_mask
+from smallobstacle.planning.samples import KINDS, road_mask
 
 
 def test_kinds():

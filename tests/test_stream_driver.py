@@ -13,7 +13,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from smallobstacle.frame import CameraIntrinsics, Frame
+from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.geometry.poses import PoseHistory
 from smallobstacle.planning.apf import Plan
@@ -205,3 +205,20 @@ def test_the_nodes_wedged_robot_loses_the_margin_after_stuck_s_seconds_at_any_fr
     # of a step early), not the 5th frame (0.13 s)
     assert STUCK_S - 1.1 - 1e-6 <= passed[0] <= STUCK_S + 1e-6
     assert passed == pytest.approx(np.arange(passed[0], 7.0, 1 / 30)[:len(passed)], abs=1e-6)
+
+
+def test_the_nodes_control_rate_is_its_control_hz_flag_default_as_runs():
+    """``smallobstacle-ros2 --control-hz``: 4 Hz by default, as ``run``'s; the node's
+    driver then steps every 0.25 s (``memory_driver(control_hz=...)``), and a rate that is
+    not positive is refused in one line."""
+    from smallobstacle.config import load_config, planning_config
+    from smallobstacle.planning.control import CONTROL_HZ
+    from smallobstacle.ros2.node import _planner, memory_driver, parser
+
+    assert parser().parse_args([]).control_hz == CONTROL_HZ == 4.0
+    assert parser().parse_args(["--control-hz", "10"]).control_hz == 10.0
+    cfg = planning_config(load_config("compact"))
+    assert memory_driver(cfg, control_hz=4.0)[1].driver.dt == 0.25
+    assert memory_driver(cfg)[1].driver.dt == 1.0  # the Twist rule's rotate_time_s
+    with pytest.raises(InputError, match="--control-hz must be positive, got 0.0"):
+        _planner(parser().parse_args(["--control-hz", "0", "--segmenter", "network"]))

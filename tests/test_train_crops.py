@@ -16,7 +16,7 @@ from tinydata import generated_dataset
 
 from smallobstacle import labels
 from smallobstacle.cli import main
-from smallobstacle.crop import crop_box, cut
+from smallobstacle.models.crop import crop_box, cut
 from smallobstacle.roi import road_roi
 from smallobstacle.sources import open_source
 from smallobstacle.training.crops import CROPS, build_crop_cache

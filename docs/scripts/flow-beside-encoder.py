@@ -18,7 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from smallobstacle.geometry.hha import hha_ground
-from smallobstacle.preprocess import to_tensors
+from smallobstacle.models.preprocess import to_tensors
 from smallobstacle.segmenters.network import NetworkSegmenter
 from smallobstacle.sources import open_source
 

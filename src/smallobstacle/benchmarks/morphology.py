@@ -6,7 +6,7 @@ obstacle whether it is *kept* (still has a non-road pixel: the planner still avo
 and whether Eq. 16's rule still *detects* it (a separate predicted component, > 50 % on
 it; among those detected on the raw labels). Reported by size and distance bin as
 fractions with counts (obstacle-frames), size and distance estimated as
-:func:`smallobstacle.evaluation.obstacle_geometry` does.
+:func:`smallobstacle.evaluation.evaluator.obstacle_geometry` does.
 """
 
 from __future__ import annotations
@@ -17,15 +17,15 @@ import numpy as np
 from tqdm import tqdm
 
 from smallobstacle.config import PostprocessConfig
-from smallobstacle.evaluation import (
+from smallobstacle.evaluation.evaluator import (
     SIZE_BIN_LABELS,
     SIZE_BINS_M,
     obstacle_geometry,
     predicted_obstacles,
 )
+from smallobstacle.evaluation.metrics import instance_scores
 from smallobstacle.frame import InputError
 from smallobstacle.labels import IGNORE, ROAD, obstacle_instances
-from smallobstacle.metrics import instance_scores
 from smallobstacle.pipeline import ground_model
 from smallobstacle.planning.morphology import element_sizes, refine_road
 

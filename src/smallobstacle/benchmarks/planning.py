@@ -212,8 +212,8 @@ def _route_block(post_cfg, plan_cfg, ground, seed: int) -> dict:
     from smallobstacle.planning.destination import local_destination
     from smallobstacle.planning.morphology import refine_road
     from smallobstacle.planning.route import robot_collides, route_plan
-    from smallobstacle.samples import KINDS as ALL_KINDS
-    from smallobstacle.samples import road_mask
+    from smallobstacle.planning.samples import KINDS as ALL_KINDS
+    from smallobstacle.planning.samples import road_mask
 
     full = replace(plan_cfg, route_cell_px=1)
     times: dict[str, list[float]] = {"configured": [], "full_resolution": []}
@@ -249,7 +249,7 @@ def run(args: argparse.Namespace) -> dict:
 
     from smallobstacle.frame import InputError
     from smallobstacle.planning.backhalf import STEPS, BackHalf
-    from smallobstacle.samples import road_mask
+    from smallobstacle.planning.samples import road_mask
 
     if args.runs < 1 or args.reference_runs < 1 or args.demo_runs < 1:
         raise InputError("--runs, --reference-runs and --demo-runs must be at least 1")

@@ -11,7 +11,7 @@ frame with the columns (a) image, (b) segmentation, (c) morphological processing
 
 Outputs in ``--out``: ``frame_NNNNNN.png`` panels, ``demo.mp4`` (H.264), ``plans.jsonl``
 (one plan per frame), ``metrics.json`` (the segmenter and the model's SHA-256, the
-paper's metrics over these frames (:class:`~smallobstacle.evaluation.Evaluator`),
+paper's metrics over these frames (:class:`~smallobstacle.evaluation.evaluator.Evaluator`),
 statuses, latencies, how many true obstacles the morphology kept, whether a path crosses
 a true obstacle, per-frame results), ``config.yaml`` (the resolved config) and
 ``masks/``: per frame the segmenter's stage-2 classes ``stage2_NNNNNN.png`` and the true
@@ -32,10 +32,10 @@ from tqdm import tqdm
 
 from smallobstacle.commands._common import add_config_argument, emit, output_dir
 from smallobstacle.config import load_config, planning_config, postprocess_config
-from smallobstacle.evaluation import Evaluator, planning_range_m
+from smallobstacle.evaluation.evaluator import Evaluator, planning_range_m
+from smallobstacle.evaluation.metrics import polyline_touches
 from smallobstacle.frame import InputError
 from smallobstacle.labels import OBSTACLE, SCENE_CLASSES
-from smallobstacle.metrics import polyline_touches
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

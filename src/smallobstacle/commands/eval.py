@@ -2,7 +2,7 @@
 
 Every frame goes through the :class:`~smallobstacle.pipeline.Pipeline` (segmenter and back
 half, reset at each sequence start) and is scored by
-:class:`~smallobstacle.evaluation.Evaluator`: mIoU1, mIoU2, ODR and NOFP (Eqs. 16-17) on
+:class:`~smallobstacle.evaluation.evaluator.Evaluator`: mIoU1, mIoU2, ODR and NOFP (Eqs. 16-17) on
 the segmenter's road image and on the refined road the planner sees, ODR by obstacle size
 and distance, the Hausdorff distance of the planned path (Table 3), temporal consistency
 and the frame rate. Prints a table (percentages as in the paper) and, with ``--json``, one
@@ -40,7 +40,7 @@ from smallobstacle.commands._common import (
     set_values,
 )
 from smallobstacle.config import planning_config, postprocess_config
-from smallobstacle.evaluation import Evaluator, planning_range_m
+from smallobstacle.evaluation.evaluator import Evaluator, planning_range_m
 from smallobstacle.frame import InputError
 
 SEGMENTERS = ("network", "range", "fused", "ground-truth")

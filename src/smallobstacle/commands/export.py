@@ -1,4 +1,5 @@
-"""``smallobstacle export``: the two-stage network as ONNX graphs (see smallobstacle.export).
+"""``smallobstacle export``: the two-stage network as ONNX graphs
+(see smallobstacle.deployment.export).
 
 Writes ``stage1_encoder.onnx``, ``flow.onnx``, ``stage1_decoder.onnx``, ``stage2.onnx`` and
 ``manifest.json`` to ``--out`` for the config's network resolution, then checks that
@@ -6,14 +7,14 @@ onnxruntime reproduces torch's logits on a test input: ``max_abs_diff`` per part
 ``compared_magnitude``, the size of what was compared (``flow``: the largest flow vector
 in network-input pixels; ``stage1``, ``stage2``: the largest ``|logit|``).
 
-``--precision int8`` writes INT8 graphs instead (:mod:`smallobstacle.quantize`), calibrated
-on ``--calibration-frames`` frames of ``--calibration DATA``; the report gives float
+``--precision int8`` writes INT8 graphs instead (:mod:`smallobstacle.deployment.quantize`),
+calibrated on ``--calibration-frames`` frames of ``--calibration DATA``; the report gives float
 against INT8 (``max_abs_diff`` per graph on calibration inputs), what stayed in float,
 and with ``--eval-data`` the change of ODR, NOFP and mIoU2 on ``--eval-frames`` frames of
 each dataset (INT8 minus float, the back half of the model's config).
 
 Without ``--weights`` the network is randomly initialised, its flow and scale heads
-included (:func:`smallobstacle.export.randomize_flow_heads`): a zero flow would make
+included (:func:`smallobstacle.deployment.export.randomize_flow_heads`): a zero flow would make
 the warp the identity and leave it out of the parity check.
 """
 
@@ -23,19 +24,19 @@ import argparse
 import logging
 
 from smallobstacle.commands._common import add_network_arguments, emit, network_segmenter
-from smallobstacle.frame import InputError
-from smallobstacle.quantize import (
+from smallobstacle.deployment.quantize import (
     CALIBRATION_METHODS,
     FLOAT_GRAPHS,
     MAX_FLOAT_GROUPS,
     TARGET_SQNR_DB,
 )
+from smallobstacle.frame import InputError
 
 SCORES = ("odr", "nofp", "miou2")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from smallobstacle.export import GRAPHS
+    from smallobstacle.deployment.export import GRAPHS
     add_network_arguments(parser, runtime=False)
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--precision", choices=("fp32", "int8"), default="fp32",
@@ -77,7 +78,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from smallobstacle.export import (
+    from smallobstacle.deployment.export import (
         check_export_dir,
         export_onnx,
         parity,
@@ -119,7 +120,7 @@ def check_int8_arguments(args: argparse.Namespace) -> None:
     calibration data and counts, ``--eval-data`` (labelled), ``--out`` (a folder that
     can be written, no finished export) and no ``--one-stage``."""
     from smallobstacle.commands.eval import labelled_source
-    from smallobstacle.export import check_export_dir
+    from smallobstacle.deployment.export import check_export_dir
     from smallobstacle.sources import open_source
 
     if not args.calibration:
@@ -149,7 +150,7 @@ def check_int8_arguments(args: argparse.Namespace) -> None:
 def export_int8(seg, args: argparse.Namespace) -> dict:
     """Float export, calibration, INT8 graphs in ``args.out``, and the report."""
     from smallobstacle.commands.eval import evaluate
-    from smallobstacle.quantize import (
+    from smallobstacle.deployment.quantize import (
         calibration_frames,
         int8_parity,
         quantize_export,

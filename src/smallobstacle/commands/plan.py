@@ -2,7 +2,7 @@
 
 Reads an 8-bit single-channel image (nonzero = road; PNG or another lossless format),
 or draws one of the bundled sample masks with ``--sample KIND [--seed N]``
-(:func:`smallobstacle.samples.road_mask`, 640x480), runs :class:`~smallobstacle.
+(:func:`smallobstacle.planning.samples.road_mask`, 640x480), runs :class:`~smallobstacle.
 planning.backhalf.BackHalf` with the config's parameters and prints one JSON object as
 the last stdout line::
 
@@ -43,7 +43,7 @@ from smallobstacle.frame import InputError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from smallobstacle.samples import KINDS
+    from smallobstacle.planning.samples import KINDS
 
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--road-mask", metavar="PNG",
@@ -170,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     post_cfg, plan_cfg = postprocess_config(cfg), planning_config(cfg)
     if args.sample:
-        from smallobstacle.samples import road_mask
+        from smallobstacle.planning.samples import road_mask
 
         if args.seed < 0:
             raise InputError(f"--seed must be >= 0, got {args.seed}")

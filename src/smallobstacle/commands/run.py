@@ -76,7 +76,7 @@ from smallobstacle.commands._common import (
     output_dir,
 )
 from smallobstacle.config import planning_config, postprocess_config
-from smallobstacle.evaluation import path_distance_m
+from smallobstacle.evaluation.evaluator import path_distance_m
 from smallobstacle.frame import InputError
 
 log = logging.getLogger(__name__)

@@ -26,7 +26,7 @@ model:
   scene: both              # stage-1 classes: smallobstacle.labels.SCENE_CLASSES (indoor + outdoor)
   width: 320
   height: 240              # padded to 256 inside the network (a multiple of 32)
-  max_depth: 10.0          # metres mapped to 1.0 (smallobstacle.preprocess)
+  max_depth: 10.0          # metres mapped to 1.0 (smallobstacle.models.preprocess)
   depth_encoding: hha      # the depth branches read HHA (smallobstacle.geometry.hha); paper: depth
   fusion: sum              # f_RGB + f_D, element-wise
   obstacle_min_height_m: 0.02  # obstacle pixels within 2 cm of the ground plane: road (docs/results.md, the ablation); paper: null

@@ -21,7 +21,7 @@ model:
   scene: indoor            # stage-1 classes: smallobstacle.labels.SCENE_CLASSES (6 indoor)
   width: 640
   height: 480
-  max_depth: 10.0          # metres mapped to 1.0 (smallobstacle.preprocess)
+  max_depth: 10.0          # metres mapped to 1.0 (smallobstacle.models.preprocess)
   depth_encoding: depth    # the paper's input: depth (smallobstacle.geometry.hha for hha)
   fusion: sum              # f_RGB + f_D, element-wise
   backbone_weights: null   # ImageNet init: null, a torchvision .pth/.safetensors, or hub

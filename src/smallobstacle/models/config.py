@@ -5,7 +5,7 @@ model:
   scene: indoor            # stage-1 classes: smallobstacle.labels.SCENE_CLASSES[scene]
   width: 640               # network input, pixels (frames are resized to it)
   height: 480
-  max_depth: 10.0          # metres mapped to 1.0 by smallobstacle.preprocess
+  max_depth: 10.0          # metres mapped to 1.0 by smallobstacle.models.preprocess
   depth_encoding: depth    # the depth branches' input: depth (1 channel, the paper's) or
                            # hha (3 channels, smallobstacle.geometry.hha)
   hha_mounting: [1.2, 15.0]  # hha: camera height (m), pitch (deg) when no plane is found
@@ -15,7 +15,7 @@ model:
   stage1: {encoder: resnet50}   # or resnet18..152, mobilenet_v3_large/small,
                                 # efficientnet_lite0/1/2; optional decoder_channels (5),
                                 # decoder_blocks (5)
-  stage2: {encoder: resnet34}   # stage 2 also: roi_crop [h, w] (smallobstacle.crop; null:
+  stage2: {encoder: resnet34}   # stage 2 also: roi_crop [h, w] (smallobstacle.models.crop; null:
                                 # the whole frame at width x height, the paper's)
   flow: {...}              # owned by smallobstacle.models.flow, kept here as a mapping
 ```

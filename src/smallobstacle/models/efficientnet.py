@@ -18,7 +18,7 @@ The weights were trained in TensorFlow, so two TensorFlow habits are reproduced 
   the module traces and exports to ONNX (opset 17) for any input size; stride-1
   convolutions pad ``(k - 1) / 2`` on each side, as torch does.
 * **Input scaling** ``(x - 127) / 128`` on 0–255 RGB. The project's one preprocessing
-  path (:func:`smallobstacle.preprocess.to_tensors`) feeds ImageNet mean/std-normalised
+  path (:func:`smallobstacle.models.preprocess.to_tensors`) feeds ImageNet mean/std-normalised
   RGB, so a 3-channel model first undoes that with a fixed affine,
   ``((x · std + mean) · 255 − 127) / 128`` per channel (two non-persistent buffers, not
   parameters, so the state dict stays the package's). A 1-channel model (RedNet's depth
@@ -47,7 +47,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from smallobstacle.frame import InputError
-from smallobstacle.preprocess import IMAGENET_MEAN, IMAGENET_STD
+from smallobstacle.models.preprocess import IMAGENET_MEAN, IMAGENET_STD
 
 BN_EPS, BN_MOMENTUM = 1e-3, 0.01  # TensorFlow's epsilon and decay 0.99
 STEM_CHANNELS, HEAD_CHANNELS = 32, 1280  # not scaled in the Lite family

@@ -327,7 +327,8 @@ class RedNet(nn.Module):
         """Fused encoder features of one frame.
 
         Args:
-            rgb: ``(B, 3, H, W)`` float, ImageNet-normalised (:mod:`smallobstacle.preprocess`).
+            rgb: ``(B, 3, H, W)`` float, ImageNet-normalised
+                (:mod:`smallobstacle.models.preprocess`).
             depth: ``(B, 1, H, W)`` float, normalised metres (0 = no reading), or with
                 ``depth_channels=3`` ``(B, 3, H, W)`` the ImageNet-normalised HHA image.
 

@@ -39,8 +39,8 @@ from torch import Tensor, nn
 
 from smallobstacle.labels import OTHERS, ROAD
 from smallobstacle.models.flow import FlowNet, photometric_error, propagate
+from smallobstacle.models.preprocess import IMAGENET_STD
 from smallobstacle.models.rednet import pad_to_multiple
-from smallobstacle.preprocess import IMAGENET_STD
 from smallobstacle.roi import road_roi
 
 N_SKIPS = 4  # features 0..3 (strides 2..16) feed skips; feature 4 (stride 32) does not

@@ -31,9 +31,9 @@ segmented publishes a ``stop`` plan (zero Twist, empty Path) and the node goes o
 the robot with :class:`~smallobstacle.planning.control.Driver`: the plan's command, then
 the memory's guard, which turns a motion that would touch a remembered obstacle (one the
 camera no longer shows, 1.5 m ahead and nearer) into a detour, a turn or a stop. The
-driver steps once every ``dt`` (:func:`memory_driver`: the Twist rule's
-``rotate_time_s``, 1 s) of the frames' stamps, whatever the camera's rate, and the frames
-between get the last step's command (:mod:`smallobstacle.planning.stream_driver`). A step
+driver steps once every ``1 / --control-hz`` seconds (4 Hz, as ``run``'s) of the frames'
+stamps, whatever the camera's rate, and the frames between get the last step's command
+(:mod:`smallobstacle.planning.stream_driver`). A step
 with no pose within 0.2 s plans without the memory (counted, said once); odometry that
 jumps (a reset: farther than 0.5 m plus 2 m/s times the time since the last pose, or back
 in time) clears the memory, with a warning (:mod:`smallobstacle.geometry.poses`).
@@ -68,6 +68,7 @@ import sys
 import numpy as np
 
 from smallobstacle.frame import Frame, InputError
+from smallobstacle.planning.control import CONTROL_HZ
 from smallobstacle.ros2.messages import (
     CAMERA_FRAME,
     ROBOT_FRAME,
@@ -283,6 +284,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--robot-length-m", type=float, default=0.5,
                    help="the footprint's length for the memory's guard (its width is the "
                         "config's planning.robot_width_m)")
+    p.add_argument("--control-hz", type=float, default=CONTROL_HZ,
+                   help="with odometry: the driver's control rate, steps per second of the "
+                        "frames' stamps, the command held between (default: %(default)s, "
+                        "as run's)")
     p.add_argument("--goal-yaw-deg", type=float, default=None,
                    help="the goal's direction in the odometry frame: recovery turns and "
                         "detours stay within 90 deg of it (default: no limit)")
@@ -362,6 +367,8 @@ def _planner(args: argparse.Namespace) -> StreamPlanner:
     from smallobstacle.pipeline import Pipeline
     from smallobstacle.planning.backhalf import BackHalf
 
+    if not args.control_hz > 0:
+        raise InputError(f"--control-hz must be positive, got {args.control_hz}")
     segmenter = network_segmenter(args, backend=args.backend)  # the shipped model by default
     cfg = segmenter.config
     camera = CameraFlags(args.fx, args.fy, args.cx, args.cy, args.camera_height_m,
@@ -370,25 +377,30 @@ def _planner(args: argparse.Namespace) -> StreamPlanner:
     pipeline = Pipeline(segmenter, BackHalf(postprocess_config(cfg), plan_cfg))
     odometry = driver = None
     if args.odometry != "none":
-        odometry, driver = memory_driver(plan_cfg, args.robot_length_m)
+        odometry, driver = memory_driver(plan_cfg, args.robot_length_m,
+                                         control_hz=args.control_hz)
     goal_yaw = None if args.goal_yaw_deg is None else math.radians(args.goal_yaw_deg)
     return StreamPlanner(pipeline, rclpy_factory(), camera, robot_frame=args.robot_frame,
                          overlay=not args.no_overlay, odometry=odometry, driver=driver,
                          goal_yaw=goal_yaw)
 
 
-def memory_driver(plan_cfg, robot_length_m: float = 0.5, rule: TwistRule | None = None):
+def memory_driver(plan_cfg, robot_length_m: float = 0.5, rule: TwistRule | None = None,
+                  control_hz: float | None = None):
     """The node's ``(PoseHistory, GuardedDriver)``: the robot ``robot_length_m`` x
-    ``planning.robot_width_m``, the Twist rule's speed, yaw-rate limit and look-ahead, its
-    recovery turn over ``rotate_time_s`` (the driver's step: :class:`StreamPlanner` steps
-    it once every ``rotate_time_s`` seconds of the frames' stamps), ``planning.rotate_deg``."""
+    ``planning.robot_width_m``, the Twist rule's speed, yaw-rate limit and look-ahead,
+    ``planning.rotate_deg``; one driver step every ``1 / control_hz`` seconds of the
+    frames' stamps (:class:`StreamPlanner` steps it at that rate and holds the command
+    between), the recovery turn within the step; ``control_hz`` None: one step per the
+    rule's ``rotate_time_s``."""
     from smallobstacle.geometry.poses import PoseHistory
     from smallobstacle.planning.control import Driver, GuardedDriver, Robot
 
     rule = rule or TwistRule()
     robot = Robot(length_m=robot_length_m, width_m=plan_cfg.robot_width_m,
                   max_speed_mps=rule.speed_mps, max_yaw_rate=rule.max_yaw_rate)
-    return PoseHistory(), GuardedDriver(Driver(robot, rule.rotate_time_s, rule.lookahead_m,
+    dt = rule.rotate_time_s if control_hz is None else 1.0 / control_hz
+    return PoseHistory(), GuardedDriver(Driver(robot, dt, rule.lookahead_m,
                                                rotate_deg=plan_cfg.rotate_deg))
 
 

@@ -14,7 +14,7 @@ and then uses the current frame's own features (plain RedNet); with
 ``model.flow.propagate: false`` it never propagates (the ablation's "without flow
 propagation", ``--no-propagation``). Frames are resized to the
 config's network resolution (``model.width × model.height``) by
-:func:`smallobstacle.preprocess.to_tensors` and the class maps are resized back to the
+:func:`smallobstacle.models.preprocess.to_tensors` and the class maps are resized back to the
 frame's size with nearest-neighbour interpolation.
 
 With ``model.depth_encoding: hha`` the depth branches take the HHA image instead of the
@@ -45,7 +45,7 @@ obstacles (:func:`smallobstacle.roi.stage2_label`, the ground truth's own rule).
 
 Two interchangeable backends run the same four parts (stage-1 encoder, flow + warp,
 stage-1 decoder, stage 2): :class:`TorchBackend` and
-:class:`smallobstacle.export.OrtBackend` (onnxruntime on the exported graphs). The ROI
+:class:`smallobstacle.deployment.export.OrtBackend` (onnxruntime on the exported graphs). The ROI
 (Eq. 3) runs on the CPU with OpenCV between them.
 
 Weights are one ``safetensors`` file holding the :class:`TwoStageNet` state dict, keys
@@ -70,14 +70,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from smallobstacle.crop import crop_box, crop_intrinsics, cut, paste
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.geometry.camera import ground_plane
 from smallobstacle.geometry.hha import choose_ground, hha
 from smallobstacle.geometry.plane import GroundPlaneTracker, heights_at
 from smallobstacle.labels import OBSTACLE, ROAD, ROAD_SCENE_CLASSES, road_class_ids
 from smallobstacle.models.config import ModelConfig, model_config
+from smallobstacle.models.crop import crop_box, crop_intrinsics, cut, paste
 from smallobstacle.models.flow import FlowConfig, FlowNet, flow_config
+from smallobstacle.models.preprocess import depth_tensor, image_tensor, to_tensors
 from smallobstacle.models.two_stage import (
     TwoStageNet,
     binary_road,
@@ -85,7 +86,6 @@ from smallobstacle.models.two_stage import (
     roi_mask,
     stage2_classes,
 )
-from smallobstacle.preprocess import depth_tensor, image_tensor, to_tensors
 from smallobstacle.roi import stage2_label
 from smallobstacle.segmenters.base import SegResult
 
@@ -289,7 +289,7 @@ class NetworkSegmenter:
         onnx_dir: onnxruntime graphs written by ``smallobstacle export`` for this config
             and these weights (exported there first if the directory has no
             ``manifest.json``; an export from another network is an :class:`InputError`,
-            see :meth:`smallobstacle.export.OrtBackend.from_net`); None exports to a
+            see :meth:`smallobstacle.deployment.export.OrtBackend.from_net`); None exports to a
             temporary directory.
         precision: ``"fp32"``, ``"fp16"`` (torch only: float16 autocast on ``device``,
             meant for a GPU; :class:`TorchBackend`) or ``"int8"``: the INT8 graphs of
@@ -329,7 +329,7 @@ class NetworkSegmenter:
         if backend == "torch":
             self.backend = TorchBackend(self.net, self.size, device, precision)
         else:
-            from smallobstacle.export import OrtBackend
+            from smallobstacle.deployment.export import OrtBackend
             self.backend = OrtBackend.from_net(self.net, self.size, threads=threads,
                                                onnx_dir=onnx_dir,
                                                stage2_size=self.model_config.stage2_size,
@@ -416,7 +416,7 @@ class NetworkSegmenter:
 
     def _segment2_crop(self, frame: Frame, roi: np.ndarray, plane) -> np.ndarray:
         """Stage 2 on the ROI's box cut from the full-resolution frame
-        (:mod:`smallobstacle.crop`); ``roi`` ``(H, W)`` at the frame's size. Returns the
+        (:mod:`smallobstacle.models.crop`); ``roi`` ``(H, W)`` at the frame's size. Returns the
         ``(H, W)`` stage-2 classes, *others* outside the box and the ROI."""
         size = self.model_config.stage2.roi_crop
         box = crop_box(roi, size)

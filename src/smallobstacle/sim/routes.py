@@ -48,8 +48,8 @@ import cv2
 import numpy as np
 from skimage.graph import MCP_Geometric
 
+from smallobstacle.evaluation.metrics import polyline_touches
 from smallobstacle.labels import ROAD
-from smallobstacle.metrics import polyline_touches
 from smallobstacle.planning.destination import local_destination, robot_position
 
 CLEARANCE_CELLS = (2.0, 4.0, 8.0, 14.0, 24.0)  # w_k, in coarse cells of cell_px (~w/160) px

@@ -1,13 +1,13 @@
 """Stage 2's training samples cut as at run time: the ROI's box from the full frame.
 
 With ``model.stage2.roi_crop: [h, w]`` stage 2 runs on the road ROI's bounding box cut
-from the *full-resolution* frame and resized to ``h × w`` (:mod:`smallobstacle.crop`),
+from the *full-resolution* frame and resized to ``h × w`` (:mod:`smallobstacle.models.crop`),
 where a 5 cm obstacle 3 m away is about twice as wide as in the 320×240 frame the main
 cache holds. ``train.stage2_crops: true`` (with ``--stage 2``) trains stage 2 on the
 same cut-outs: :func:`build_crop_cache` reads every labelled frame once at full
 resolution, cuts the box of its *true* ROI (the filled outer contours of the true road,
 :func:`smallobstacle.roi.road_roi`, the rule the labels use) widened to the aspect
-ratio ``w / h`` (:func:`smallobstacle.crop.crop_box`), and stores
+ratio ``w / h`` (:func:`smallobstacle.models.crop.crop_box`), and stores
 
 ============ ===================== ==========================================
 file         shape, dtype          contents
@@ -15,7 +15,7 @@ file         shape, dtype          contents
 rgb          (N, h, w, 3) uint8    colour, bilinear
 depth        (N, h, w) float16     metres, nearest, 0 = no reading
 hha          (N, h, w, 3) uint8    HHA of the cut depth with the cut's intrinsics
-                                   (:func:`smallobstacle.crop.crop_intrinsics`) against
+                                   (:func:`smallobstacle.models.crop.crop_intrinsics`) against
                                    the run-time plane rule (tracker over the sequence,
                                    else the mounting, else ``model.hha_mounting``)
 label        (N, h, w) uint8       stage 2: road, obstacle, others (outside the ROI
@@ -43,10 +43,10 @@ import numpy as np
 from tqdm import tqdm
 
 from smallobstacle import labels
-from smallobstacle.crop import crop_box, crop_intrinsics, cut
 from smallobstacle.frame import InputError
 from smallobstacle.geometry.hha import DEFAULT_MOUNTING, hha, hha_ground
 from smallobstacle.geometry.plane import GroundPlaneTracker
+from smallobstacle.models.crop import crop_box, crop_intrinsics, cut
 from smallobstacle.roi import road_roi
 from smallobstacle.training.data import (  # noqa: F401  (CROPS: the folder's name)
     CROPS,

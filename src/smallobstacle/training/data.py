@@ -4,7 +4,7 @@ Reading a ``smallobstacle-v1`` frame costs far more than a training step can wai
 (its ``.flo`` file alone is 2.5 MB, 90 % of the frame's bytes, and the PNG decoding and
 resizing take about half a step per image), so :func:`build_cache` reads each source
 once, resizes every map to the network's input size with the same rules as
-:func:`smallobstacle.preprocess.to_tensors` (RGB bilinear, depth and labels nearest,
+:func:`smallobstacle.models.preprocess.to_tensors` (RGB bilinear, depth and labels nearest,
 flow bilinear with its values rescaled), and stores them as ``.npy`` files that
 :class:`TrainCache` memory-maps:
 

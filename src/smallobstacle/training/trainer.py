@@ -48,9 +48,9 @@ from tqdm import tqdm
 from smallobstacle.config import check_number, config_section
 from smallobstacle.frame import InputError
 from smallobstacle.labels import IGNORE, OTHERS
+from smallobstacle.models.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from smallobstacle.models.rednet import pad_to_multiple
 from smallobstacle.models.two_stage import TwoStageNet, apply_roi, roi_mask
-from smallobstacle.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from smallobstacle.training.augment import Augment
 from smallobstacle.training.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from smallobstacle.training.data import TrainCache
@@ -135,7 +135,7 @@ def augment_config(cfg: dict | None, size: tuple[int, int]) -> Augment:
 # ----------------------------------------------------------------------------- batches
 def to_batch(samples: list[dict], device: torch.device) -> dict[str, Tensor]:
     """Augmented samples → network tensors (the normalisation of
-    :func:`smallobstacle.preprocess.to_tensors`, batched): ``rgb``/``rgb_prev``
+    :func:`smallobstacle.models.preprocess.to_tensors`, batched): ``rgb``/``rgb_prev``
     ``(B,3,h,w)``, ``depth``/``depth_prev`` ``(B,1,h,w)`` metres, ``hha``/``hha_prev``
     ``(B,3,h,w)`` ImageNet-normalised (when the samples carry HHA), ``scene``/``label``
     ``(B,h,w)`` int64, ``flow`` ``(B,2,h,w)``, ``flow_valid`` ``(B,h,w)`` bool. A sample
@@ -305,7 +305,7 @@ def validate(net: TwoStageNet, cache: TrainCache, frames: int, max_depth: float,
     """Scores on the first ``frames`` frames of ``cache`` spread over it, run as at
     inference (no propagation, stage 2 on stage 1's ROI): ``miou1``, ``road_iou``,
     ``obstacle_iou`` (stage 2, after the ROI), fractions 0-1."""
-    from smallobstacle.metrics import ConfusionMatrix
+    from smallobstacle.evaluation.metrics import ConfusionMatrix
     from smallobstacle.models.two_stage import stage2_classes
 
     was_training = net.training
@@ -335,7 +335,7 @@ def validate_crops(net: TwoStageNet, cache, frames: int, max_depth: float,
     """Stage 2 alone on ``frames`` ROI cut-outs of a
     :class:`~smallobstacle.training.crops.CropCache` spread over it, on their true ROI:
     ``road_iou``, ``obstacle_iou`` (``miou1`` NaN: stage 1 does not run)."""
-    from smallobstacle.metrics import ConfusionMatrix
+    from smallobstacle.evaluation.metrics import ConfusionMatrix
     from smallobstacle.models.two_stage import stage2_classes
 
     was_training = net.training

@@ -2,7 +2,7 @@
 
 ``quantize_export(segmenter, record_feeds(segmenter, frames), out_dir)`` takes a
 :class:`~smallobstacle.segmenters.network.NetworkSegmenter` on the onnxruntime backend
-(float32 graphs, :mod:`smallobstacle.export`) and writes INT8 graphs of the same four
+(float32 graphs, :mod:`smallobstacle.deployment.export`) and writes INT8 graphs of the same four
 parts to ``out_dir``:
 
 1. **Calibration inputs**: the segmenter runs on the calibration frames and every input
@@ -40,8 +40,9 @@ parts to ``out_dir``:
    Every list goes into the manifest and the report.
 
 The manifest is the float export's with ``"precision": "int8"``, the new files' SHA-256,
-``"float_fingerprint"`` (the float network's :func:`~smallobstacle.export.net_fingerprint`,
-also kept as ``"fingerprint"``, so :meth:`~smallobstacle.export.OrtBackend.from_net`
+``"float_fingerprint"`` (the float network's
+:func:`~smallobstacle.deployment.export.net_fingerprint`,
+also kept as ``"fingerprint"``, so :meth:`~smallobstacle.deployment.export.OrtBackend.from_net`
 refuses INT8 graphs of another model with one line) and ``"float"``: the float graphs
 and op types.
 """
@@ -337,7 +338,7 @@ def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
     ``min_sqnr_db``, ``max_float_groups``, ``reduce_range`` and ``calibration_method`` as in
     :func:`quantize_graph`); the graphs named in ``float_graphs`` are copied in float
     whole, as :data:`FLOAT_GRAPHS` are. Returns the manifest."""
-    from smallobstacle.export import _sha256, check_export_dir
+    from smallobstacle.deployment.export import _sha256, check_export_dir
 
     backend = segmenter.backend
     float_manifest = backend.manifest

@@ -32,7 +32,7 @@ exported with the TorchScript-based exporter (``dynamo=False``), which needs no
 
 The contract for ``model.depth_encoding: hha``: the ``depth`` inputs take the HHA image,
 ``(1, 3, h, w)`` float32, ImageNet-normalised like ``rgb``
-(:func:`smallobstacle.preprocess.to_tensors` with a ground plane; the plane tracking and
+(:func:`smallobstacle.models.preprocess.to_tensors` with a ground plane; the plane tracking and
 the encoding run outside the graphs, in :class:`~smallobstacle.segmenters.network.
 NetworkSegmenter`).
 
@@ -66,7 +66,7 @@ from smallobstacle.models.two_stage import N_SKIPS, TwoStageNet
 
 OPSET = 17
 GRAPHS = ("stage1_encoder", "flow", "stage1_decoder", "stage2")
-PRECISIONS = ("fp32", "int8")  # float graphs, or smallobstacle.quantize's INT8 ones
+PRECISIONS = ("fp32", "int8")  # float graphs, or smallobstacle.deployment.quantize's INT8 ones
 FEATURES = [f"f{i}" for i in range(N_SKIPS + 1)]
 PREVIOUS = [f"p{i}" for i in range(N_SKIPS)]
 SKIPS = [f"s{i}" for i in range(N_SKIPS)]
@@ -309,7 +309,7 @@ class OrtBackend:
         An existing export of another input size, or from other weights or road classes
         (or one without a fingerprint, from an older version), is an :class:`InputError`:
         the directory is the user's, so it is not overwritten. ``precision="int8"`` loads
-        the INT8 graphs :mod:`smallobstacle.quantize` wrote to ``onnx_dir`` (they cannot
+        the INT8 graphs :mod:`smallobstacle.deployment.quantize` wrote to ``onnx_dir`` (they cannot
         be made without calibration frames: a missing or float export is an error), under
         the same fingerprint rule: INT8 graphs of another model are refused.
         """

@@ -20,7 +20,7 @@ PipelineResult` against the ground truth the frame carries in ``frame.extras`` (
   obstacles (:func:`predicted_obstacles`): the non-road pixels inside the Eq. 3 ROI of
   that road (:func:`smallobstacle.roi.road_roi`), as the ground truth defines obstacles
   (:func:`smallobstacle.sim.world.stage2_label`); their 8-connected components are the
-  predicted instances, matched by :func:`smallobstacle.metrics.instance_scores`.
+  predicted instances, matched by :func:`smallobstacle.evaluation.metrics.instance_scores`.
 * The headline ``odr`` counts the true obstacles within ``range_m`` and of at least
   ``min_area_px`` visible pixels (given at 640x480, scaled with the image area); ``nofp``
   counts the false predicted components of at least that area. ``odr_headline_by_size``
@@ -36,7 +36,7 @@ PipelineResult` against the ground truth the frame carries in ``frame.extras`` (
   the frames failed). Compare segmenters on ``median_failed_inf``, or on ``median`` only
   together with ``no_path``: the ``frames`` that entered differ between segmenters.
 * ``temporal_consistency``: mean over consecutive frame pairs of
-  :func:`smallobstacle.metrics.temporal_consistency` of the binary road images, the
+  :func:`smallobstacle.evaluation.metrics.temporal_consistency` of the binary road images, the
   previous warped by the ground-truth flow (mean IoU of road and non-road where the flow is
   valid).
 * ``fps``: frames per second of the segmenter and the back half (``timings_ms["total"]``).
@@ -52,11 +52,11 @@ from collections.abc import Sequence
 import numpy as np
 from scipy import ndimage
 
+from smallobstacle.evaluation.metrics import ConfusionMatrix, hausdorff_m, instance_scores
+from smallobstacle.evaluation.metrics import temporal_consistency as flow_consistency
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.labels import IGNORE, STAGE2_CLASSES, obstacle_instances
-from smallobstacle.metrics import ConfusionMatrix, hausdorff_m, instance_scores
-from smallobstacle.metrics import temporal_consistency as flow_consistency
 from smallobstacle.pipeline import PipelineResult, ground_model
 from smallobstacle.roi import predicted_obstacles  # noqa: F401 (re-exported)
 
