@@ -96,7 +96,7 @@ def test_cli_json_report(tiny, capsys):
     (["--scenario", "indoor", "--height", "5000"], "height must be an integer in 32..4096"),
     (["--scenario", "indoor", "--frames", "0"], "frames must be an integer in 1.."),
     (["--scenario", "indoor", "--world-split", "val"],
-     "unknown world split 'val'; expected one of train, test\n"),
+     "unknown world split 'val'; expected one of train, test, shift\n"),
     (["--split", "sim-indoor-test", "--frames", "3"], "--split fixes its own settings"),
     ([], "give --split NAME or --scenario"),
 ])
@@ -124,12 +124,14 @@ def test_other_settings_on_an_existing_dataset_are_refused(tiny, capsys):
 
 def test_splits_are_fixed_and_test_splits_use_test_worlds():
     assert set(SPLITS) == {f"sim-{s}-{k}" for s in ("indoor", "outdoor")
-                           for k in ("train", "test", "test-blur")}
+                           for k in ("train", "test", "test-blur")} | {"shift-adapt",
+                                                                       "shift-eval"}
     for name, sp in SPLITS.items():
-        assert sp.world_split == ("test" if "test" in name else "train")
+        assert sp.world_split == ("shift" if name.startswith("shift") else
+                                  "test" if "test" in name else "train")
         assert sp.blur == name.endswith("-blur") and (sp.width, sp.height) == (640, 480)
     assert SPLITS["sim-indoor-test-blur"].seed == SPLITS["sim-indoor-test"].seed
-    assert len({sp.seed for sp in SPLITS.values()}) == 4
+    assert len({sp.seed for sp in SPLITS.values()}) == 6
 
 
 def test_blurred_twin_has_the_same_world_and_nearly_the_same_ground_truth(tiny, tmp_path):

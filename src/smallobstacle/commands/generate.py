@@ -1,8 +1,10 @@
 """``smallobstacle generate``: write simulated RGB-D sequences in the dataset format.
 
 Either a benchmark split, ``--split sim-indoor-test --out DIR`` (the table in
-``smallobstacle.sim.generate``), or a free-form set, ``--scenario indoor --sequences 4
---frames 30 --seed 7 [--width 640 --height 480] [--world-split test] [--blur]``.
+``smallobstacle.sim.generate``; ``shift-adapt`` / ``shift-eval``: the shift world's
+unlabelled recording and its evaluation split), or a free-form set, ``--scenario indoor
+--sequences 4 --frames 30 --seed 7 [--width 640 --height 480] [--world-split
+test|shift] [--blur]``.
 Rerunning the same command resumes an interrupted run.
 """
 
@@ -18,8 +20,9 @@ FREE_FORM = ("scenario", "sequences", "frames", "seed", "width", "height", "worl
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--split", help="benchmark split: sim-{indoor,outdoor}-{train,test}"
-                        " or sim-{indoor,outdoor}-test-blur")
+    parser.add_argument("--split", help="benchmark split: sim-{indoor,outdoor}-{train,test},"
+                        " sim-{indoor,outdoor}-test-blur, or the shift world's shift-adapt "
+                        "(unlabelled) and shift-eval")
     parser.add_argument("--out", required=True, help="output dataset folder")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     parser.add_argument("--scenario", help="free-form: indoor or outdoor")
@@ -28,7 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, help="free-form: seed (default 0)")
     parser.add_argument("--width", type=int, help="free-form: image width (default 640)")
     parser.add_argument("--height", type=int, help="free-form: image height (default 480)")
-    parser.add_argument("--world-split", help="free-form: train or test assets (default train)")
+    parser.add_argument("--world-split", help="free-form: train, test or shift world "
+                        "(default train)")
     parser.add_argument("--blur", action="store_true", default=None,
                         help="free-form: physically rendered motion blur")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -49,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         sp = SPLITS[args.split]
         settings = dict(scenario=sp.scenario, sequences=sp.sequences, frames=sp.frames,
                         seed=sp.seed, split_kind=sp.world_split, width=sp.width,
-                        height=sp.height, blur=sp.blur)
+                        height=sp.height, blur=sp.blur, labelled=sp.labelled)
     elif args.scenario is not None:
         settings = dict(scenario=args.scenario,
                         sequences=2 if args.sequences is None else args.sequences,

@@ -6,7 +6,10 @@ distractors and a goal line 10-20 m ahead; each step renders RGB-D through the s
 model (with motion blur unless ``--no-blur``), runs the pipeline, drives the plan's first
 steps with a unicycle (:mod:`smallobstacle.sim.drive`) and checks the robot's footprint
 against the true geometry. Episode ``i`` uses seed ``--seed + i``, the same for every
-mode, so the modes drive the same episodes.
+mode, so the modes drive the same episodes. ``--world-split shift`` drives them in the
+shift world instead of the test world (docs/datasets.md, "The shift world": its own
+textures, meshes and light, the camera 0.5 m up pitched 8 deg down, a D415 depth sensor,
+whose noise rule sets the ``fused`` mode's reliable range).
 
 Perception modes (``--perception``, comma-separated):
 
@@ -93,6 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clearance-m", type=float, default=0.0,
                         help="the planner keeps this much more than the robot's half width "
                              "from obstacles (plans for a robot 2 x this wider; default: 0)")
+    parser.add_argument("--world-split", choices=("test", "shift"), default="test",
+                        help="the world the episodes are built in: the simulator's test "
+                             "world (default) or the shift world (low camera, D415)")
     parser.add_argument("--goal-m", default="10,20", metavar="LO,HI",
                         help="goal distance range in metres (default: 10,20)")
     parser.add_argument("--obstacles", default="3,10", metavar="LO,HI",
@@ -150,7 +156,8 @@ def episode_config(args: argparse.Namespace):
         raise InputError(f"--clearance-m must be in [0, 1] m, got {args.clearance_m}")
     if not args.heading_limit_deg >= 0:
         raise InputError(f"--heading-limit-deg must be >= 0, got {args.heading_limit_deg}")
-    return EpisodeConfig(width=width, height=height, blur=args.blur, partial=args.partial,
+    return EpisodeConfig(width=width, height=height, split=args.world_split,
+                         blur=args.blur, partial=args.partial,
                          memory=args.memory,
                          heading_limit_deg=args.heading_limit_deg or None,
                          goal_m=_pair(args.goal_m, float, "--goal-m"),
@@ -270,7 +277,8 @@ class _Runner:
 
         if scenario not in self._reliable:
             camera = self.episode_cfg.camera(scenario)
-            sensor = DepthSensor.for_scenario(scenario, camera.intrinsics.fx)
+            sensor = DepthSensor.for_world(scenario, self.episode_cfg.split,
+                                           camera.intrinsics.fx)
             self._reliable[scenario] = reliable_range_m(sensor.sigma, MIN_HEIGHT_M,
                                                         sensor.max_range_m)
         return self._reliable[scenario]
@@ -341,7 +349,7 @@ def _perceptions() -> tuple[str, ...]:
 
 # What defines a run's episodes: --resume continues only a run with the same values
 # (``overrides``: the --set values; ``config_sha256``: the resolved config they give).
-RUN_KEYS = ("scenarios", "perception", "seed", "size", "blur", "partial",
+RUN_KEYS = ("scenarios", "perception", "seed", "world_split", "size", "blur", "partial",
             "heading_limit_deg", "memory", "clearance_m", "goal_m", "obstacles", "config", "model",
             "precision", "overrides", "config_sha256")
 
@@ -357,6 +365,8 @@ def _recorded(run: dict, key: str, now=None):
         return {}
     if key == "config_sha256" and key not in run:
         return now
+    if key == "world_split" and key not in run:
+        return "test"  # written before --world-split
     return run.get(key)
 
 
@@ -404,6 +414,7 @@ def run(args: argparse.Namespace) -> int:
     runner = _Runner(args)  # validates everything (and builds the network) before work
     cfg, network, modes = runner.cfg, runner.network, runner.modes
     run_info = {"scenarios": scenarios, "perception": modes, "seed": args.seed,
+                "world_split": args.world_split,
                 "size": list(_size(args.size)), "blur": args.blur, "partial": args.partial,
                 "heading_limit_deg": args.heading_limit_deg, "clearance_m": args.clearance_m,
                 "memory": args.memory,

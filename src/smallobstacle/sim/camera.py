@@ -7,6 +7,10 @@ transform ``T_world_cam`` (a point ``p_cam`` maps to ``T @ [p_cam, 1]``).
 
 The paper's sensors sit "with a height of about 1.2m" (Sec. 4) and look ahead and down;
 ``pitch_deg`` is positive when the camera looks down, as in ``Frame.camera_pitch_deg``.
+The shift world's camera (:func:`world_camera`) sits low, as on a wheelchair or a small
+robot (GMRPD's D415 is "about half a metre" up: ../shared/docs/reference-facts.md):
+0.5 m up, pitched 8 deg down, with a D415's 65 deg horizontal field of view and the
+smaller, faster shake of wheels rather than steps.
 """
 
 from __future__ import annotations
@@ -90,6 +94,13 @@ class Shake:
     jitter_deg: float = 0.3
     bob_m: float = 0.01
     step_hz: float = 1.8
+
+
+# The shift world's camera (docs/datasets.md, "The shift world").
+SHIFT_HEIGHT_M = 0.5
+SHIFT_PITCH_DEG = 8.0
+SHIFT_HFOV_DEG = 65.0  # Intel RealSense D415 (reference-facts.md)
+SHIFT_SHAKE = Shake(rotation_deg=0.5, jitter_deg=0.4, bob_m=0.004, step_hz=3.0)
 
 
 @dataclass
@@ -196,6 +207,22 @@ class CameraModel:
         bob = shake.bob_m * np.sin(2 * np.pi * shake.step_hz * t + rng.uniform(0, 2 * np.pi))
         return [look_pose((x[i], y[i], self.height_m + bob[i]), yaw[i] + rot[i, 0],
                           self.pitch_deg + rot[i, 1], rot[i, 2]) for i in range(n_frames)]
+
+
+def world_camera(world_split: str, width: int = 640, height: int = 480,
+                 far: float = 60.0) -> CameraModel:
+    """The camera of a world split at ``width`` x ``height``: in train and test the
+    default :class:`CameraModel` (1.2 m, pitched 15 deg, fx = 525 px at 640 wide); in the
+    shift world ``SHIFT_HEIGHT_M`` up, pitched ``SHIFT_PITCH_DEG``, focal length from
+    ``SHIFT_HFOV_DEG`` (0.5 width / tan(HFOV / 2), about 502 px at 640 wide), with
+    ``SHIFT_SHAKE``."""
+    if world_split != "shift":
+        return CameraModel(width=width, height=height, far=far)
+    f = 0.5 * width / np.tan(np.radians(SHIFT_HFOV_DEG) / 2)
+    intrinsics = CameraIntrinsics(float(f), float(f), (width - 1) / 2.0, (height - 1) / 2.0)
+    return CameraModel(width=width, height=height, intrinsics=intrinsics,
+                       height_m=SHIFT_HEIGHT_M, pitch_deg=SHIFT_PITCH_DEG, far=far,
+                       shake=SHIFT_SHAKE)
 
 
 def project(points_world: np.ndarray, pose: np.ndarray,

@@ -4,7 +4,9 @@ the robot drives, and an episode ends on the goal, a collision or a time-out.
 **Setup** (:func:`make_episode`, deterministic in ``(scenario, seed)``):
 
 * the scene is a random one of :func:`smallobstacle.sim.scenes.build_scene` (the test
-  split, so meshes and floors the training split never shows), indoors always a corridor
+  split, so meshes and floors the training split never shows; ``split="shift"``: the
+  shift world, with its camera 0.5 m up pitched 8 deg down and its D415 depth sensor,
+  :func:`~smallobstacle.sim.camera.world_camera`), indoors always a corridor
   (a scene whose side walls stand more than 3.2 m apart, a room, is drawn again);
 * the goal is a line across the route at ``x = goal_x``, 10-20 m from the start: the
   paper's planner follows the road to a local destination and takes no goal, so
@@ -72,7 +74,7 @@ from smallobstacle.planning.control import (
     camera_driver,
     nearest_ground_m,
 )
-from smallobstacle.sim.camera import CameraModel
+from smallobstacle.sim.camera import CameraModel, world_camera
 from smallobstacle.sim.drive import Collider, Robot, arc, sweep_times
 from smallobstacle.sim.scenes import (
     SCENARIOS,
@@ -144,9 +146,11 @@ class EpisodeConfig:
         return 1.0 / self.control_hz
 
     def camera(self, scenario: str) -> CameraModel:
-        """The robot's camera: 1.2 m up, pitched 15 deg down, this config's image size."""
-        return CameraModel(width=self.width, height=self.height,
-                           far=60.0 if scenario == "indoor" else 120.0)
+        """The robot's camera at this config's image size: 1.2 m up, pitched 15 deg down
+        (the shift world's: 0.5 m up, 8 deg down, :func:`~smallobstacle.sim.camera.
+        world_camera`)."""
+        return world_camera(self.split, self.width, self.height,
+                            far=60.0 if scenario == "indoor" else 120.0)
 
 
 @dataclass(frozen=True)
@@ -228,7 +232,9 @@ def _draw_obstacles(rng: np.random.Generator, scene: Scene, goal_x: float, n: in
     pool: list[Part] = []
     for _ in range(20):  # draw plenty, keep n of those that fit
         drawn = small_obstacles(rng, scene.split, xs, band, cls, scene.floor_colour, texture,
-                                floor.period_m, 4.0 * n / (xs[1] - xs[0]), first_group=1)
+                                floor.period_m, 4.0 * n / (xs[1] - xs[0]), first_group=1,
+                                obstacle_textures=tuple(k for k in scene.textures
+                                                        if k.startswith("obstacle-")))
         pool = [p for p in drawn if not small_only or part_top(p) <= SMALL_M]
         if len(pool) >= n:
             break

@@ -13,12 +13,24 @@ sim-indoor-test-blur   indoor    test    10         30      300           1201  
 sim-outdoor-train      outdoor   train   40         30      1200          2101   no
 sim-outdoor-test       outdoor   test    10         30      300           2201   no
 sim-outdoor-test-blur  outdoor   test    10         30      300           2201   yes
+shift-adapt            indoor    shift   10         90      900           3101   no
+shift-eval             indoor    shift   10         30      300           3201   no
 =====================  ========  ======  =========  ======  ============  =====  ======
 
 All at 640x480, 15 frames/s along a walk at 0.8 m/s, camera 1.2 m high pitched 15 deg
 down with shake (``sim.camera.CameraModel``). *world* is the ``split`` passed to
 ``sim.World``: test worlds draw object meshes and floor/walkway textures that train
-worlds never use, so a test score measures generalisation. A ``-blur`` split has the
+worlds never use, so a test score measures generalisation. The ``shift`` world is
+neither (docs/datasets.md, "The shift world"): its own texture families, household
+meshes and light, the camera 0.5 m up pitched 8 deg down (``sim.camera.world_camera``)
+and a RealSense D415 (``DepthSensor.d400``), described in ``meta.json``'s
+``depth_sensor``. ``shift-adapt`` is an *unlabelled* recording to adapt on (longer
+sequences, 6 s each, for labels carried back from nearer views): rgb, depth and
+``poses.txt`` only, every ``label/`` pixel 255 (ignore; the format requires the file)
+and ``meta.json`` ``"labelled": false``; no scene, instance, flow or path files.
+``shift-eval`` is its evaluation split, other worlds of the same kind, with every
+ground-truth file. Every split's seed differs, so no two splits share a world (the
+``-blur`` twins aside). A ``-blur`` split has the
 same seed, hence the same worlds and trajectories as its sharp twin; its RGB is the mean
 of ``BLUR_SUBFRAMES`` renders along the camera motion during an exposure of half the
 frame interval centred on the frame's pose (``World.render_blurred``), and its depth
@@ -65,7 +77,7 @@ import numpy as np
 
 from smallobstacle import __version__
 from smallobstacle.frame import InputError
-from smallobstacle.labels import ROAD_SCENE_CLASSES, SCENE_CLASSES
+from smallobstacle.labels import IGNORE, ROAD_SCENE_CLASSES, SCENE_CLASSES
 from smallobstacle.sim.scenes import SCENARIOS
 from smallobstacle.sim.scenes import SPLITS as WORLD_SPLITS
 from smallobstacle.sources.smallobs import (
@@ -94,6 +106,7 @@ class Split:
     blur: bool = False
     width: int = 640
     height: int = 480
+    labelled: bool = True  # False: label/ all 255, no scene, instance, flow or path files
 
 
 SPLITS: dict[str, Split] = {
@@ -103,7 +116,12 @@ SPLITS: dict[str, Split] = {
     "sim-outdoor-train": Split("outdoor", "train", 40, 30, 2101),
     "sim-outdoor-test": Split("outdoor", "test", 10, 30, 2201),
     "sim-outdoor-test-blur": Split("outdoor", "test", 10, 30, 2201, blur=True),
+    "shift-adapt": Split("indoor", "shift", 10, 90, 3101, labelled=False),
+    "shift-eval": Split("indoor", "shift", 10, 30, 3201),
 }
+UNLABELLED_NOTE = ("an unlabelled recording for adapting: every label/ pixel is 255 "
+                   "(ignore), written only because the format requires the file; its true "
+                   "labels are not written")
 
 
 @dataclass
@@ -147,10 +165,15 @@ def check_args(scenario: str, sequences: int, frames: int, seed: int, world_spli
 
 
 def _meta(scenario: str, sequences: int, frames: int, seed: int, world_split: str, width: int,
-          height: int, blur: bool, split: str | None) -> dict:
-    from smallobstacle.sim.camera import CameraModel
+          height: int, blur: bool, split: str | None, labelled: bool = True) -> dict:
+    from smallobstacle.sim.camera import world_camera
 
-    camera = CameraModel(width=width, height=height)
+    camera = world_camera(world_split, width, height)
+    extra = {}
+    if world_split == "shift":
+        extra["depth_sensor"] = depth_sensor_meta(scenario, world_split, camera.intrinsics.fx)
+    if not labelled:
+        extra.update(labelled=False, label_note=UNLABELLED_NOTE)
     return {
         "width": width, "height": height, "intrinsics": camera.intrinsics.to_dict(),
         "camera_height_m": camera.height_m, "camera_pitch_deg": camera.pitch_deg,
@@ -159,8 +182,24 @@ def _meta(scenario: str, sequences: int, frames: int, seed: int, world_split: st
         "sequences": [sequence_name(s) for s in range(sequences)],
         "split": split, "world_split": world_split, "seed": seed, "blur": blur,
         "frames_per_sequence": frames, "fps": FPS,
-        "generator": f"smallobstacle {__version__}",
+        "generator": f"smallobstacle {__version__}", **extra,
     }
+
+
+def depth_sensor_meta(scenario: str, world_split: str, focal_px: float) -> dict:
+    """The world's depth sensor as ``meta.json`` records it (the shift world's D415): its
+    noise rule ``sigma(z) = z^2 subpixel_px / (focal_px baseline_m)`` and the depth to
+    which three sigma stay under 5 cm (``segmenters.fused.reliable_range_m``)."""
+    from smallobstacle.segmenters.fused import reliable_range_m
+    from smallobstacle.sim.sensor import DepthSensor
+
+    sensor = DepthSensor.for_world(scenario, world_split, focal_px)
+    return {"kind": sensor.kind, "model": "Intel RealSense D415",
+            "baseline_m": sensor.baseline_m, "subpixel_px": sensor.sigma_d_px,
+            "focal_px": round(float(focal_px), 4), "min_range_m": sensor.min_range_m,
+            "max_range_m": sensor.max_range_m,
+            "sigma_m": "z^2 * subpixel_px / (focal_px * baseline_m)",
+            "reliable_range_m": reliable_range_m(sensor.sigma, 0.05, sensor.max_range_m)}
 
 
 def _prepare_out(out: Path, meta: dict) -> None:
@@ -200,6 +239,7 @@ class _SequenceJob:
     width: int
     height: int
     blur: bool
+    labelled: bool = True
 
 
 def _seed(*keys: int) -> int:
@@ -211,7 +251,7 @@ def generate_sequence(job: _SequenceJob, progress=None) -> dict[str, float]:
 
     ``progress``: optional callable ``(n_frames_done)`` called after each written frame.
     """
-    from smallobstacle.sim.camera import CameraModel, exposure_poses
+    from smallobstacle.sim.camera import exposure_poses, world_camera
     from smallobstacle.sim.flow import flow_from_depth
     from smallobstacle.sim.routes import walking_route
     from smallobstacle.sim.world import World
@@ -219,7 +259,7 @@ def generate_sequence(job: _SequenceJob, progress=None) -> dict[str, float]:
     parts = dict.fromkeys(PARTS, 0.0)
     name = sequence_name(job.sequence)
     writer = SmallObsWriter(job.out, {})
-    camera = CameraModel(width=job.width, height=job.height)
+    camera = world_camera(job.world_split, job.width, job.height)
     with World(job.scenario, seed=_seed(job.seed, job.sequence), split=job.world_split,
                camera=camera, length_m=scene_length_m(job.frames)) as world:
         # frames + 2 poses: frame k is pose k + 1; its neighbours bound the blur exposure.
@@ -244,15 +284,21 @@ def generate_sequence(job: _SequenceJob, progress=None) -> dict[str, float]:
             t0 = time.perf_counter()
             obs = render(k)
             t1 = time.perf_counter()
-            flow = valid = None
-            if previous is not None:
+            flow = valid = route = None
+            if previous is not None and job.labelled:
                 flow, valid = flow_from_depth(obs.depth_true, obs.pose, previous.pose,
                                               obs.intrinsics, depth_prev_true=previous.depth_true)
             t2 = time.perf_counter()
-            route = walking_route(obs.label, seed=_seed(job.seed, job.sequence, k, 2))
+            if job.labelled:
+                route = walking_route(obs.label, seed=_seed(job.seed, job.sequence, k, 2))
             t3 = time.perf_counter()
-            writer.write_frame(name, k, obs.rgb, obs.depth, obs.label, scene=obs.scene,
-                               instance=obs.instance, flow=flow, flow_valid=valid, path=route)
+            if job.labelled:
+                writer.write_frame(name, k, obs.rgb, obs.depth, obs.label, scene=obs.scene,
+                                   instance=obs.instance, flow=flow, flow_valid=valid,
+                                   path=route)
+            else:  # the recording a user has: no ground truth
+                writer.write_frame(name, k, obs.rgb, obs.depth,
+                                   np.full(obs.label.shape, IGNORE, np.uint8))
             t4 = time.perf_counter()
             for part, dt in zip(PARTS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
                 parts[part] += dt
@@ -293,10 +339,11 @@ def _worker(job: _SequenceJob) -> dict[str, float]:
 def generate(out_dir: Path | str, scenario: str, sequences: int, frames: int, seed: int,
              split_kind: str = "train", width: int = 640, height: int = 480, workers: int = 2,
              blur: bool = False, split: str | None = None,
-             progress_bar: bool = True) -> GenerateResult:
-    """Write ``sequences`` x ``frames`` simulated frames with all ground truth to ``out_dir``.
+             progress_bar: bool = True, labelled: bool = True) -> GenerateResult:
+    """Write ``sequences`` x ``frames`` simulated frames with all ground truth to ``out_dir``
+    (``labelled=False``: without it, label/ all 255 and ``meta.json`` saying so).
 
-    ``split_kind``: the world split (``"train"`` or ``"test"`` assets). ``workers``: worker
+    ``split_kind``: the world split (``"train"``, ``"test"`` or ``"shift"``). ``workers``: worker
     processes (forkserver/spawn context, one ``World`` per sequence per worker; 1 = this
     process). Resumes an interrupted run of the same arguments (module docstring).
     ``split``: the benchmark split name recorded in ``meta.json`` (``None`` free-form).
@@ -307,7 +354,7 @@ def generate(out_dir: Path | str, scenario: str, sequences: int, frames: int, se
     check_args(scenario, sequences, frames, seed, split_kind, width, height, workers)
     out = Path(out_dir)
     _prepare_out(out, _meta(scenario, sequences, frames, seed, split_kind, width, height, blur,
-                            split))
+                            split, labelled))
     jobs, skipped = [], 0
     for s in range(sequences):
         seq_dir = out / sequence_name(s)
@@ -317,7 +364,7 @@ def generate(out_dir: Path | str, scenario: str, sequences: int, frames: int, se
             if seq_dir.exists():
                 remove_partials(seq_dir)
             jobs.append(_SequenceJob(str(out), scenario, split_kind, seed, s, frames, done,
-                                     width, height, blur))
+                                     width, height, blur, labelled))
     todo = sum(j.frames - j.start for j in jobs)
     parts = dict.fromkeys(PARTS, 0.0)
     t0 = time.perf_counter()

@@ -18,10 +18,19 @@ class, and the two flags that make the stage-2 ground truth: ``walkable`` and
   quarter are coloured or textured like the floor. And flat distractors that are
   *not* obstacles (painted markings, colour patches, shadows, stains, manhole covers,
   floor mats): polygons 0.5-2 mm above the floor, labelled as the floor.
+* The ``shift`` split (a user's world, neither train nor test; docs/datasets.md, "The
+  shift world"): the same layouts, but every texture from the families reserved for it
+  (:data:`smallobstacle.sim.textures.SHIFT`: floors, walls, ceiling, mats, covers, road,
+  verge, facades; half the boxes that are not floor-like printed or dotted), household
+  meshes instead of ``random_urdfs`` (:data:`SHIFT_MESHES`: the duck, bunny, teddy, mug,
+  lego brick, torus, toys, domino, jenga block of ``pybullet_data``), and other light:
+  tinted (warm or cool), low and raking, less ambient and more diffuse and specular
+  light, with cast shadows (:func:`shift_lighting`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 from dataclasses import dataclass, field
@@ -32,8 +41,12 @@ from smallobstacle.frame import InputError
 from smallobstacle.sim import textures as tx
 
 SCENARIOS = ("indoor", "outdoor")
-SPLITS = ("train", "test")
-MESH_IDS = {"train": (0, 800), "test": (800, 1000)}
+SPLITS = ("train", "test", "shift")
+MESH_IDS = {"train": (0, 800), "test": (800, 1000)}  # pybullet_data/random_urdfs/NNN
+SHIFT_MESHES = ("duck.obj", "bunny.obj", "teddy2_VHACD_CHs.obj", "objects/mug.obj",
+                "lego/lego.obj", "torus/torus_textured.obj", "toys/shape_sorter.obj",
+                "toys/concave_box.obj", "toys/prism.obj", "domino/domino.obj",
+                "jenga/jenga.obj")  # under pybullet_data: the shift split's meshes
 OBSTACLE_SIZE_M = (0.05, 0.5)  # the paper's 5 cm .. 50 cm
 
 
@@ -79,6 +92,13 @@ class Scene:
     sky: tuple | None = None  # ((r, g, b) zenith, (r, g, b) horizon) in [0, 1], outdoor
     floor_colour: tuple = (0.5, 0.5, 0.5)
     obstacle_groups: list[int] = field(default_factory=list)
+    # The renderer's light (pybullet getCameraImage): colour (None = white, pybullet's
+    # default), ambient / diffuse / specular coefficients, and cast shadows.
+    light_colour: tuple | None = None
+    ambient: float = 0.65
+    diffuse: float = 0.45
+    specular: float = 0.02
+    shadows: bool = False
 
 
 def yaw_quat(yaw_rad: float) -> tuple:
@@ -102,6 +122,13 @@ def mesh_path(i: int) -> str:
     import pybullet_data
 
     return os.path.join(pybullet_data.getDataPath(), "random_urdfs", f"{i:03d}", f"{i:03d}.obj")
+
+
+def shift_mesh_path(name: str) -> str:
+    """The file of one of :data:`SHIFT_MESHES`."""
+    import pybullet_data
+
+    return os.path.join(pybullet_data.getDataPath(), name)
 
 
 @functools.lru_cache(maxsize=1024)
@@ -142,8 +169,13 @@ def _rect(sx: float, sy: float, yaw: float) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 def small_obstacles(rng: np.random.Generator, split: str, x_range, y_range, cls: str,
                     floor_colour, floor_texture: str, floor_period: float,
-                    density_per_m: float, first_group: int) -> list[Part]:
-    """Obstacles standing on z = 0 inside ``x_range`` x ``y_range`` (metres)."""
+                    density_per_m: float, first_group: int,
+                    obstacle_textures: tuple[str, ...] = ()) -> list[Part]:
+    """Obstacles standing on z = 0 inside ``x_range`` x ``y_range`` (metres).
+
+    ``obstacle_textures``: keys of the scene's textures that half the boxes which are not
+    floor-like wear (the shift split's printed and dotted boxes; none in train and test).
+    """
     lo, hi = OBSTACLE_SIZE_M
     n = rng.poisson(density_per_m * (x_range[1] - x_range[0]))
     parts: list[Part] = []
@@ -168,6 +200,9 @@ def small_obstacles(rng: np.random.Generator, split: str, x_range, y_range, cls:
             e[int(rng.integers(3))] = s
             tex = dict(texture=floor_texture, period_m=floor_period,
                        rgba=(1.0, 1.0, 1.0, 1.0)) if like_floor and rng.random() < 0.5 else {}
+            if obstacle_textures and not like_floor and rng.random() < 0.5:
+                tex = dict(texture=tx.pick(rng, obstacle_textures), period_m=float(e.max()),
+                           rgba=(1.0, 1.0, 1.0, 1.0))
             parts.append(Part("box", tuple(e), (x, y, e[2] / 2), orientation=yaw_quat(
                 rng.uniform(0, np.pi)), **{**common, **tex}))
         elif kind == "cylinder":
@@ -178,8 +213,8 @@ def small_obstacles(rng: np.random.Generator, split: str, x_range, y_range, cls:
         elif kind == "sphere":
             parts.append(Part("sphere", (s / 2,), (x, y, s / 2), **common))
         else:
-            i = int(rng.integers(*MESH_IDS[split]))
-            path = mesh_path(i)
+            path = (shift_mesh_path(tx.pick(rng, SHIFT_MESHES)) if split == "shift"
+                    else mesh_path(int(rng.integers(*MESH_IDS[split]))))
             q = random_quat(rng)
             v = mesh_vertices(path) @ quat_matrix(q).T
             ext = np.ptp(v, axis=0)
@@ -191,8 +226,10 @@ def small_obstacles(rng: np.random.Generator, split: str, x_range, y_range, cls:
 
 
 def flat_distractors(rng: np.random.Generator, scenario: str, x_range, y_range, cls: str,
-                     floor_colour, textures: dict, density_per_m: float) -> list[Part]:
-    """Flat, walkable appearance changes 0.5-2 mm above z = 0 (labelled as the floor)."""
+                     floor_colour, textures: dict, density_per_m: float,
+                     split: str = "train") -> list[Part]:
+    """Flat, walkable appearance changes 0.5-2 mm above z = 0 (labelled as the floor);
+    mats and covers textured with ``split``'s families."""
     n = rng.poisson(density_per_m * (x_range[1] - x_range[0]))
     kinds = (["marking", "patch", "shadow", "stain", "mat", "manhole"] if scenario == "indoor"
              else ["marking", "marking", "patch", "shadow", "stain", "manhole"])
@@ -221,13 +258,16 @@ def flat_distractors(rng: np.random.Generator, scenario: str, x_range, y_range, 
         elif kind == "mat":
             poly = _rect(rng.uniform(0.5, 1.2), rng.uniform(0.6, 2.0), yaw)
             key = f"mat{len(textures)}"
-            textures[key] = tx.texture("carpet", rng)
+            textures[key] = tx.texture(tx.pick(rng, tx.surface_families(scenario, split,
+                                                                        "mat")), rng)
             colour, extra = (1.0, 1.0, 1.0), dict(texture=key, period_m=0.5)
         else:  # manhole cover / floor drain
             r = rng.uniform(0.15, 0.4) if scenario == "outdoor" else rng.uniform(0.1, 0.25)
             poly = _blob(rng, r, 0.0, 32) if scenario == "outdoor" else _rect(2 * r, 2 * r, 0)
             key = f"grid{len(textures)}"
-            textures[key] = tx.texture("grid", rng, base=np.full(3, rng.uniform(0.2, 0.45)))
+            textures[key] = tx.texture(tx.pick(rng, tx.surface_families(scenario, split,
+                                                                        "cover")),
+                                       rng, base=np.full(3, rng.uniform(0.2, 0.45)))
             colour, extra = (1.0, 1.0, 1.0), dict(texture=key, period_m=2 * r)
         parts.append(Part("flat", (), (x, y, h), cls, rgba=_rgba(colour), walkable=True,
                           polygon=poly, **extra))
@@ -294,8 +334,10 @@ def indoor(rng: np.random.Generator, split: str, length_m: float) -> Scene:
     x0, x1 = -3.0, length_m
     xs, xc = x1 - x0, (x0 + x1) / 2
     wall_colour = tx.random_colour(rng, sat=(0.0, 0.3), val=(0.6, 0.95))
-    textures["wall"] = tx.texture("plain", rng, base=wall_colour)
-    textures["ceiling"] = tx.texture(str(rng.choice(["plain", "tiles"])), rng,
+    textures["wall"] = tx.texture(tx.pick(rng, tx.surface_families("indoor", split, "wall")),
+                                  rng, base=wall_colour)
+    textures["ceiling"] = tx.texture(tx.pick(rng, tx.surface_families("indoor", split,
+                                                                      "ceiling")), rng,
                                      base=tx.random_colour(rng, sat=(0, 0.1), val=(0.8, 1.0)))
     parts = [
         _box((xs, width + 0.4, 0.05), (xc, y_off, -0.025), "floor", texture="floor",
@@ -354,12 +396,15 @@ def indoor(rng: np.random.Generator, split: str, length_m: float) -> Scene:
     # About 0-8 obstacles in view: the floor is seen from 1.5 m to ~10-15 m ahead.
     density = 0.0 if rng.random() < 0.1 else rng.uniform(0.05, 0.4)
     parts += small_obstacles(rng, split, xr, band, "objects", floor_colour, "floor",
-                             floor_period, density, first_group=1)
+                             floor_period, density, first_group=1,
+                             obstacle_textures=add_obstacle_textures(rng, "indoor", split,
+                                                                     textures))
     parts += flat_distractors(rng, "indoor", (0.5, x1 - 1.0), band, "floor", floor_colour,
-                              textures, rng.uniform(0.2, 0.8))
+                              textures, rng.uniform(0.2, 0.8), split)
     light = (rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 1.0)
-    return Scene("indoor", split, parts, textures, length_m, min(0.5, width / 2 - 0.5),
-                 light, None, tuple(floor_colour))
+    scene = Scene("indoor", split, parts, textures, length_m, min(0.5, width / 2 - 0.5),
+                  light, None, tuple(floor_colour))
+    return shift_lighting(scene, rng) if split == "shift" else scene
 
 
 # --------------------------------------------------------------------------------------
@@ -371,10 +416,14 @@ def outdoor(rng: np.random.Generator, split: str, length_m: float) -> Scene:
     fam = families("outdoor", split)
     walk_colour = tx.random_colour(rng, sat=(0.0, 0.35), val=(0.35, 0.8))
     textures["walk"] = tx.texture(str(rng.choice(fam)), rng, base=walk_colour)
-    textures["asphalt"] = tx.texture("asphalt", rng, base=np.full(3, rng.uniform(0.2, 0.35)))
+    textures["asphalt"] = tx.texture(tx.pick(rng, tx.surface_families("outdoor", split,
+                                                                      "road")),
+                                     rng, base=np.full(3, rng.uniform(0.2, 0.35)))
     grass = rng.random() < 0.7
     verge_base = (np.array([0.25, 0.45, 0.15]) if grass else np.array([0.4, 0.3, 0.2]))
-    textures["verge"] = tx.texture("grass", rng, base=verge_base * rng.uniform(0.7, 1.2))
+    textures["verge"] = tx.texture(tx.pick(rng, tx.surface_families("outdoor", split,
+                                                                    "verge")),
+                                   rng, base=verge_base * rng.uniform(0.7, 1.2))
     walk_period = float(rng.uniform(0.8, 2.0))
     ww = rng.uniform(2.5, 5.0)
     curb_h = rng.uniform(0.08, 0.15)
@@ -403,7 +452,8 @@ def outdoor(rng: np.random.Generator, split: str, length_m: float) -> Scene:
         while x < x1:
             w, h = rng.uniform(6, 20), rng.uniform(5, 20)
             key = f"facade{len(textures)}"
-            textures[key] = tx.texture("facade", rng, base=tx.random_colour(
+            textures[key] = tx.texture(tx.pick(rng, tx.surface_families(
+                "outdoor", split, "facade")), rng, base=tx.random_colour(
                 rng, sat=(0.0, 0.4), val=(0.4, 0.9)))
             d = rng.uniform(0, 2.0)
             parts.append(_box((w, 1.0, h), (x + w / 2, side_y + sign * (0.5 + d), h / 2),
@@ -473,14 +523,48 @@ def outdoor(rng: np.random.Generator, split: str, length_m: float) -> Scene:
     # About 0-8 obstacles in view: the walkway is seen from 1.5 m to ~30 m ahead.
     density = 0.0 if rng.random() < 0.1 else rng.uniform(0.05, 0.3)
     parts += small_obstacles(rng, split, xr, band, "object", walk_colour, "walk",
-                             walk_period, density, first_group=1)
+                             walk_period, density, first_group=1,
+                             obstacle_textures=add_obstacle_textures(rng, "outdoor", split,
+                                                                     textures))
     parts += flat_distractors(rng, "outdoor", (0.5, length_m + 6.0), band, "flat",
-                              walk_colour, textures, rng.uniform(0.2, 0.8))
+                              walk_colour, textures, rng.uniform(0.2, 0.8), split)
     sky = (tuple(np.array([0.35, 0.55, 0.85]) * rng.uniform(0.8, 1.1)),
            tuple(np.array([0.8, 0.85, 0.9]) * rng.uniform(0.85, 1.1)))
     light = (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.8, 1.5))
-    return Scene("outdoor", split, parts, textures, length_m, min(0.4, ww / 2 - 0.5), light,
-                 sky, tuple(walk_colour))
+    scene = Scene("outdoor", split, parts, textures, length_m, min(0.4, ww / 2 - 0.5), light,
+                  sky, tuple(walk_colour))
+    return shift_lighting(scene, rng) if split == "shift" else scene
+
+
+def add_obstacle_textures(rng: np.random.Generator, scenario: str, split: str,
+                          textures: dict) -> tuple[str, ...]:
+    """Adds ``split``'s obstacle textures (one per family, random colours; none in train
+    and test, which draw nothing here) to ``textures``; returns their keys."""
+    keys = []
+    for family in tx.surface_families(scenario, split, "obstacle"):
+        key = f"obstacle-{family}"
+        textures[key] = tx.texture(family, rng,
+                                   base=tx.random_colour(rng, sat=(0.3, 1.0), val=(0.3, 1.0)))
+        keys.append(key)
+    return tuple(keys)
+
+
+def shift_lighting(scene: Scene, rng: np.random.Generator) -> Scene:
+    """The shift world's light on ``scene``: a warm (tungsten) or cool (daylight, LED)
+    tint, a low raking direction (20-35 deg above the horizon), less ambient and more
+    diffuse and specular light than train and test (0.65 / 0.45 / 0.02), cast shadows."""
+    warm = rng.random() < 0.5
+    colour = ((1.0, rng.uniform(0.78, 0.88), rng.uniform(0.55, 0.7)) if warm
+              else (rng.uniform(0.8, 0.9), rng.uniform(0.9, 0.97), 1.0))
+    azimuth = rng.uniform(0, 2 * np.pi)
+    elevation = np.radians(rng.uniform(20, 35))
+    direction = (float(np.cos(azimuth) * np.cos(elevation)),
+                 float(np.sin(azimuth) * np.cos(elevation)), float(np.sin(elevation)))
+    return dataclasses.replace(scene, light_direction=direction,
+                               light_colour=tuple(float(c) for c in colour),
+                               ambient=float(rng.uniform(0.35, 0.5)),
+                               diffuse=float(rng.uniform(0.6, 0.8)),
+                               specular=float(rng.uniform(0.15, 0.35)), shadows=True)
 
 
 def families(scenario: str, split: str) -> tuple[str, ...]:

@@ -32,7 +32,12 @@ import numpy as np
 from smallobstacle import labels
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.roi import road_roi, stage2_label  # noqa: F401 (both re-exported by sim)
-from smallobstacle.sim.camera import CameraModel, exposure_poses, interpolate_pose
+from smallobstacle.sim.camera import (
+    CameraModel,
+    exposure_poses,
+    interpolate_pose,
+    world_camera,
+)
 from smallobstacle.sim.flow import flow_from_depth
 from smallobstacle.sim.scenes import SCENARIOS, SPLITS, Part, Scene, build_scene
 from smallobstacle.sim.sensor import DepthSensor
@@ -80,13 +85,17 @@ class World:
     Args:
         scenario: ``"indoor"`` or ``"outdoor"``.
         seed: scene seed; the same (scenario, seed, split) builds the same scene.
-        split: ``"train"`` or ``"test"`` (test uses meshes and floor textures train never
-            uses, see :mod:`smallobstacle.sim.scenes`).
-        camera: the camera model (default 640x480, 1.2 m, pitched 15 deg down).
-        sensor: depth sensor model (default: structured light indoors, stereo outdoors).
+        split: ``"train"``, ``"test"`` (test uses meshes and floor textures train never
+            uses, see :mod:`smallobstacle.sim.scenes`) or ``"shift"`` (a world that is
+            neither: its own textures, meshes and light, a low camera and a D400).
+        camera: the camera model (default :func:`~smallobstacle.sim.camera.world_camera`
+            of ``split``: 640x480, 1.2 m, pitched 15 deg down; shift 0.5 m, 8 deg).
+        sensor: depth sensor model (default :meth:`DepthSensor.for_world`: structured
+            light indoors, stereo outdoors; a D415 in the shift world).
         length_m: walkable length of the scene along +x.
         shadows: let the renderer cast shadows (about doubles the render time; flat
-            dark distractors stand in for shadows by default).
+            dark distractors stand in for shadows in train and test); None: the scene's
+            choice (``Scene.shadows``: on in the shift world only).
         scene: a prebuilt :class:`~smallobstacle.sim.scenes.Scene` of ``scenario`` to
             render instead of the random one ``(scenario, seed, split)`` builds (tests and
             tools: a bare wall, a single obstacle); ``seed`` still drives the noise.
@@ -94,7 +103,7 @@ class World:
 
     def __init__(self, scenario: str, seed: int, split: str = "train",
                  camera: CameraModel | None = None, sensor: DepthSensor | None = None,
-                 length_m: float = 30.0, shadows: bool = False,
+                 length_m: float = 30.0, shadows: bool | None = None,
                  scene: Scene | None = None) -> None:
         import pybullet as p
 
@@ -104,14 +113,15 @@ class World:
         if split not in SPLITS:
             raise InputError(f"unknown split {split!r} (expected one of {', '.join(SPLITS)})")
         self.scenario, self.seed, self.split = scenario, int(seed), split
-        self.camera = camera or CameraModel(far=60.0 if scenario == "indoor" else 120.0)
-        self.sensor = sensor or DepthSensor.for_scenario(scenario, self.camera.intrinsics.fx)
-        self.shadows = shadows
+        self.camera = camera or world_camera(split, far=60.0 if scenario == "indoor" else 120.0)
+        self.sensor = sensor or DepthSensor.for_world(scenario, split,
+                                                      self.camera.intrinsics.fx)
         base = [self.seed, SPLITS.index(split), SCENARIOS.index(scenario)]
         if scene is not None and scene.scenario != scenario:
             raise InputError(f"scene: built for {scene.scenario!r}, not {scenario!r}")
         self.scene: Scene = scene if scene is not None else build_scene(
             scenario, np.random.default_rng(base), split, length_m)
+        self.shadows = self.scene.shadows if shadows is None else bool(shadows)
         self._noise_rng = np.random.default_rng(base + [1])
         self._p = p
         self._client = p.connect(p.DIRECT)
@@ -186,11 +196,13 @@ class World:
         """One ``getCameraImage``: rgb (H, W, 3) uint8, depth_true float32 m, seg int32."""
         p, cam = self._p, self.camera
         w, h = cam.width, cam.height
+        sc = self.scene
+        light = {} if sc.light_colour is None else {"lightColor": list(sc.light_colour)}
         _, _, rgba, zbuf, seg = p.getCameraImage(
             w, h, cam.view_matrix(pose), self._proj, renderer=p.ER_TINY_RENDERER,
-            shadow=int(self.shadows), lightDirection=list(self.scene.light_direction),
-            lightAmbientCoeff=0.65, lightDiffuseCoeff=0.45, lightSpecularCoeff=0.02,
-            physicsClientId=self._client)
+            shadow=int(self.shadows), lightDirection=list(sc.light_direction),
+            lightAmbientCoeff=sc.ambient, lightDiffuseCoeff=sc.diffuse,
+            lightSpecularCoeff=sc.specular, physicsClientId=self._client, **light)
         rgb = np.asarray(rgba, np.uint8).reshape(h, w, 4)[..., :3]
         seg = np.asarray(seg, np.int32).reshape(h, w)
         depth = cam.linear_depth(np.asarray(zbuf, np.float32).reshape(h, w))
