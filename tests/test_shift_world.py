@@ -68,7 +68,8 @@ def test_shift_scenes_have_their_own_light_and_textured_obstacles():
     train = scenes.build_scene("indoor", np.random.default_rng(3), "train")
     assert (train.light_colour, train.ambient, train.diffuse, train.shadows) == (
         None, 0.65, 0.45, False)
-    assert scene.shadows and scene.light_colour is not None and scene.ambient < 0.5
+    assert not scene.shadows and scene.light_colour is not None and scene.ambient < 0.5
+    assert scenes.build_scene("outdoor", np.random.default_rng(3), "shift").shadows
     assert scene.diffuse >= 0.6 and scene.specular >= 0.15
     assert 0.3 < scene.light_direction[2] < 0.6  # low, raking: 20-35 deg up
     assert {"obstacle-dots", "obstacle-print"} <= set(scene.textures)
@@ -82,7 +83,7 @@ def test_the_shift_camera_is_half_a_metre_up_pitched_8_degrees():
     ep = EpisodeConfig(split="shift", width=160, height=120).camera("indoor")
     assert (ep.height_m, ep.pitch_deg, ep.width) == (0.5, 8.0, 160)
     with World("indoor", 0, split="shift", camera=world_camera("shift", 64, 48)) as world:
-        assert world.sensor.kind == "active_stereo" and world.shadows
+        assert world.sensor.kind == "active_stereo" and not world.shadows
         obs = world.render(world.camera.pose_at(1.0))
     assert (obs.camera_height_m, obs.camera_pitch_deg) == (0.5, 8.0)
     assert obs.pose[2, 3] == 0.5

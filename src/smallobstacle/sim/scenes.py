@@ -25,7 +25,7 @@ class, and the two flags that make the stage-2 ground truth: ``walkable`` and
   meshes instead of ``random_urdfs`` (:data:`SHIFT_MESHES`: the duck, bunny, teddy, mug,
   lego brick, torus, toys, domino, jenga block of ``pybullet_data``), and other light:
   tinted (warm or cool), low and raking, less ambient and more diffuse and specular
-  light, with cast shadows (:func:`shift_lighting`).
+  light, outdoors with cast shadows (:func:`shift_lighting`).
 """
 
 from __future__ import annotations
@@ -552,7 +552,9 @@ def add_obstacle_textures(rng: np.random.Generator, scenario: str, split: str,
 def shift_lighting(scene: Scene, rng: np.random.Generator) -> Scene:
     """The shift world's light on ``scene``: a warm (tungsten) or cool (daylight, LED)
     tint, a low raking direction (20-35 deg above the horizon), less ambient and more
-    diffuse and specular light than train and test (0.65 / 0.45 / 0.02), cast shadows."""
+    diffuse and specular light than train and test (0.65 / 0.45 / 0.02); outdoors the
+    sun casts shadows (indoors the renderer's one directional light would only put the
+    whole corridor in the ceiling's shadow, at three times the render time)."""
     warm = rng.random() < 0.5
     colour = ((1.0, rng.uniform(0.78, 0.88), rng.uniform(0.55, 0.7)) if warm
               else (rng.uniform(0.8, 0.9), rng.uniform(0.9, 0.97), 1.0))
@@ -564,7 +566,8 @@ def shift_lighting(scene: Scene, rng: np.random.Generator) -> Scene:
                                light_colour=tuple(float(c) for c in colour),
                                ambient=float(rng.uniform(0.35, 0.5)),
                                diffuse=float(rng.uniform(0.6, 0.8)),
-                               specular=float(rng.uniform(0.15, 0.35)), shadows=True)
+                               specular=float(rng.uniform(0.15, 0.35)),
+                               shadows=scene.scenario == "outdoor")
 
 
 def families(scenario: str, split: str) -> tuple[str, ...]:

@@ -95,7 +95,7 @@ class World:
         length_m: walkable length of the scene along +x.
         shadows: let the renderer cast shadows (about doubles the render time; flat
             dark distractors stand in for shadows in train and test); None: the scene's
-            choice (``Scene.shadows``: on in the shift world only).
+            choice (``Scene.shadows``: on in the shift world's outdoor scenes only).
         scene: a prebuilt :class:`~smallobstacle.sim.scenes.Scene` of ``scenario`` to
             render instead of the random one ``(scenario, seed, split)`` builds (tests and
             tools: a bare wall, a single obstacle); ``seed`` still drives the noise.
