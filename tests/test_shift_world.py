@@ -199,12 +199,16 @@ def test_generate_refuses_an_unknown_world_split(tmp_path, capsys):
     assert "expected one of train, test, shift" in capsys.readouterr().err
 
 
-def test_simulate_runs_an_episode_in_the_shift_world(capsys):
-    code = main(["simulate", "--scenario", "indoor", "--world-split", "shift", "--episodes",
-                 "1", "--perception", "oracle", "--size", "160x120", "--goal-m", "3",
-                 "--obstacles", "1", "--json"])
-    assert code == 0
+def test_simulate_runs_an_episode_in_the_shift_world(tmp_path, capsys):
+    run = ["simulate", "--scenario", "indoor", "--episodes", "1", "--perception", "oracle",
+           "--size", "160x120", "--goal-m", "3", "--obstacles", "1", "--json", "--out",
+           str(tmp_path / "run")]
+    assert main([*run, "--world-split", "shift"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["world_split"] == "shift"
     summary = report["summary"]["indoor"]["oracle"]
     assert summary["episodes"] == 1 and summary["steps"] > 0 and summary["perception_failures"] == 0
+    # its episodes are not the test world's: a resume in the test world is refused
+    assert main([*run, "--resume"]) == 2
+    assert capsys.readouterr().err.strip().endswith(
+        "was run with world_split = 'shift', this run has 'test'")
