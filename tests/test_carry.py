@@ -17,6 +17,7 @@ BOX = (-0.21, 0.21, -0.21, 0.21, 4.0)      # x0, x1, y0, y1 (m) of a face at wor
 WALL = (-50.0, 50.0, -50.0, 50.0, 10.0)
 # the box seen from z = 0: |u - 32| <= 0.21 * 50 / 4 = 2.6 px -> columns 30..34, rows 22..26
 BOX_AT_0 = (slice(22, 27), slice(30, 35))
+HOLE = (slice(16, 33), slice(24, 41))      # the far frame's own labels: road round a hole
 
 
 def render(camera_z: float, surfaces) -> tuple[np.ndarray, np.ndarray]:
@@ -46,14 +47,21 @@ def near_view(stamp: float = 1.5, box_label: int = OBSTACLE, z: float = 2.0) -> 
     return LabelledView(depth, K, pose_z(z), stamp, label)
 
 
+def far_label() -> np.ndarray:
+    """Road all round the box (so that it lies inside the road's ROI), ignore near it."""
+    label = np.full((H, W), ROAD, np.uint8)
+    label[HOLE] = IGNORE
+    return label
+
+
 def far_view(surfaces=(BOX, WALL)) -> LabelledView:
-    """The box 4 m ahead, too far for geometry: every label ignore."""
+    """The box 4 m ahead, too far for geometry: ignore round it."""
     depth, _ = render(0.0, list(surfaces))
-    return LabelledView(depth, K, pose_z(0.0), 0.0, np.full((H, W), IGNORE, np.uint8))
+    return LabelledView(depth, K, pose_z(0.0), 0.0, far_label())
 
 
 def expected_box() -> np.ndarray:
-    out = np.full((H, W), IGNORE, np.uint8)
+    out = far_label()
     out[BOX_AT_0] = OBSTACLE
     return out
 
@@ -68,10 +76,20 @@ def test_box_labelled_near_is_carried_to_its_pixels_in_the_earlier_frame():
 
 def test_a_pixel_without_reading_takes_the_label_when_nothing_nearer_is_around():
     far = far_view()
-    far.depth[24, 32] = 0.0                  # a dropout in the middle of the box
-    far.depth[23, 31] = np.nan
+    far.depth[24, 32] = np.nan               # a dropout in the middle of the box
     labels, _ = carry_back([far, near_view()])
     assert np.array_equal(labels[0], expected_box())
+
+
+def test_no_reading_at_the_silhouette_is_left_alone():
+    # the sensor drops readings at the box's edge: column 30 (inside the box) and 29 (the
+    # wall just beside it); the wall's readings two columns on lie 6 m behind the box
+    far = far_view()
+    far.depth[:, 29:31] = 0.0
+    labels, _ = carry_back([far, near_view()])
+    want = expected_box()
+    want[22:27, 30] = IGNORE
+    assert np.array_equal(labels[0], want)
 
 
 def test_never_labelled_through_a_nearer_occluder():
@@ -81,7 +99,7 @@ def test_never_labelled_through_a_nearer_occluder():
     far = far_view([BOX, WALL, post])
     far.depth[:, 33] = 0.0                   # no reading at the post's edge (column 33)
     labels, stats = carry_back([far, near_view()])
-    want = np.full((H, W), IGNORE, np.uint8)
+    want = far_label()
     want[22:27, 34] = OBSTACLE               # only the column the post hides nowhere
     assert np.array_equal(labels[0], want)
     assert stats.carried_obstacle == 5
@@ -90,7 +108,7 @@ def test_never_labelled_through_a_nearer_occluder():
 def test_road_against_obstacle_from_two_views_becomes_ignore():
     views = [far_view(), near_view(1.5, OBSTACLE), near_view(1.6, ROAD)]
     labels, stats = carry_back(views)
-    assert (labels[0] == IGNORE).all()
+    assert np.array_equal(labels[0], far_label())
     assert stats.conflicts == 25 and stats.carried_obstacle == 0 and stats.carried_road == 0
 
 
@@ -99,39 +117,49 @@ def test_carried_label_against_the_frames_own_becomes_ignore():
     far.label[BOX_AT_0] = ROAD               # the frame's own (wrong) confident label
     far.label[22, 30] = OBSTACLE             # and one that agrees
     labels, stats = carry_back([far, near_view()])
-    want = np.full((H, W), IGNORE, np.uint8)
+    want = far_label()
     want[22, 30] = OBSTACLE
     assert np.array_equal(labels[0], want)
     assert stats.contradicted == 24 and stats.confirmed == 1
 
 
+def test_an_obstacle_outside_the_roads_roi_is_not_carried():
+    # seen from afar the road does not close round the box: no stage-2 obstacle there
+    far = far_view()
+    far.label[:] = IGNORE
+    far.label[40:, :] = ROAD                 # road only at the bottom, below the box
+    labels, stats = carry_back([far, near_view()])
+    assert np.array_equal(labels[0], far.label)
+    assert stats.outside_roi == 25 and stats.carried_obstacle == 0
+
+
 def test_a_pose_jump_stops_carrying_and_is_counted():
     # the same 2 m forward in 0.5 s: faster than 0.5 m + 2 m/s * 0.5 s
     labels, stats = carry_back([far_view(), near_view(stamp=0.5)])
-    assert (labels[0] == IGNORE).all()
+    assert np.array_equal(labels[0], far_label())
     assert stats.jumps == 1 and stats.runs == 2 and stats.pairs == 0
 
 
 def test_only_within_the_horizon_and_the_sequence():
     labels, stats = carry_back([far_view(), near_view(stamp=1.5)], horizon_s=1.0)
-    assert (labels[0] == IGNORE).all() and stats.pairs == 0
+    assert np.array_equal(labels[0], far_label()) and stats.pairs == 0
     near = near_view()
     near.sequence = "other"
     labels, stats = carry_back([far_view(), near])
-    assert (labels[0] == IGNORE).all() and stats.runs == 2
+    assert np.array_equal(labels[0], far_label()) and stats.runs == 2
 
 
 def test_a_view_without_a_pose_is_left_as_it_was():
     far = far_view()
     far.pose = None
-    far.label[0, 0] = ROAD
+    far.label[0, 0] = OTHERS
     labels, stats = carry_back([far, near_view()])
     assert np.array_equal(labels[0], far.label) and labels[0] is not far.label
     assert stats.unposed == 1 and stats.pairs == 0
     bad = near_view()
     bad.pose = np.full((4, 4), np.nan)       # not a rigid transform: taken as none
     labels, stats = carry_back([far_view(), bad])
-    assert (labels[0] == IGNORE).all() and stats.bad_poses == 1
+    assert np.array_equal(labels[0], far_label()) and stats.bad_poses == 1
 
 
 def test_bad_arguments_are_one_line_errors():

@@ -13,9 +13,9 @@ and compared with its true labels. The frames' own labels (``--labels``):
   range (``3 sigma(z) <= 5 cm``:
   :func:`~smallobstacle.segmenters.fused.reliable_range_m`), else 255: perfect near
   labels, what carrying can do at best;
-* ``geometry``: :func:`smallobstacle.labelling.geometry.geometry_labels` on the stream's
-  ground plane (:class:`~smallobstacle.geometry.camera.StreamPlane`), as ``label`` makes
-  them.
+* ``geometry``: :func:`smallobstacle.labelling.geometry.geometry_labels` on the tracked
+  ground plane (a :class:`~smallobstacle.geometry.plane.GroundPlaneTracker` per sequence,
+  seeded; a frame without a plane: all 255), as ``label`` makes them.
 
 Measured:
 
@@ -88,13 +88,13 @@ def own_labels(kind: str, samples, sigma, reliable_m: float) -> list[np.ndarray]
             near = s.frame.valid_depth & (s.frame.depth <= reliable_m)
             out.append(np.where(near, s.label, IGNORE).astype(np.uint8))
         return out
-    from smallobstacle.geometry.camera import StreamPlane
+    from smallobstacle.geometry.plane import GroundPlaneTracker
     from smallobstacle.labelling.geometry import geometry_labels
 
-    planes = StreamPlane()
+    tracker = GroundPlaneTracker(rng=np.random.default_rng(0))   # one per sequence
     out = []
     for s in samples:
-        plane = planes.update(s.frame)
+        plane = tracker.update(s.frame.depth, s.frame.intrinsics)
         out.append(np.full(s.label.shape, IGNORE, np.uint8) if plane is None
                    else geometry_labels(s.frame, plane, sigma).stage2)
     return out

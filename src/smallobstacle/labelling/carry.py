@@ -19,13 +19,22 @@ frames of the same sequence within ``horizon_s``:
   ``min_tolerance_m``): the sensor's axial noise ``sigma(z)`` in both views.
 * **A z-buffer where there is no reading** (stereo's bare far floor, structured light's
   edges): the nearest carried point at the pixel wins and points farther behind it than
-  the tolerance are hidden; the pixel is left alone when the frame's own depth within
-  ``window_px`` (a nearer occluder's edge) lies nearer than the carried surface by more
-  than the tolerance. Nothing is labelled through a nearer occluder.
+  the tolerance are hidden; the pixel is left alone when a reading of the frame's own
+  within ``window_px`` differs from the carried surface by more than the tolerance:
+  nearer (a nearer occluder's edge: nothing is labelled through it) or farther (the
+  carried surface's own silhouette, where sensors drop readings at the depth edge and a
+  splat would spill onto the background).
 * **Conflicts become ignore.** Road and obstacle carried to one pixel (from one view or
   several), or a carried label that contradicts the frame's own confident label (0, 1 or
   2), make the pixel 255. A pixel the frame left at 255 takes the carried label; one that
   agrees keeps its own.
+* **Obstacles inside the road's contour.** A stage-2 obstacle is non-road inside the
+  road's ROI (Eq. 3): an object enclosed by the road seen from near may stand outside
+  it seen from afar (at the road's edge, the far view's road does not close round it).
+  A carried obstacle label is kept only inside the ROI of the view's road after carrying
+  (its own and the carried road, :func:`smallobstacle.roi.road_roi`), else 255
+  (``outside_roi``): that road is part of the true road, so its ROI lies inside the true
+  ROI and a kept label is a true obstacle.
 
 Poses are camera → odometry (world) ``(4, 4)`` matrices, OpenCV optical axes
 (:func:`camera_poses` reads them off what each source carries). A pose that is not a
@@ -54,6 +63,7 @@ from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.geometry.poses import camera_offset, compose_pose
 from smallobstacle.geometry.transforms import matrix_of, mounting_transform
 from smallobstacle.labels import IGNORE, OBSTACLE, ROAD
+from smallobstacle.roi import road_roi
 from smallobstacle.sim.sensor import DepthSensor
 
 log = logging.getLogger(__name__)
@@ -94,6 +104,7 @@ class CarryStats:
     pairs: int = 0             # (nearer view, earlier view) pairs carried
     carried_road: int = 0      # pixels at 255 that took a carried road label
     carried_obstacle: int = 0  # pixels at 255 that took a carried obstacle label
+    outside_roi: int = 0       # carried obstacle pixels outside the road's ROI: left 255
     confirmed: int = 0         # pixels whose own label a carried one matched
     conflicts: int = 0         # pixels made 255: carried road and obstacle meet there
     contradicted: int = 0      # pixels made 255: a carried label against the view's own
@@ -262,11 +273,14 @@ def _carried(target: LabelledView, sources: list[tuple[LabelledView, _Points]], 
     np.minimum.at(zbuf, pix[none], z[none])
     near = zbuf[pix[none]]
     tol = _tolerance(near, sig_src[none], sigma, sigmas, min_tolerance_m)
-    own = np.where(reading, depth, np.inf).reshape(h, w).astype(np.float32)
-    size = 2 * window_px + 1
-    own_near = cv2.erode(own, np.ones((size, size), np.uint8),
+    box = np.ones((2 * window_px + 1, 2 * window_px + 1), np.uint8)
+    own = depth.reshape(h, w).astype(np.float32)
+    valid = reading.reshape(h, w)
+    own_near = cv2.erode(np.where(valid, own, np.inf), box,
                          borderType=cv2.BORDER_REPLICATE).ravel()[pix[none]]
-    agree[none] = (z[none] <= near + tol) & ~(own_near < near - tol)
+    own_far = cv2.dilate(np.where(valid, own, -np.inf), box,
+                         borderType=cv2.BORDER_REPLICATE).ravel()[pix[none]]
+    agree[none] = (z[none] <= near + tol) & ~(own_near < near - tol) & ~(own_far > near + tol)
     road = np.bincount(pix[agree & (label == ROAD)], minlength=h * w)
     obstacle = np.bincount(pix[agree & (label == OBSTACLE)], minlength=h * w)
     return road, obstacle
@@ -310,7 +324,7 @@ def _check(views: Sequence[LabelledView]) -> None:
 def carry_back(views: Sequence[LabelledView], horizon_s: float = 5.0,
                sigma: Callable[[np.ndarray], np.ndarray] = DEFAULT_SENSOR.sigma, *,
                sigmas: float = 3.0, min_tolerance_m: float = 0.02, stride: int = 2,
-               footprint: float = 1.0, max_footprint_px: float = 3.0, window_px: int = 1,
+               footprint: float = 1.0, max_footprint_px: float = 3.0, window_px: int = 2,
                jump_m: float = 0.5, max_speed_mps: float = 2.0, jump_rad: float = 0.5,
                max_turn_rad_s: float = math.pi) -> tuple[list[np.ndarray], CarryStats]:
     """Each view's labels with the road and obstacle labels of its nearer, later views
@@ -326,8 +340,8 @@ def carry_back(views: Sequence[LabelledView], horizon_s: float = 5.0,
         stride: every ``stride``-th row and column of a view is carried.
         footprint: a point's square is this times its sampled spacing.
         max_footprint_px: the largest half-width of a point's square, pixels.
-        window_px: where there is no reading, the frame's own depth this far around
-            (pixels) must not stand in front of the carried surface.
+        window_px: where there is no reading, the frame's own readings this far around
+            (pixels) must agree with the carried surface.
         jump_m, max_speed_mps, jump_rad, max_turn_rad_s: a jump (module docstring).
 
     Returns:
@@ -379,10 +393,15 @@ def _merge(label: np.ndarray, road: np.ndarray, obstacle: np.ndarray,
     unlabelled = flat == IGNORE
     take = some & unlabelled
     against = some & ~unlabelled & (carried != flat)
-    stats.carried_road += int((take & (carried == ROAD)).sum())
-    stats.carried_obstacle += int((take & (carried == OBSTACLE)).sum())
     stats.confirmed += int((some & (carried == flat)).sum())
     stats.conflicts += int(conflict.sum())
     stats.contradicted += int(against.sum())
     flat[take] = carried[take]
     flat[against | conflict] = IGNORE
+    # carried obstacles only inside the ROI of the road after carrying (Eq. 3)
+    obstacle = take & (carried == OBSTACLE)
+    outside = obstacle & (road_roi(label == ROAD).reshape(-1) == 0)
+    flat[outside] = IGNORE
+    stats.outside_roi += int(outside.sum())
+    stats.carried_road += int((take & (carried == ROAD)).sum())
+    stats.carried_obstacle += int((obstacle & ~outside).sum())
