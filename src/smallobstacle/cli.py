@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "run": "the pipeline on a source (a dataset folder, sim:indoor, sim:outdoor)",
     "plan": "the back half alone on a binary road image",
     "generate": "write simulated RGB-D sequences in the dataset format",
+    "label": "label any RGB-D source from its geometry alone (a dataset for fine-tuning)",
     "export": "export the network to ONNX",
     "eval": "the paper's tables (mIoU, ODR, NOFP, Hausdorff) on a dataset",
     "train": "train the two-stage network on datasets (checkpoints, --resume)",
