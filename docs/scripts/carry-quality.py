@@ -253,10 +253,13 @@ def main() -> None:
     parser.add_argument("--stride", type=int, default=2)
     parser.add_argument("--footprint", type=float, default=1.0)
     parser.add_argument("--sigmas", type=float, default=3.0)
+    parser.add_argument("--no-roi", action="store_true",
+                        help="keep carried obstacles outside the road's ROI too")
     parser.add_argument("--max-sequences", type=int, default=None)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
-    options = {"stride": args.stride, "footprint": args.footprint, "sigmas": args.sigmas}
+    options = {"stride": args.stride, "footprint": args.footprint, "sigmas": args.sigmas,
+               "inside_roi": not args.no_roi}
     report = {"splits": [measure(d, args.labels, args.horizon_s, args.max_sequences, options)
                          for d in args.data], "options": options}
     text = json.dumps(report)

@@ -326,7 +326,8 @@ def carry_back(views: Sequence[LabelledView], horizon_s: float = 5.0,
                sigmas: float = 3.0, min_tolerance_m: float = 0.02, stride: int = 2,
                footprint: float = 1.0, max_footprint_px: float = 3.0, window_px: int = 2,
                jump_m: float = 0.5, max_speed_mps: float = 2.0, jump_rad: float = 0.5,
-               max_turn_rad_s: float = math.pi) -> tuple[list[np.ndarray], CarryStats]:
+               max_turn_rad_s: float = math.pi, inside_roi: bool = True
+               ) -> tuple[list[np.ndarray], CarryStats]:
     """Each view's labels with the road and obstacle labels of its nearer, later views
     carried back into it (module docstring).
 
@@ -343,6 +344,7 @@ def carry_back(views: Sequence[LabelledView], horizon_s: float = 5.0,
         window_px: where there is no reading, the frame's own readings this far around
             (pixels) must agree with the carried surface.
         jump_m, max_speed_mps, jump_rad, max_turn_rad_s: a jump (module docstring).
+        inside_roi: carried obstacles only inside the road's ROI (module docstring).
 
     Returns:
         ``(labels, stats)``: one ``(H, W)`` uint8 label map per view (a new array; views
@@ -376,13 +378,13 @@ def carry_back(views: Sequence[LabelledView], horizon_s: float = 5.0,
                                       min_tolerance_m=min_tolerance_m, footprint=footprint,
                                       max_footprint_px=max_footprint_px,
                                       window_px=window_px)
-            _merge(out[j], road, obstacle, stats)
+            _merge(out[j], road, obstacle, stats, inside_roi)
             points.pop(j, None)
     return out, stats
 
 
 def _merge(label: np.ndarray, road: np.ndarray, obstacle: np.ndarray,
-           stats: CarryStats) -> None:
+           stats: CarryStats, inside_roi: bool = True) -> None:
     """Write the carried votes into ``label`` (in place; module docstring)."""
     flat = label.reshape(-1)
     conflict = (road > 0) & (obstacle > 0)
@@ -400,7 +402,8 @@ def _merge(label: np.ndarray, road: np.ndarray, obstacle: np.ndarray,
     flat[against | conflict] = IGNORE
     # carried obstacles only inside the ROI of the road after carrying (Eq. 3)
     obstacle = take & (carried == OBSTACLE)
-    outside = obstacle & (road_roi(label == ROAD).reshape(-1) == 0)
+    outside = obstacle & (road_roi(label == ROAD).reshape(-1) == 0) if inside_roi else \
+        np.zeros_like(obstacle)
     flat[outside] = IGNORE
     stats.outside_roi += int(outside.sum())
     stats.carried_road += int((take & (carried == ROAD)).sum())
