@@ -199,7 +199,8 @@ def depth_sensor_meta(scenario: str, world_split: str, focal_px: float) -> dict:
             "focal_px": round(float(focal_px), 4), "min_range_m": sensor.min_range_m,
             "max_range_m": sensor.max_range_m,
             "sigma_m": "z^2 * subpixel_px / (focal_px * baseline_m)",
-            "reliable_range_m": reliable_range_m(sensor.sigma, 0.05, sensor.max_range_m)}
+            "reliable_range_m": round(reliable_range_m(sensor.sigma, 0.05, sensor.max_range_m),
+                                      2)}
 
 
 def _prepare_out(out: Path, meta: dict) -> None:
