@@ -8,7 +8,7 @@ from test_hha import HEIGHT_M, PITCH_DEG, H, K, W, render_floor_and_box
 
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.geometry.plane import GroundPlane, heights_above
-from smallobstacle.labelling.geometry import LabelRule, geometry_labels, outside_roi
+from smallobstacle.labelling.geometry import LabelRule, geometry_labels
 from smallobstacle.labelling.quality import LabelQuality, pixel_distance_m
 from smallobstacle.labels import IGNORE, OBSTACLE, OTHERS, ROAD
 from smallobstacle.sim.sensor import DepthSensor
@@ -150,17 +150,3 @@ def test_quality_counts_precision_recall_distance_and_size():
     bottom = distance[-1, W // 2]
     assert bottom == pytest.approx(HEIGHT_M / np.tan(np.radians(PITCH_DEG) + np.arctan(
         (H - 1 - K.cy) / K.fy)), rel=0.01)
-
-
-def test_obstacles_outside_their_roads_roi_are_found_for_merged_labels():
-    """Eq. 3 per view: an obstacle label enclosed by road is kept; one touching the image's
-    side border beside the road (a carried label of an object seen near, here cut by the
-    frame) is outside the ROI."""
-    stage2 = np.full((40, 60), IGNORE, np.uint8)
-    stage2[10:, :] = ROAD
-    stage2[20:25, 20:25] = OBSTACLE           # enclosed
-    stage2[15:30, 50:] = OBSTACLE             # reaches the right border: not enclosed
-    outside = outside_roi(stage2)
-    assert not outside[20:25, 20:25].any()
-    assert outside[15:30, 50:].all()
-    assert outside.sum() == 15 * 10

@@ -27,9 +27,7 @@ summary). docs/labels.md says what the labels are.
 * ``--carry`` (default on): where the frames have poses, each sequence's road and
   obstacle labels are carried back from its nearer views of the next ``--horizon-s``
   seconds (:func:`smallobstacle.labelling.carry.carry_back`) before it is written (the
-  frames of a sequence are held until its end, at most ``MAX_PENDING`` at a time); a
-  carried obstacle pixel outside the Eq. 3 ROI of the view's road becomes 255
-  (:func:`~smallobstacle.labelling.geometry.outside_roi`; ``carry.outside_roi`` counts);
+  frames of a sequence are held until its end, at most ``MAX_PENDING`` at a time);
   ``quality`` scores the labels of geometry alone, ``quality_carried`` the written ones,
   ``carry`` says what was carried. ``--no-carry`` writes geometry alone, frame by frame.
 * Overlays (``overlays/``): the first few written frames of each sequence every 10,
@@ -294,7 +292,7 @@ def run(args: argparse.Namespace) -> int:
     from smallobstacle.geometry.camera import CameraGeometry, ground_plane
     from smallobstacle.geometry.plane import GroundPlaneTracker
     from smallobstacle.labelling.carry import LabelledView, carry_back, frame_pose
-    from smallobstacle.labelling.geometry import VERSION, LabelRule, geometry_labels, outside_roi
+    from smallobstacle.labelling.geometry import VERSION, LabelRule, geometry_labels
     from smallobstacle.labelling.quality import LabelQuality
     from smallobstacle.labels import IGNORE, ROAD, ROAD_SCENE_CLASSES, SCENE_CLASSES
     from smallobstacle.sim.sensor import DepthSensor
@@ -330,8 +328,7 @@ def run(args: argparse.Namespace) -> int:
     meta: dict | None = None
     sequences: dict[str, _Sequence] = {}
     seq: _Sequence | None = None
-    counts = {"read": 0, "tried": 0, "with_depth": 0, "written": 0, "kept": 0,
-              "carried_outside_roi": 0}
+    counts = {"read": 0, "tried": 0, "with_depth": 0, "written": 0, "kept": 0}
 
     def scene_of(stage2: np.ndarray) -> np.ndarray:
         return np.where(stage2 == ROAD, road_scene_id, IGNORE).astype(np.uint8)
@@ -356,9 +353,6 @@ def run(args: argparse.Namespace) -> int:
         labels_out, stats = carry_back(views, args.horizon_s, sensor_for(s.pending[0][1]).sigma)
         carry_stats = stats if carry_stats is None else _add_stats(carry_stats, stats)
         for (k, f, plane, _), stage2 in zip(s.pending, labels_out, strict=True):
-            outside = outside_roi(stage2)      # Eq. 3 in this view: enclosed by its road
-            stage2[outside] = IGNORE
-            counts["carried_outside_roi"] += int(outside.sum())
             write(s, k, f, plane, stage2)
         s.pending.clear()
     t0 = time.perf_counter()
@@ -518,9 +512,7 @@ def run(args: argparse.Namespace) -> int:
           "fps": round(counts["written"] / seconds, 3) if seconds > 0 else 0.0,
           "quality": None if quality is None else quality.report(),
           "quality_carried": None if carried_quality is None else carried_quality.report(),
-          "carry": None if carry_stats is None else {
-              **carry_stats.to_json(), "outside_roi": counts["carried_outside_roi"]}},
-         args.json)
+          "carry": None if carry_stats is None else carry_stats.to_json()}, args.json)
     return 0
 
 

@@ -279,13 +279,3 @@ def geometry_labels(frame: Frame, plane: GroundPlane, sigma: Sigma,
     scene[road] = road_scene_id
     return GeometryLabels(stage2, scene, road, obstacle, others, height, road_range,
                           obstacle_range)
-
-
-def outside_roi(stage2: np.ndarray) -> np.ndarray:
-    """``(H, W)`` bool: the obstacle pixels of the stage-2 labels ``stage2`` that lie outside
-    the Eq. 3 ROI of their road (:func:`smallobstacle.roi.road_roi`). Labels merged from
-    elsewhere (carried back from nearer views) keep Eq. 3 by making these 255: an object
-    enclosed by road when seen near may touch the image's border, unenclosed, from afar,
-    where Eq. 3 makes it "others"."""
-    return (stage2 == labels.OBSTACLE) & (road_roi(stage2 == labels.ROAD) == 0)
-
