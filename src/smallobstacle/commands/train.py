@@ -2,6 +2,7 @@
 
     smallobstacle train --config compact --stage joint --data DIR [DIR ...] --out runs/x
                         [--val DIR] [--epochs N | --minutes M] [--resume] [--init MODEL]
+                        [--mix DATA:SHARE]
 
 Every ``--data`` source (a ``smallobstacle-v1`` folder, or any ``--source`` string with
 labels) is read once into a cache at the network's input size (``--cache``, default
@@ -13,6 +14,13 @@ runs DistributedDataParallel (see :mod:`smallobstacle.training.trainer`).
 
 The output folder is checked before the first step: it must be writable and its disk
 must hold the cache and two checkpoints.
+
+Fine-tuning on geometry labels (``smallobstacle label``'s folders: 255 wherever the
+geometry is unsure, no flow files): ``--init MODEL`` starts from a trained model, 255 is
+out of every loss (:mod:`smallobstacle.training.trainer`), and ``--mix DATA:SHARE`` (one
+per run) draws ``SHARE`` (0 <= SHARE < 1) of every batch's samples, over the run, from
+another labelled dataset (cached in ``CACHE/mix``; :func:`~smallobstacle.training.trainer.mix_count`
+says how a small batch is rounded), so the model keeps what geometry cannot teach.
 """
 
 from __future__ import annotations
@@ -60,6 +68,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "part from another model file, e.g. stage1=runs/a/model."
                              "safetensors,stage2=runs/b/model.safetensors joins two "
                              "stage-wise runs (default: every part of --init)")
+    parser.add_argument("--mix", action="append", default=None, metavar="DATA:SHARE",
+                        help="draw SHARE (0 <= SHARE < 1) of every batch's samples from the "
+                             "labelled dataset DATA, e.g. simulated frames beside --data's "
+                             "geometry labels (one --mix per run)")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch CPU threads (default: torch's own choice)")
@@ -89,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     from smallobstacle.models.config import model_config
     from smallobstacle.segmenters.network import build_two_stage, load_model, load_weights
     from smallobstacle.sources import open_source
-    from smallobstacle.training.data import VAL, build_cache
+    from smallobstacle.training.data import MIX, VAL, build_cache
     from smallobstacle.training.trainer import distributed, train, train_config
 
     if args.epochs is not None and args.epochs < 1:
@@ -107,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
     mc = model_config(cfg)
     train_config(cfg)  # a bad train section fails now, not after the cache
     sources = [open_source(s) for s in args.data]  # every --data is checked up front
+    mix_data, mix_share, mix_frames = parse_mix(args.mix)  # and --mix
     for spec in args.val or ():
         open_source(spec)  # and every --val, before any cache is built
     tc = train_config(cfg)
@@ -120,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{out}: --resume, but there is no such folder")
     if rank == 0:
         output_dir(out, cfg, args.config)
-        frames_hint = sum(known) if len(known) == len(sources) else 2000
+        frames_hint = (sum(known) if len(known) == len(sources) else 2000) + (
+            (mix_frames or 2000) if mix_data is not None else 0)
         _check_disk(out, frames_hint, mc.size)
     if world > 1:
         torch.distributed.init_process_group("nccl" if args.device.startswith("cuda")
@@ -146,6 +160,17 @@ def run(args: argparse.Namespace) -> int:
     if rank != 0:
         cache = build(args.data, cache_root, mc.size, mc.scene, progress=False,
                       hha_mounting=mc.hha_mounting)
+    mix = None
+    if mix_data is not None:  # every process reads it the way it reads --data
+        mix_root = cache_root / MIX
+        if rank == 0:
+            mix = build([mix_data], mix_root, mc.size, mc.scene, progress=not args.no_progress,
+                        hha_mounting=mc.hha_mounting)
+        if world > 1:
+            torch.distributed.barrier()
+        if rank != 0:
+            mix = build([mix_data], mix_root, mc.size, mc.scene, progress=False,
+                        hha_mounting=mc.hha_mounting)
     val = None
     if args.val:
         val_root = cache_root / VAL  # inside the folder the user named
@@ -169,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
         net = build_two_stage(mc)  # ImageNet encoders when model.backbone_weights says so
     summary = train(cfg, net, cache, out, stage=args.stage, epochs=args.epochs,
                     minutes=args.minutes, resume=args.resume, val=val, device=args.device,
-                    progress=not args.no_progress)
+                    progress=not args.no_progress, mix=mix, mix_share=mix_share)
     if rank == 0:
         emit({**summary, "out": str(out), "model": str(out / "model.safetensors"),
               "metrics": str(out / "metrics.csv"), "curves": str(out / "curves.png"),
@@ -177,6 +202,33 @@ def run(args: argparse.Namespace) -> int:
     if world > 1:
         torch.distributed.destroy_process_group()
     return 0
+
+
+def parse_mix(values: list[str] | None) -> tuple[str | None, float, int | None]:
+    """``--mix DATA:SHARE`` → ``(DATA, SHARE, frames)`` (frames: DATA's count, None when
+    unknown), checked before any cache is built: one ``--mix``, ``0 <= SHARE < 1``, DATA a
+    dataset with stage-2 label files; ``(None, 0.0, None)`` without ``--mix``. Mistakes
+    are an :class:`InputError` in one line."""
+    from smallobstacle.sources import open_source
+
+    if not values:
+        return None, 0.0, None
+    if len(values) > 1:
+        raise InputError(f"--mix given {len(values)} times: one mix dataset per run")
+    text = values[0]
+    data, sep, share = text.rpartition(":")  # DATA may hold colons itself (sim:indoor:3)
+    if not sep or not data:
+        raise InputError(f"--mix {text!r}: expected DATA:SHARE, e.g. data/sim-indoor:0.3")
+    try:
+        value = float(share)
+    except ValueError:
+        raise InputError(f"--mix {text!r}: SHARE {share!r} is not a number") from None
+    if not 0.0 <= value < 1.0:
+        raise InputError(f"--mix {text!r}: SHARE must be in [0, 1), got {share}")
+    source = open_source(data)
+    if "label" not in source.ground_truth or getattr(source, "count", None) == 0:
+        raise InputError(f"--mix {data}: not a labelled dataset (no stage-2 label files)")
+    return data, value, getattr(source, "count", None)
 
 
 PARTS = ("stage1", "flow", "stage2")

@@ -28,6 +28,11 @@ A source whose frames carry their previous video frame in ``extras["prev_rgb"]``
 ``["prev_depth"]`` (Cityscapes' ``leftImg8bit_sequence``) gets that frame cached too,
 unlabelled (``anchor`` False), as the previous frame of the annotated one; its flow is
 unknown (``flow_valid`` False), so the pair trains propagation but not the flow loss.
+The same holds for a sequence without flow files (the geometry-labelled folders of
+``smallobstacle label``): each frame is paired with its predecessor in the sequence,
+with ``flow_valid`` False. A frame without a previous one (the first of a sequence, or
+one after an unreadable frame) is paired with itself by
+:func:`smallobstacle.training.trainer.to_batch`, whose flow, zero, is exact.
 
 Scene ids are mapped from each source's ``scene_classes`` to the model's by name
 (:func:`smallobstacle.labels.scene_lut`), so one cache serves a model over both
@@ -42,7 +47,8 @@ last, so an interrupted build leaves no cache that looks complete.
 
 The cache never deletes what it did not write: a folder that holds anything but a
 cache's own files (``cache.json``, the ``.npy`` arrays above, ``.building``, the
-validation cache ``val/`` and stage 2's cut-outs ``crops/``, :mod:`smallobstacle.training.crops`)
+validation cache ``val/``, the ``--mix`` data's cache ``mix/`` and stage 2's cut-outs
+``crops/``, :mod:`smallobstacle.training.crops`)
 is refused with one line, so ``--cache`` pointed at a dataset
 or a folder of notes leaves it as it was.
 """
@@ -69,12 +75,13 @@ from smallobstacle.geometry.hha import DEFAULT_MOUNTING, PLANE_SOURCES, hha, hha
 from smallobstacle.geometry.plane import GroundPlaneTracker
 from smallobstacle.labels import IGNORE, SCENE_CLASSES, scene_lut
 
-CACHE_VERSION = 3
+CACHE_VERSION = 4  # 4: frames without a flow file are paired too
 ARRAYS = ("rgb", "depth", "hha", "scene", "label", "flow", "flow_valid")
 PER_FRAME = ("plane", "plane_source", "prev", "anchor")
 FILES = (*(f"{k}.npy" for k in (*ARRAYS, *PER_FRAME)), "cache.json")
 BUILDING = ".building"  # where a cache is written before it is moved into place
 VAL = "val"  # the validation cache, inside the training cache's folder
+MIX = "mix"  # the cache of train --mix's data, inside the training cache's folder
 CROPS = "crops"  # stage 2's ROI cut-outs (training.crops), inside either cache's folder
 
 
@@ -205,7 +212,7 @@ def claim_cache_folder(root: Path) -> dict | None:
         raise InputError(f"{root}: --cache names a file, not a folder")
     info = _read_info(root)
     foreign = sorted(p.name for p in root.iterdir()
-                     if p.name not in (*FILES, BUILDING, VAL, CROPS))
+                     if p.name not in (*FILES, BUILDING, VAL, MIX, CROPS))
     if foreign and info is None:
         raise InputError(f"{root}: not a training cache and not empty (holds {foreign[0]!r}"
                          f"{f' and {len(foreign) - 1} more' if len(foreign) > 1 else ''}); "
@@ -287,8 +294,9 @@ def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
             else:
                 flow, valid = np.zeros((h, w, 2), np.float32), np.zeros((h, w), bool)
             sequence = ex.get("sequence", frame.name)
-            same = (sequence == previous_sequence and ex.get("flow") is not None
-                    and not ex.get("after_skip"))
+            # a frame follows its predecessor in the sequence, flow file or not (without
+            # one, flow_valid is all False: the pair trains propagation, not the flow term)
+            same = sequence == previous_sequence and not ex.get("after_skip")
             if sequence != previous_sequence:
                 encode.tracker.reset()
             if ex.get("prev_rgb") is not None:  # the previous video frame, unlabelled

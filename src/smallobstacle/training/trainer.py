@@ -13,7 +13,21 @@ trains (the others run frozen, without gradients):
 * **stage 2** (``2`` and ``joint``): the input masked by the ROI (Eqs. 3-4): the ground
   truth's ROI, or with probability ``predicted_roi_p`` the ROI of stage 1's prediction,
   as at run time; labels outside the ROI are ignored (the network's output is *others*
-  there anyway); Eq. 2's pyramid loss with ``stage2_class_weights``.
+  there anyway); Eq. 2's pyramid loss with ``stage2_class_weights``. The ground truth's
+  ROI is every pixel not labelled *others* (:func:`label_roi`): an ignored pixel (255) is
+  not known to lie outside the road's contour, so it stays in the input, out of the loss.
+
+The ignore label 255 is out of every term: Eq. 2 leaves it out of the sum and of ``N``
+(:func:`smallobstacle.training.losses.pyramid_loss`; a score map, or a batch, with no
+labelled pixel adds exactly 0 and no gradient), the side outputs' labels are downsampled
+nearest-neighbour so 255 stays 255, and the flow term counts only ``flow_valid`` pixels
+(none for a pair without a flow file, :mod:`smallobstacle.training.data`).
+
+``--mix DATA:SHARE``: each batch takes :func:`mix_count` of its samples from a second
+cache (``mix``: labelled frames, e.g. simulated) and the rest from the training cache,
+``SHARE`` of all samples over the run to within one, deterministically
+(:func:`batch_samples`); an epoch is then ``floor(N / ((1 - SHARE) · batch))`` steps,
+so it still shows each training frame about once.
 
 The optimiser (SGD as in the paper, or AdamW), the learning rates of the two stages and
 the schedule (the paper's ×0.8 every 50 epochs, or cosine over the run's budget of
@@ -175,6 +189,30 @@ def normalise_depth(batch: dict[str, Tensor], max_depth: float,
             batch[key] = torch.clamp(torch.nan_to_num(batch[key]) / max_depth, max=1.0)
 
 
+def label_roi(label: Tensor) -> Tensor:
+    """The ground truth's ROI (Eq. 3) from a stage-2 label map ``(B, H, W)`` → bool: every
+    pixel not *others*; an ignored pixel (255) stays inside (it may lie inside the road's
+    contour; its loss is ignored anyway, its input is not cut)."""
+    return label != OTHERS
+
+
+def mix_count(step: int, batch: int, share: float) -> int:
+    """How many of batch ``step``'s ``batch`` samples (``step`` counted from 0 over the run)
+    come from the ``--mix`` data: ``M(step + 1) - M(step)`` with ``M(k) = round(k · share ·
+    batch)`` (halves up), so the first ``k`` batches hold ``M(k)`` mix samples in all, the
+    asked share to within one sample however small the batch (share 0.3 at batch 2:
+    1, 0, 1, 0, 1, 1, 0, 1, 0, 1: 6 of 20 samples; share 0.5 at batch 4: 2 in every
+    batch). No randomness: the count depends on the step alone."""
+    def upto(k: int) -> int:
+        return math.floor(k * share * batch + 0.5)
+    return upto(step + 1) - upto(step)
+
+
+def mix_total(steps: int, batch: int, share: float) -> int:
+    """``M(steps)``: the mix samples of the first ``steps`` batches (:func:`mix_count`)."""
+    return math.floor(steps * share * batch + 0.5)
+
+
 def flow_target(flow: Tensor, valid: Tensor, grid: tuple[int, int], factor: int
                 ) -> tuple[Tensor, Tensor]:
     """Ground-truth flow ``(B,2,H,W)`` px and validity ``(B,H,W)`` → the flow network's grid
@@ -240,7 +278,7 @@ class TrainStep(nn.Module):
 
         if stage in ("2", "joint"):
             label = batch["label"]
-            roi = (label != OTHERS) & (label != IGNORE)  # ground truth: inside the road contour
+            roi = label_roi(label)  # ground truth: inside the road contour (or unknown)
             if outputs1 is not None and bool(use_predicted_roi.any()):
                 scene = outputs1[0].detach().argmax(1).to(torch.uint8).cpu().numpy()
                 predicted = torch.from_numpy(np.stack([roi_mask(s, net.road_class_ids)
@@ -345,7 +383,7 @@ def validate_crops(net: TwoStageNet, cache, frames: int, max_depth: float,
         s = cache.sample(int(i))
         batch = to_batch([s], device)
         normalise_depth(batch, max_depth, encoding)
-        roi = (s["label"] != OTHERS) & (s["label"] != IGNORE)
+        roi = label_roi(s["label"])
         logits = net.segment2(batch["rgb"], batch["depth"],
                               torch.from_numpy(roi)[None, None].float().to(device))
         cm2.update(stage2_classes(logits[0], roi), s["label"])
@@ -364,16 +402,43 @@ def _rng_state(rng: np.random.Generator) -> dict:
     return rng.bit_generator.state
 
 
+def batch_samples(cache: TrainCache, order: np.ndarray, mix: TrainCache | None, state: dict,
+                  batch: int, mix_share: float, seed: list[int]) -> tuple[list[dict], int]:
+    """The samples of the batch at ``state``'s step and epoch position, and how many of
+    them come from ``mix``: :func:`mix_count` from ``mix``, the rest from ``order`` (this
+    epoch's shuffled training frames, taken in turn, wrapping round at its end), both
+    read off the step alone, so a resumed run draws what the uninterrupted one would.
+    The mix frames are taken in turn from a permutation per pass over them, drawn with
+    ``seed + [1, pass]``."""
+    step, position = state["step"], state["position"]
+    if not mix_share:
+        b0 = position * batch
+        return [cache.sample(i) for i in order[b0:b0 + batch]], 0
+    epoch_start = step - position
+    mixed = mix_count(step, batch, mix_share)
+    first = position * batch - (mix_total(step, batch, mix_share)
+                                - mix_total(epoch_start, batch, mix_share))
+    picked = [cache.sample(int(order[(first + j) % len(order)]))
+              for j in range(batch - mixed)]
+    anchors, done = mix.anchors, mix_total(step, batch, mix_share)
+    for j in range(done, done + mixed):
+        sweep = np.random.default_rng([*seed, 1, j // len(anchors)]).permutation(anchors)
+        picked.append(mix.sample(int(sweep[j % len(anchors)])))
+    return picked, mixed
+
+
 def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: str = "joint",
           epochs: int | None = None, minutes: float | None = None, resume: bool = False,
           val: TrainCache | None = None, device: str = "cpu", progress: bool = True,
-          on_checkpoint=None) -> dict:
+          on_checkpoint=None, mix: TrainCache | None = None, mix_share: float = 0.0) -> dict:
     """Train ``net`` on ``cache`` and write checkpoints, ``metrics.csv``, ``curves.png``
     and ``model.safetensors`` into ``out``; returns the summary (also ``summary.json``).
 
     ``epochs`` / ``minutes``: the budget (the first reached ends the run; default the
     config's ``train.epochs``). ``resume``: continue from ``out``'s checkpoint.
     ``on_checkpoint(state)``: called after each checkpoint (rank 0), e.g. to export.
+    ``mix``, ``mix_share``: ``--mix``'s cache (of the same kind as ``cache``) and the share
+    of every batch's samples it gives (:func:`mix_count`; 0 <= share < 1).
     """
     from smallobstacle.models.config import model_config
 
@@ -388,6 +453,10 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
         raise InputError(f"--stage {stage}: the ROI cut-outs train stage 2 only (--stage 2)")
     augment = augment_config(config, cache.size if crops else mc.size)
     roi_p = 0.0 if crops else tc.predicted_roi_p  # no stage-1 ROI is cut with the cut-outs
+    if not 0.0 <= mix_share < 1.0:
+        raise InputError(f"--mix share {mix_share}: expected 0 <= SHARE < 1")
+    if mix_share and (mix is None or isinstance(mix, CropCache) != crops):
+        raise InputError("--mix: its data must be cached like --data (frames or cut-outs)")
     epochs = epochs if epochs is not None else (None if minutes else tc.epochs)
     rank, world = distributed()
     dev = torch.device(device)
@@ -401,12 +470,16 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
         model = nn.parallel.DistributedDataParallel(step_module, find_unused_parameters=True)
 
     state = {"epoch": 0, "position": 0, "step": 0, "elapsed_s": 0.0, "images": 0,
-             "rng": None, "stage": stage}
+             "rng": None, "stage": stage, "mix_share": mix_share, "mix_images": 0}
     checkpoint = latest_checkpoint(out) if resume else None
     if resume and checkpoint is None:
         raise InputError(f"{out}: --resume, but no checkpoint there")
     if checkpoint is not None:
-        state.update(load_checkpoint(checkpoint, net, optimizer))
+        saved = load_checkpoint(checkpoint, net, optimizer)
+        if saved.get("mix_share", 0.0) != mix_share:
+            raise InputError(f"{checkpoint}: a run with --mix share "
+                             f"{saved.get('mix_share', 0.0)}; resume it with that share")
+        state.update(saved)
         if state.get("stage") != stage:
             raise InputError(f"{checkpoint}: a --stage {state.get('stage')} run; resume it "
                              f"with that --stage")
@@ -421,7 +494,9 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
     anchors = cache.anchors
     sampler = DistributedSampler(range(len(anchors)), num_replicas=world, rank=rank,
                                  shuffle=True, seed=tc.seed, drop_last=True)
-    per_epoch = len(sampler) // tc.batch_size
+    # with --mix an epoch still shows each training frame about once
+    per_epoch = (len(sampler) // tc.batch_size if not mix_share else
+                 math.floor(len(sampler) / ((1.0 - mix_share) * tc.batch_size)))
     if per_epoch < 1:
         raise InputError(f"{len(anchors)} frames for {world} process(es): fewer than one batch "
                          f"of {tc.batch_size}; lower train.batch_size")
@@ -486,9 +561,10 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
                                               state["position"] / per_epoch, budget_progress())
                 for g in optimizer.param_groups:
                     g["lr"] = g["base_lr"] * factor
-                b0 = state["position"] * tc.batch_size
                 now = augment.at(budget_progress())  # augment.ramp: grown over the budget
-                samples = [now(cache.sample(i), rng) for i in order[b0:b0 + tc.batch_size]]
+                picked, mixed = batch_samples(cache, order, mix, state, tc.batch_size,
+                                              mix_share, [tc.seed, rank])
+                samples = [now(sample, rng) for sample in picked]
                 batch = to_batch(samples, dev)
                 normalise_depth(batch, mc.max_depth, mc.depth_encoding)
                 use_predicted = torch.from_numpy(rng.random(len(samples)) < roi_p)
@@ -504,6 +580,7 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
                 state["position"] += 1
                 state["step"] += 1
                 state["images"] += len(samples) * world
+                state["mix_images"] += mixed * world
                 bar.update(1)
                 bar.set_postfix(loss=f"{float(losses['total'].detach()):.3f}", lr=f"{factor:.2g}")
                 if time.perf_counter() - last_checkpoint >= 60.0 * tc.checkpoint_minutes:
@@ -528,6 +605,8 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
         "elapsed_s": round(state["elapsed_s"], 1), "images": state["images"],
         "images_per_s": round(state["images"] / max(state["elapsed_s"], 1e-9), 3),
         "world_size": world, "replica_max_abs_diff": diff}
+    if mix is not None:  # --mix: the share asked and the samples drawn from its data
+        summary.update(mix_share=mix_share, mix_images=state["mix_images"])
     if rank == 0:
         (out / "summary.json").write_text(json.dumps(summary, indent=1))
     net.eval()
@@ -568,5 +647,6 @@ def plot_curves(csv_path: Path, png_path: Path) -> None:
     tmp.replace(png_path)
 
 
-__all__ = ["STAGES", "TrainConfig", "TrainStep", "augment_config", "flow_target",
-           "learning_rate_factor", "plot_curves", "train", "train_config"]
+__all__ = ["STAGES", "TrainConfig", "TrainStep", "augment_config", "batch_samples",
+           "flow_target", "label_roi", "learning_rate_factor", "mix_count", "mix_total",
+           "plot_curves", "train", "train_config"]
