@@ -11,7 +11,7 @@ import pytest
 
 from smallobstacle import labels
 from smallobstacle.cli import main
-from smallobstacle.segmenters.fused import reliable_range_m
+from smallobstacle.geometry.sensing import reliable_range_m
 from smallobstacle.sim import scenes, textures
 from smallobstacle.sim.camera import CameraModel, back_project, world_camera
 from smallobstacle.sim.episode import EpisodeConfig

@@ -17,11 +17,12 @@ from smallobstacle.cli import main
 from smallobstacle.config import load_config, planning_config, postprocess_config
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.geometry.plane import GroundPlaneTracker
+from smallobstacle.geometry.sensing import reliable_range_m
 from smallobstacle.pipeline import Pipeline
 from smallobstacle.planning.apf import Plan
 from smallobstacle.planning.backhalf import BackHalf
 from smallobstacle.segmenters.base import SegResult
-from smallobstacle.segmenters.fused import FusedSegmenter, reliable_range_m
+from smallobstacle.segmenters.fused import FusedSegmenter
 from smallobstacle.segmenters.ground_truth import GroundTruthSegmenter
 from smallobstacle.segmenters.range import RangeSegmenter
 from smallobstacle.sim.drive import Collider, Driver, Robot, arc, sweep_times

@@ -11,7 +11,7 @@ and compared with its true labels. The frames' own labels (``--labels``):
 
 * ``standin``: the true stage-2 label where the reading lies within the sensor's reliable
   range (``3 sigma(z) <= 5 cm``:
-  :func:`~smallobstacle.segmenters.fused.reliable_range_m`), else 255: perfect near
+  :func:`~smallobstacle.geometry.sensing.reliable_range_m`), else 255: perfect near
   labels, what carrying can do at best;
 * ``geometry``: :func:`smallobstacle.labelling.geometry.geometry_labels` on the tracked
   ground plane (a :class:`~smallobstacle.geometry.plane.GroundPlaneTracker` per sequence,
@@ -49,9 +49,9 @@ from pathlib import Path
 import numpy as np
 
 from smallobstacle.evaluation.metrics import instance_scores
+from smallobstacle.geometry.sensing import reliable_range_m
 from smallobstacle.labelling.carry import LabelledView, camera_poses, carry_back
 from smallobstacle.labels import IGNORE, OBSTACLE, ROAD, obstacle_instances
-from smallobstacle.segmenters.fused import reliable_range_m
 from smallobstacle.sim.sensor import DepthSensor
 from smallobstacle.sources.smallobs import SmallObsDataset
 

@@ -272,7 +272,7 @@ class _Runner:
         return self._specs[key]
 
     def reliable_m(self, scenario: str) -> float:
-        from smallobstacle.segmenters.fused import reliable_range_m
+        from smallobstacle.geometry.sensing import reliable_range_m
         from smallobstacle.sim.sensor import DepthSensor
 
         if scenario not in self._reliable:

@@ -19,7 +19,7 @@ readings in a ``smooth_px`` box around it (holes left out). With ``k = sigmas`` 
   depth: mixed pixels and thin slivers at object borders);
 * **road**: a usable reading no deeper than the *road range* (where ``k sigma(z) <=
   obstacle_height_m / 2``, so the road band stays at most half an obstacle's height:
-  :func:`~smallobstacle.segmenters.fused.reliable_range_m`), whose raw and smoothed
+  :func:`~smallobstacle.geometry.sensing.reliable_range_m`), whose raw and smoothed
   heights both lie within the tolerance ``max(road_tolerance_min_m, k sigma(z))`` of
   the plane, whose surface normal (:func:`~smallobstacle.geometry.hha.surface_normals`)
   is within ``max_tilt_deg`` of the plane's (the low rows of a box's side are not road),
@@ -63,8 +63,8 @@ from smallobstacle import labels
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.geometry.hha import surface_normals
 from smallobstacle.geometry.plane import GroundPlane, heights_above
+from smallobstacle.geometry.sensing import reliable_range_m
 from smallobstacle.roi import road_roi
-from smallobstacle.segmenters.fused import reliable_range_m
 
 VERSION = 1                   # of the rule below; recorded with every labelled dataset
 REFERENCE_AREA = 640 * 480    # the image area min_obstacle_area_px is given at

@@ -189,8 +189,8 @@ def _meta(scenario: str, sequences: int, frames: int, seed: int, world_split: st
 def depth_sensor_meta(scenario: str, world_split: str, focal_px: float) -> dict:
     """The world's depth sensor as ``meta.json`` records it (the shift world's D415): its
     noise rule ``sigma(z) = z^2 subpixel_px / (focal_px baseline_m)`` and the depth to
-    which three sigma stay under 5 cm (``segmenters.fused.reliable_range_m``)."""
-    from smallobstacle.segmenters.fused import reliable_range_m
+    which three sigma stay under 5 cm (``geometry.sensing.reliable_range_m``)."""
+    from smallobstacle.geometry.sensing import reliable_range_m
     from smallobstacle.sim.sensor import DepthSensor
 
     sensor = DepthSensor.for_world(scenario, world_split, focal_px)

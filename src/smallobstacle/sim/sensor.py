@@ -141,7 +141,7 @@ class DepthSensor:
     def for_world(cls, scenario: str, world_split: str, focal_px: float) -> DepthSensor:
         """The sensor of a world: the paper's (:meth:`for_scenario`) in train and test, a
         D415 (:meth:`d400`) in the shift world. Its :meth:`sigma` is the noise rule to
-        give :func:`smallobstacle.segmenters.fused.reliable_range_m` for that world."""
+        give :func:`smallobstacle.geometry.sensing.reliable_range_m` for that world."""
         if world_split == "shift":
             return cls.d400(focal_px, outdoor=scenario == "outdoor")
         return cls.for_scenario(scenario, focal_px)
