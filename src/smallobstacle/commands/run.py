@@ -128,8 +128,9 @@ def add_stream_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--odom-frame", default="odom",
                        help="odometry frame of the TF poses (default: odom)")
     group.add_argument("--robot-frame", default="base_link",
-                       help="robot frame, origin on the ground under the camera; the TF "
-                            "mounting hangs below it (default: base_link)")
+                       help="robot frame: the TF mounting hangs below it, and the "
+                            "camera's offset from it carries the recorded Path and clouds "
+                            "into it (default: base_link)")
     group.add_argument("--memory", action=argparse.BooleanOptionalAction, default=True,
                        help="with odometry: guard each command with the obstacle memory "
                             "(default: on)")
