@@ -104,22 +104,21 @@ def test_normals_point_towards_the_camera_and_holes_stay_holes():
     assert (image[100:110, 50:60] == 0).all()  # no reading: (0, 0, 0)
 
 
-def test_an_isolated_reading_has_no_angle_where_its_normal_is_undefined():
+def test_an_isolated_reading_keeps_the_trained_encoding_where_its_normal_is_undefined():
     """A reading with no neighbour within the normal window has no surface to take a
-    normal of: its angle channel reads 0 (no reading), not 90 degrees (a vertical face);
-    its disparity and height channels are read as usual."""
+    normal of (NaN): its angle channel reads 90 degrees, the encoding the shipped model was
+    trained on (reading it as 0 cost that model a third of the small obstacles outdoors:
+    geometry/hha.py); its disparity and height channels are read as usual and every pixel
+    without a reading stays (0, 0, 0)."""
     depth, _, plane = render_floor_and_box()
     lone = np.zeros_like(depth)
     lone[60, 40], lone[200, 250] = 5.0, depth[200, 250]
     assert np.isnan(surface_normals(lone, K)[[60, 200], [40, 250]]).all()
     image = hha(lone, K, plane)
-    assert (image[[60, 200], [40, 250], 2] == 0).all()
+    assert decode_angle_deg(image[[60, 200], [40, 250], 2]) == pytest.approx([90, 90], abs=0.5)
     assert (image[[60, 200], [40, 250], 0] > 0).all()  # the reading itself is kept
     assert image[200, 250, 1] == hha(depth, K, plane)[200, 250, 1]
     assert (np.delete(image.reshape(-1, 3), [60 * W + 40, 200 * W + 250], axis=0) == 0).all()
-    full = hha(depth, K, plane)  # readings with neighbours are unchanged
-    floor = depth > 0
-    assert decode_angle_deg(full[..., 2])[floor].max() > 80
 
 
 def test_the_plane_comes_from_the_tracker_else_the_mounting_else_the_default():

@@ -15,10 +15,13 @@ depth. HHA gives it directly, per pixel, from the depth image and the ground pla
 Each channel is quantised to 8 bits (as Gupta's images are), so an HHA image is an
 ``(H, W, 3)`` uint8 picture the network reads like a second RGB image (ImageNet
 normalisation, an ImageNet stem). A pixel without a depth reading is ``(0, 0, 0)`` in
-all three channels; a reading whose normal is undefined (no other reading within the
-``normal_window``, so the averaged points do not vary around it) has its disparity and
-height but reads 0 in the angle channel, as no reading does (:func:`surface_normals`
-gives NaN there), not 90 degrees.
+all three channels. A reading whose normal is undefined (no other reading within the
+``normal_window``, so the averaged points do not vary around it: :func:`surface_normals`
+gives NaN there) has its disparity and height and reads 90 degrees in the angle channel
+(the value of a NaN angle): the encoding the shipped model was trained on. Reading it as
+no reading (0) instead costs that model outdoors, whose stereo depth is full of isolated
+readings: ODR 81.0 -> 80.3 %, the 5-10 cm obstacles 55.4 -> 39.3 % on ``sim-outdoor-test``
+(docs/network.md); a change for the next model trained, not for this one.
 
 Surface normals come from the back-projected points ``X = z K⁻¹ (u, v, 1)``: averaged over
 a ``normal_window`` box (holes left out of the average), differentiated along rows and
@@ -108,14 +111,12 @@ def hha(depth: np.ndarray, intrinsics: CameraIntrinsics, plane: GroundPlane,
     low, high = HEIGHT_RANGE_M
     height = (heights_above(depth, intrinsics, plane) - np.float32(low)) / np.float32(high - low)
     hole = ~valid
-    undefined = hole | (norm < 1e-12)  # no surface around the reading: no normal
     channels = []
-    for channel, none in ((np.float32(MIN_DEPTH_M) / z, hole),
-                          (np.nan_to_num(height), hole), (angle, undefined)):
+    for channel in (np.float32(MIN_DEPTH_M) / z, np.nan_to_num(height), angle):
         channel *= np.float32(255)  # to 8 bits, plane by plane (no interleaved float image)
         channel += np.float32(0.5)
         q = np.clip(channel, 0, 255, out=channel).astype(np.uint8)
-        q[none] = 0
+        q[hole] = 0
         channels.append(q)
     return cv2.merge(channels)
 
