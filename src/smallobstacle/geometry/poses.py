@@ -33,6 +33,17 @@ from smallobstacle.frame import Frame, InputError
 Pose = tuple[float, float, float]
 
 
+JUMP_M = 0.5          # a jump: a move farther than this ...
+MAX_SPEED_MPS = 2.0   # ... plus this speed times the time between the two poses
+
+
+def outruns(change: float, dt_s: float, floor: float, rate: float) -> bool:
+    """Whether ``change`` (metres, or radians) over ``dt_s`` seconds exceeds ``floor + rate
+    * dt_s``: the one jump rule of odometry (:class:`PoseHistory`) and of labels carried
+    back (:mod:`smallobstacle.labelling.carry`)."""
+    return change > floor + rate * dt_s
+
+
 def nearest(stamps: Sequence[int], stamp_ns: int, max_age_ns: int) -> int | None:
     """The index of the stamp nearest ``stamp_ns`` in ascending ``stamps`` (the earlier on
     a tie) when within ``max_age_ns`` of it, else None."""
@@ -48,8 +59,8 @@ class PoseHistory:
     """Stamped odometry-frame poses (module docstring); ``size`` of them are kept (None:
     all)."""
 
-    def __init__(self, max_age_s: float = 0.2, jump_m: float = 0.5,
-                 size: int | None = 200, max_speed_mps: float = 2.0) -> None:
+    def __init__(self, max_age_s: float = 0.2, jump_m: float = JUMP_M,
+                 size: int | None = 200, max_speed_mps: float = MAX_SPEED_MPS) -> None:
         if not (max_age_s > 0 and jump_m > 0 and (size is None or size >= 1)
                 and max_speed_mps >= 0):
             raise InputError(f"odometry: need max_age_s > 0, jump_m > 0, size >= 1 and "
@@ -84,8 +95,9 @@ class PoseHistory:
         jump = False
         if self.stamps:
             lx, ly, _ = self.poses[-1]
-            reach = self.jump_m + self.max_speed_mps * (stamp_ns - self.stamps[-1]) * 1e-9
-            jump = stamp_ns < self.stamps[-1] or math.hypot(x - lx, y - ly) > reach
+            dt = (stamp_ns - self.stamps[-1]) * 1e-9
+            jump = dt < 0 or outruns(math.hypot(x - lx, y - ly), dt, self.jump_m,
+                                     self.max_speed_mps)
         if jump:
             self.reset()
             self.jumps += 1

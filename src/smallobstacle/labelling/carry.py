@@ -60,7 +60,13 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.geometry.poses import camera_offset, compose_pose
+from smallobstacle.geometry.poses import (
+    JUMP_M,
+    MAX_SPEED_MPS,
+    camera_offset,
+    compose_pose,
+    outruns,
+)
 from smallobstacle.geometry.transforms import matrix_of, mounting_transform
 from smallobstacle.labels import IGNORE, OBSTACLE, ROAD
 from smallobstacle.roi import road_roi
@@ -171,7 +177,8 @@ def _is_jump(a: LabelledView, b: LabelledView, jump_m: float, max_speed_mps: flo
     rel = np.linalg.inv(a.pose) @ b.pose
     moved = float(np.linalg.norm(rel[:3, 3]))
     turned = float(Rotation.from_matrix(rel[:3, :3]).magnitude())
-    return moved > jump_m + max_speed_mps * dt or turned > jump_rad + max_turn_rad_s * dt
+    return (outruns(moved, dt, jump_m, max_speed_mps)
+            or outruns(turned, dt, jump_rad, max_turn_rad_s))
 
 
 # ---------------------------------------------------------------------------- points
@@ -325,7 +332,7 @@ def carry_back(views: Sequence[LabelledView], horizon_s: float = 5.0,
                sigma: Callable[[np.ndarray], np.ndarray] = DEFAULT_SENSOR.sigma, *,
                sigmas: float = 3.0, min_tolerance_m: float = 0.02, stride: int = 2,
                footprint: float = 1.0, max_footprint_px: float = 3.0, window_px: int = 2,
-               jump_m: float = 0.5, max_speed_mps: float = 2.0, jump_rad: float = 0.5,
+               jump_m: float = JUMP_M, max_speed_mps: float = MAX_SPEED_MPS, jump_rad: float = 0.5,
                max_turn_rad_s: float = math.pi, inside_roi: bool = True
                ) -> tuple[list[np.ndarray], CarryStats]:
     """Each view's labels with the road and obstacle labels of its nearer, later views
