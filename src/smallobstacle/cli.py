@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "plan": "the back half alone on a binary road image",
     "generate": "write simulated RGB-D sequences in the dataset format",
     "label": "label any RGB-D source from its geometry alone (a dataset for fine-tuning)",
+    "adapt": "label a recording and fine-tune the model on it, judged before / after",
     "export": "export the network to ONNX",
     "eval": "the paper's tables (mIoU, ODR, NOFP, Hausdorff) on a dataset",
     "train": "train the two-stage network on datasets (checkpoints, --resume)",

@@ -64,18 +64,29 @@ GENERATOR = "smallobstacle label"
 VOLATILE = {"generator", "sequences", "camera_height_m", "camera_pitch_deg"}
 
 
+SOURCE_HELP = ("sim:indoor | sim:outdoor[:SEED[:SPLIT]] | a dataset folder | tum:DIR | "
+               "a .bag file or ROS 2 bag folder | realsense[:WxH[@FPS]]")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--source", required=True,
-                        help="sim:indoor | sim:outdoor[:SEED[:SPLIT]] | a dataset folder | "
-                             "tum:DIR | a .bag file or ROS 2 bag folder | realsense[:WxH[@FPS]]")
+    parser.add_argument("--source", required=True, help=SOURCE_HELP)
     parser.add_argument("--out", required=True, help="output dataset folder (new, empty, or "
                         "an earlier run of this command with --resume)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue an interrupted run of the same command in --out")
+    add_label_options(parser)
+    parser.add_argument("--overlays", type=int, default=3, metavar="N",
+                        help="overlay PNGs per sequence (default 3; 0 for none)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true", help="print one JSON object last")
+
+
+def add_label_options(parser: argparse.ArgumentParser) -> None:
+    """How frames are read and labelled (``label`` and ``adapt`` share them)."""
     parser.add_argument("--every", type=int, default=1, metavar="K",
                         help="label every K-th frame of each sequence (default 1)")
     parser.add_argument("--max-frames", type=int, default=None, metavar="N",
                         help="read at most N frames from the source")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue an interrupted run of the same command in --out")
     parser.add_argument("--scenario", choices=("indoor", "outdoor"), default=None,
                         help="the stage-1 classes the scene labels use (default: the "
                              "source's, else indoor)")
@@ -93,10 +104,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--horizon-s", type=float, default=5.0, metavar="S",
                         help="--carry: a frame takes labels from the views at most S "
                              "seconds later (default 5)")
-    parser.add_argument("--overlays", type=int, default=3, metavar="N",
-                        help="overlay PNGs per sequence (default 3; 0 for none)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--json", action="store_true", help="print one JSON object last")
     group = parser.add_argument_group("camera and streams")
     for flag, what in (("--fx", "focal length x (px)"), ("--fy", "focal length y (px)"),
                        ("--cx", "principal point x (px)"), ("--cy", "principal point y (px)")):
@@ -286,6 +293,12 @@ def _median(values: list[float]) -> float | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    emit(label_source(args), args.json)
+    return 0
+
+
+def label_source(args: argparse.Namespace) -> dict:
+    """The labelling run ``args`` describe (the module docstring); returns its summary."""
     import cv2
     from tqdm import tqdm
 
@@ -500,20 +513,19 @@ def run(args: argparse.Namespace) -> int:
     writer.write_meta()
     seconds = time.perf_counter() - t0
     skip_log = getattr(source, "skip_log", None)
-    emit({"out": str(out), "source": args.source, "scenario": scenario,
-          "frames_read": counts["read"], "frames_tried": counts["tried"],
-          "frames_written": counts["written"], "frames_kept": counts["kept"],
-          "skipped_no_plane": sum(s.skipped_no_plane for s in sequences.values()),
-          "skipped_unreadable": 0 if skip_log is None else len(skip_log.skips),
-          "sequences": [s.name for s in sequences.values() if s.written],
-          "mounting": {"camera_height_m": meta["camera_height_m"],
-                       "camera_pitch_deg": meta["camera_pitch_deg"]},
-          "labels": meta["labels"], "seconds": round(seconds, 3),
-          "fps": round(counts["written"] / seconds, 3) if seconds > 0 else 0.0,
-          "quality": None if quality is None else quality.report(),
-          "quality_carried": None if carried_quality is None else carried_quality.report(),
-          "carry": None if carry_stats is None else carry_stats.to_json()}, args.json)
-    return 0
+    return {"out": str(out), "source": args.source, "scenario": scenario,
+            "frames_read": counts["read"], "frames_tried": counts["tried"],
+            "frames_written": counts["written"], "frames_kept": counts["kept"],
+            "skipped_no_plane": sum(s.skipped_no_plane for s in sequences.values()),
+            "skipped_unreadable": 0 if skip_log is None else len(skip_log.skips),
+            "sequences": [s.name for s in sequences.values() if s.written],
+            "mounting": {"camera_height_m": meta["camera_height_m"],
+                         "camera_pitch_deg": meta["camera_pitch_deg"]},
+            "labels": meta["labels"], "seconds": round(seconds, 3),
+            "fps": round(counts["written"] / seconds, 3) if seconds > 0 else 0.0,
+            "quality": None if quality is None else quality.report(),
+            "quality_carried": None if carried_quality is None else carried_quality.report(),
+            "carry": None if carry_stats is None else carry_stats.to_json()}
 
 
 def _add_stats(a, b):

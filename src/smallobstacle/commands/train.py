@@ -95,6 +95,15 @@ def _check_disk(out: Path, frames_hint: int, size: tuple[int, int]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    result = train_model(args)
+    if result is not None:
+        emit(result, args.json)
+    return 0
+
+
+def train_model(args: argparse.Namespace) -> dict | None:
+    """The training run ``args`` describe; returns its summary (None on ranks other than
+    0 of a distributed run)."""
     import torch
 
     from smallobstacle.config import load_config
@@ -195,13 +204,13 @@ def run(args: argparse.Namespace) -> int:
     summary = train(cfg, net, cache, out, stage=args.stage, epochs=args.epochs,
                     minutes=args.minutes, resume=args.resume, val=val, device=args.device,
                     progress=not args.no_progress, mix=mix, mix_share=mix_share)
-    if rank == 0:
-        emit({**summary, "out": str(out), "model": str(out / "model.safetensors"),
-              "metrics": str(out / "metrics.csv"), "curves": str(out / "curves.png"),
-              "frames": len(cache)}, args.json)
     if world > 1:
         torch.distributed.destroy_process_group()
-    return 0
+    if rank != 0:
+        return None
+    return {**summary, "out": str(out), "model": str(out / "model.safetensors"),
+            "metrics": str(out / "metrics.csv"), "curves": str(out / "curves.png"),
+            "frames": len(cache)}
 
 
 def parse_mix(values: list[str] | None) -> tuple[str | None, float, int | None]:
