@@ -175,7 +175,10 @@ def evaluate(segmenter, cfg: dict, data: str, max_frames: int | None = None,
         "depth_encoding": mc.depth_encoding, "stages": mc.stages,
         "propagate": segmenter.flow_config.propagate and segmenter.net.flow is not None,
         "roi_crop": None if mc.stage2.roi_crop is None else list(mc.stage2.roi_crop),
-        "obstacle_min_height_m": mc.obstacle_min_height_m}
+        "obstacle_min_height_m": mc.obstacle_min_height_m,
+        "flow_source": segmenter.flow_config.source,     # configured; what ran, per frame:
+        "flow_sources": dict(getattr(segmenter, "flow_sources", {})),
+        "motion_fallbacks": dict(getattr(segmenter, "motion_fallbacks", {}))}
     result = {**evaluator.report(), "model": getattr(segmenter, "model_sha256", None),
               "network": network, "data": str(data),
               "skipped": {"count": len(skipped),

@@ -62,7 +62,7 @@ from torch import Tensor, nn
 from smallobstacle.frame import InputError
 from smallobstacle.models.flow import resize_flow
 from smallobstacle.models.rednet import pad_to_multiple
-from smallobstacle.models.two_stage import N_SKIPS, TwoStageNet
+from smallobstacle.models.two_stage import N_SKIPS, TwoStageNet, propagate_by
 
 OPSET = 17
 GRAPHS = ("stage1_encoder", "flow", "stage1_decoder", "stage2")
@@ -358,6 +358,17 @@ class OrtBackend:
                   ) -> tuple[list[np.ndarray], float]:
         *skips, err = self._run("flow", [rgb_c, rgb_p, *prev[:N_SKIPS]])
         return skips, float(err[0])
+
+    def propagate_motion(self, rgb_c: np.ndarray, rgb_p: np.ndarray, prev: list[np.ndarray],
+                         flow: np.ndarray) -> tuple[list[np.ndarray], float]:
+        """Eq. 1 by the camera's motion ``flow`` (computed outside the graphs, like HHA:
+        :mod:`smallobstacle.geometry.motion_flow`), the warp in torch on the graphs'
+        arrays; the flow graph does not run."""
+        with torch.inference_mode():
+            skips, err = propagate_by(torch.from_numpy(rgb_c), torch.from_numpy(rgb_p),
+                                      [torch.from_numpy(p) for p in prev[:N_SKIPS]],
+                                      torch.from_numpy(flow))
+        return [s.numpy() for s in skips], float(err[0])
 
     def decode(self, features: list[np.ndarray], skips: list[np.ndarray] | None) -> np.ndarray:
         skips = features[:N_SKIPS] if skips is None else skips

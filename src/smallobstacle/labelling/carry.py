@@ -51,23 +51,22 @@ pixels; loops over view pairs.
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.geometry.poses import (
-    JUMP_M,
-    MAX_SPEED_MPS,
-    camera_offset,
-    compose_pose,
-    outruns,
+from smallobstacle.frame import CameraIntrinsics, InputError
+from smallobstacle.geometry.camera_pose import (  # noqa: F401 (camera_poses, frame_pose)
+    JUMP_RAD,
+    MAX_TURN_RAD_S,
+    camera_poses,
+    frame_pose,
+    pose_jumps,
+    rigid,
 )
-from smallobstacle.geometry.transforms import matrix_of, mounting_transform
+from smallobstacle.geometry.poses import JUMP_M, MAX_SPEED_MPS
 from smallobstacle.labels import IGNORE, OBSTACLE, ROAD
 from smallobstacle.roi import road_roi
 from smallobstacle.sim.sensor import DepthSensor
@@ -122,63 +121,11 @@ class CarryStats:
 # ---------------------------------------------------------------------------- poses
 
 
-def rigid(pose: np.ndarray | None, atol: float = 1e-4) -> bool:
-    """Whether ``pose`` is a finite ``(4, 4)`` rigid transform (rotation, translation)."""
-    if pose is None:
-        return False
-    m = np.asarray(pose, np.float64)
-    if m.shape != (4, 4) or not np.isfinite(m).all():
-        return False
-    r = m[:3, :3]
-    return bool(np.allclose(m[3], (0, 0, 0, 1), atol=atol)
-                and np.allclose(r.T @ r, np.eye(3), atol=atol)
-                and abs(np.linalg.det(r) - 1.0) < atol)
-
-
-def frame_pose(frame: Frame) -> np.ndarray | None:
-    """The camera's ``(4, 4)`` pose (OpenCV optical axes → odometry / world frame) that
-    ``frame`` carries, or None (see :func:`camera_poses`)."""
-    if frame.pose is not None:
-        return np.asarray(frame.pose, np.float64)
-    odometry = frame.extras.get("odometry")
-    if odometry is None or frame.camera_height_m is None or frame.camera_pitch_deg is None:
-        return None
-    # base_link in odom, the camera's ground point in base_link, the optical frame above it
-    x, y, yaw = compose_pose(odometry, camera_offset(frame))
-    xyz, xyzw = mounting_transform(frame.camera_height_m, frame.camera_pitch_deg)
-    ground = matrix_of((x, y, 0.0), Rotation.from_euler("z", yaw).as_quat())
-    return ground @ matrix_of(xyz, xyzw)
-
-
-def camera_poses(frames: Sequence[Frame]) -> list[np.ndarray | None]:
-    """Each frame's camera pose, ``(4, 4)`` float64, camera (OpenCV optical axes) →
-    odometry / world frame, None where the frame carries none.
-
-    * ``frame.pose``, where a source sets it: ``smallobstacle-v1`` datasets (``poses.txt``,
-      TUM format, camera in world), TUM's ``groundtruth.txt`` (the colour camera's
-      optical centre in the motion-capture world), ``sim:`` walks and ``simulate``'s robot
-      (the rendered camera in the world);
-    * else a robot's recording (ROS 1/2 bags): ``extras["odometry"]`` ``(x, y, yaw)``, the
-      robot frame in the odometry frame, composed with the camera's ground point in the
-      robot frame (``extras["camera_offset"]``, from the TF tree) and the mounting
-      (``camera_height_m``, ``camera_pitch_deg``:
-      :func:`~smallobstacle.geometry.transforms.mounting_transform`); a frame with
-      odometry but no mounting has no pose.
-    """
-    return [frame_pose(f) for f in frames]
-
-
 def _is_jump(a: LabelledView, b: LabelledView, jump_m: float, max_speed_mps: float,
              jump_rad: float, max_turn_rad_s: float) -> bool:
     """Whether the motion from view ``a`` to the next posed view ``b`` is a jump."""
-    dt = b.stamp_s - a.stamp_s
-    if not math.isfinite(dt) or dt < 0:
-        return True
-    rel = np.linalg.inv(a.pose) @ b.pose
-    moved = float(np.linalg.norm(rel[:3, 3]))
-    turned = float(Rotation.from_matrix(rel[:3, :3]).magnitude())
-    return (outruns(moved, dt, jump_m, max_speed_mps)
-            or outruns(turned, dt, jump_rad, max_turn_rad_s))
+    return pose_jumps(a.pose, b.pose, b.stamp_s - a.stamp_s, jump_m, max_speed_mps,
+                      jump_rad, max_turn_rad_s)
 
 
 # ---------------------------------------------------------------------------- points
@@ -332,8 +279,9 @@ def carry_back(views: Sequence[LabelledView], horizon_s: float = 5.0,
                sigma: Callable[[np.ndarray], np.ndarray] = DEFAULT_SENSOR.sigma, *,
                sigmas: float = 3.0, min_tolerance_m: float = 0.02, stride: int = 2,
                footprint: float = 1.0, max_footprint_px: float = 3.0, window_px: int = 2,
-               jump_m: float = JUMP_M, max_speed_mps: float = MAX_SPEED_MPS, jump_rad: float = 0.5,
-               max_turn_rad_s: float = math.pi, inside_roi: bool = True
+               jump_m: float = JUMP_M, max_speed_mps: float = MAX_SPEED_MPS,
+               jump_rad: float = JUMP_RAD, max_turn_rad_s: float = MAX_TURN_RAD_S,
+               inside_roi: bool = True
                ) -> tuple[list[np.ndarray], CarryStats]:
     """Each view's labels with the road and obstacle labels of its nearer, later views
     carried back into it (module docstring).

@@ -45,6 +45,11 @@ from torch import Tensor, nn
 from smallobstacle.config import check_number, config_section
 from smallobstacle.frame import InputError
 
+# network: the flow network's estimate; motion: the camera's motion where consecutive
+# frames carry poses (smallobstacle.geometry.motion_flow), else the network's; auto: the
+# same as motion, without the notice that a stream has no poses
+FLOW_SOURCES = ("network", "motion", "auto")
+
 
 @dataclass(frozen=True)
 class FlowConfig:
@@ -60,6 +65,7 @@ class FlowConfig:
     input_scale: float = 0.5  # frames are read at this fraction of the network input
     scene_cut: float = 0.15   # photometric error threshold, 0-1 intensity
     propagate: bool = True    # False: the trained flow net is not used at run time (ablation)
+    source: str = "auto"      # the flow propagated: network | motion | auto (FLOW_SOURCES)
 
 
 def flow_config(values: dict | None) -> FlowConfig:
@@ -70,6 +76,9 @@ def flow_config(values: dict | None) -> FlowConfig:
     if not isinstance(cfg.propagate, bool):
         raise InputError(f"config model.flow.propagate: expected true or false, got "
                          f"{cfg.propagate!r}")
+    if cfg.source not in FLOW_SOURCES:
+        raise InputError(f"config model.flow.source: expected one of {', '.join(FLOW_SOURCES)}, "
+                         f"got {cfg.source!r}")
     check_number("model.flow.width", cfg.width, 1, low_inclusive=True, integer=True)
     check_number("model.flow.input_scale", cfg.input_scale, 0, 1, high_inclusive=True)
     check_number("model.flow.scene_cut", cfg.scene_cut, 0)

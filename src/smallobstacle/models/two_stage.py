@@ -46,6 +46,18 @@ from smallobstacle.roi import road_roi
 N_SKIPS = 4  # features 0..3 (strides 2..16) feed skips; feature 4 (stride 32) does not
 
 
+def propagate_by(rgb_c: Tensor, rgb_p: Tensor, prev_features: Sequence[Tensor], flow: Tensor,
+                 scales: Sequence[Tensor] | None = None) -> tuple[list[Tensor], Tensor]:
+    """Eq. 1 by a given ``flow`` ``(B, 2, H/4, W/4)`` over the input padded to a multiple
+    of 32 (the network's or the camera's motion: :mod:`smallobstacle.geometry.motion_flow`)
+    on features 0..3; returns (propagated, photometric error ``(B,)`` in 0–1 intensity)."""
+    rgb_c, rgb_p = pad_to_multiple(rgb_c), pad_to_multiple(rgb_p)
+    skips = propagate(list(prev_features[:N_SKIPS]), flow, scales)
+    # In 0-1 intensity: undo the ImageNet std (the mean cancels in the difference).
+    std = torch.tensor(IMAGENET_STD, dtype=rgb_c.dtype, device=rgb_c.device).view(1, 3, 1, 1)
+    return skips, photometric_error(rgb_c * std, rgb_p * std, flow)
+
+
 def road_image(classes: np.ndarray, road_class_ids: Sequence[int]) -> np.ndarray:
     """``(H, W)`` class ids → ``(H, W)`` uint8, 1 where the class is one of the road classes."""
     return np.isin(classes, np.asarray(road_class_ids)).astype(np.uint8)
@@ -114,12 +126,8 @@ class TwoStageNet(nn.Module):
         if self.flow is None:
             raise ValueError("this TwoStageNet has no flow network")
         # The features cover the input padded to a multiple of 32: so must the flow.
-        rgb_c, rgb_p = pad_to_multiple(rgb_c), pad_to_multiple(rgb_p)
-        flow, scales = self.flow(rgb_c, rgb_p)
-        skips = propagate(list(prev_features[:N_SKIPS]), flow, scales or None)
-        # In 0-1 intensity: undo the ImageNet std (the mean cancels in the difference).
-        std = torch.tensor(IMAGENET_STD, dtype=rgb_c.dtype, device=rgb_c.device).view(1, 3, 1, 1)
-        return skips, photometric_error(rgb_c * std, rgb_p * std, flow)
+        flow, scales = self.flow(pad_to_multiple(rgb_c), pad_to_multiple(rgb_p))
+        return propagate_by(rgb_c, rgb_p, prev_features, flow, scales or None)
 
     def decode1(self, features: Sequence[Tensor], skips: Sequence[Tensor] | None,
                 size: tuple[int, int]) -> Tensor:

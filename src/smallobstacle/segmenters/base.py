@@ -34,6 +34,7 @@ class SegResult:
     timings_ms: dict = field(default_factory=dict)  # keys PARTS (a segmenter may omit some)
     propagated: bool = False  # stage 1 used the previous frame's propagated features
     plane_source: str | None = None  # HHA input: the ground plane's origin (geometry.hha)
+    flow_source: str | None = None  # propagated by "network" or "motion" flow (None: not)
 
 
 @runtime_checkable

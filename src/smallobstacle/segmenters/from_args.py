@@ -56,6 +56,11 @@ def add_network_arguments(parser: argparse.ArgumentParser, runtime: bool = True)
     parser.add_argument("--no-propagation", action="store_true",
                         help="do not propagate the previous frame's features by the flow "
                              "(Eq. 1): each frame on its own (model.flow.propagate=false)")
+    parser.add_argument("--flow-source", choices=("network", "motion", "auto"), default=None,
+                        help="the flow Eq. 1 propagates by: the flow network's, the camera's "
+                             "motion where frames carry poses (else the network's), or auto "
+                             "(motion where it can, without a notice; model.flow.source; "
+                             "default: the model's or config's own, auto)")
     if runtime:
         parser.add_argument("--precision", choices=("fp32", "fp16", "int8"), default="fp32",
                             help="fp16: torch's float16 autocast (--backend torch on a CUDA GPU; "
@@ -150,8 +155,9 @@ def with_roi_crop(cfg: dict, text: str | None) -> dict:
 
 def with_runtime_options(cfg: dict, args: argparse.Namespace) -> dict:
     """``cfg`` with the run-time network options of :func:`add_network_arguments` applied
-    (``--roi-crop``, ``--obstacle-min-height-m``, ``--one-stage``, ``--no-propagation``; a
-    copy when any is given): they change how the weights run, never the weights."""
+    (``--roi-crop``, ``--obstacle-min-height-m``, ``--one-stage``, ``--no-propagation``,
+    ``--flow-source``; a copy when any is given): they change how the weights run, never
+    the weights."""
     import copy
 
     from smallobstacle.config import set_key
@@ -166,6 +172,8 @@ def with_runtime_options(cfg: dict, args: argparse.Namespace) -> dict:
         keys["model.stages"] = 1
     if getattr(args, "no_propagation", False):
         keys["model.flow.propagate"] = False
+    if getattr(args, "flow_source", None) is not None:
+        keys["model.flow.source"] = args.flow_source
     if keys:
         cfg = copy.deepcopy(cfg)
         for key, value in keys.items():

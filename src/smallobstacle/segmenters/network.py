@@ -72,7 +72,9 @@ from torch import Tensor
 
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.geometry.camera import ground_plane
+from smallobstacle.geometry.camera_pose import frame_pose, pose_jumps, rigid
 from smallobstacle.geometry.hha import choose_ground, hha
+from smallobstacle.geometry.motion_flow import motion_flow
 from smallobstacle.geometry.plane import GroundPlaneTracker, heights_at
 from smallobstacle.labels import OBSTACLE, ROAD, ROAD_SCENE_CLASSES, road_class_ids
 from smallobstacle.models.config import ModelConfig, model_config
@@ -83,6 +85,7 @@ from smallobstacle.models.two_stage import (
     TwoStageNet,
     binary_road,
     class_map,
+    propagate_by,
     roi_mask,
     stage2_classes,
 )
@@ -263,6 +266,13 @@ class TorchBackend:
         return skips, float(err[0])
 
     @torch.inference_mode()
+    def propagate_motion(self, rgb_c: Tensor, rgb_p: Tensor, prev: list[Tensor],
+                         flow: np.ndarray) -> tuple[list[Tensor], float]:
+        with self._cast():
+            skips, err = propagate_by(rgb_c, rgb_p, prev, torch.from_numpy(flow).to(self.device))
+        return skips, float(err[0])
+
+    @torch.inference_mode()
     def decode(self, features: list[Tensor], skips: list[Tensor] | None) -> np.ndarray:
         with self._cast():
             logits = self.net.decode1(features, skips, self.size)
@@ -336,6 +346,10 @@ class NetworkSegmenter:
                                                precision=precision)
         self.backend_name = backend
         self.precision = precision
+        # which flow propagated (Eq. 1), and why the motion's was not taken
+        self.flow_sources = {"network": 0, "motion": 0}
+        self.motion_fallbacks = {"no_pose": 0, "bad_pose": 0, "jump": 0, "intrinsics": 0}
+        self._said_no_pose = False
         self.tracker = (GroundPlaneTracker() if self.model_config.depth_encoding == "hha"
                         or self.model_config.obstacle_min_height_m is not None else None)
         self.reset()
@@ -355,6 +369,7 @@ class NetworkSegmenter:
         self._prev_rgb = None
         self._prev_features = None
         self._prev_frame_size: tuple[int, int] | None = None
+        self._prev_motion: tuple | None = None   # (pose, intrinsics, stamp) of the last frame
         if self.tracker is not None:
             self.tracker.reset()
 
@@ -377,13 +392,24 @@ class NetworkSegmenter:
         t1 = time.perf_counter()
         features = b.encode(rgb, depth)
         t2 = time.perf_counter()
-        skips, propagated, t3 = None, False, t2
+        skips, propagated, t3, flow_source = None, False, t2, None
+        motion = self._motion(frame)
         if (b.has_flow and self.flow_config.propagate and self._prev_features is not None
                 and self._prev_frame_size == frame_size):
-            propagated_skips, err = b.propagate(rgb, self._prev_rgb, self._prev_features)
+            source = self._flow_source(motion)
+            if source == "motion":
+                flow = motion_flow(frame.depth, frame.intrinsics, motion[0],
+                                   self._prev_motion[0], self.size, plane,
+                                   self._prev_motion[1])
+                propagated_skips, err = b.propagate_motion(rgb, self._prev_rgb,
+                                                           self._prev_features, flow)
+            else:
+                propagated_skips, err = b.propagate(rgb, self._prev_rgb, self._prev_features)
+            self.flow_sources[source] += 1
             if err <= self.flow_config.scene_cut:  # else a scene cut: the frame's own skips
-                skips, propagated = propagated_skips, True
+                skips, propagated, flow_source = propagated_skips, True, source
             t3 = time.perf_counter()
+        self._prev_motion = motion
         logits1 = b.decode(features, skips)
         t4 = time.perf_counter()
         scene = class_map(logits1[0])
@@ -411,7 +437,50 @@ class NetworkSegmenter:
         timings = {"encoding": ms * (t1 - t0), "stage1": ms * ((t2 - t1) + (t4 - t3)),
                    "flow": ms * (t3 - t2), "roi": ms * (t5 - t4), "stage2": ms * (t6 - t5),
                    "total": ms * (t7 - t0)}
-        return SegResult(*maps, road, timings, propagated, plane_source)
+        return SegResult(*maps, road, timings, propagated, plane_source, flow_source)
+
+    def _motion(self, frame: Frame) -> tuple | None:
+        """``(pose, intrinsics, stamp)`` of ``frame`` for the motion flow (None: no pose,
+        or one that is not a finite rigid transform, counted and said once)."""
+        if self.flow_config.source == "network":
+            return None
+        pose = frame_pose(frame)
+        if pose is None:
+            return None
+        if not rigid(pose):
+            self.motion_fallbacks["bad_pose"] += 1
+            if self.motion_fallbacks["bad_pose"] == 1:
+                log.warning("motion flow: a frame's pose is not a rigid transform; such "
+                            "frames take the flow network's flow (counted)")
+            return None
+        return pose, frame.intrinsics, float(frame.timestamp)
+
+    def _flow_source(self, motion: tuple | None) -> str:
+        """``"motion"`` where this frame and the last carry poses of one camera without a
+        jump between them, else ``"network"`` (counted in ``motion_fallbacks``)."""
+        if self.flow_config.source == "network":
+            return "network"
+        prev = self._prev_motion
+        why = None
+        if motion is None or prev is None:
+            why = "no_pose"
+        elif motion[1] != prev[1]:
+            why = "intrinsics"
+        elif pose_jumps(prev[0], motion[0], motion[2] - prev[2]):
+            why = "jump"
+        if why is None:
+            return "motion"
+        self.motion_fallbacks[why] += 1
+        if why == "no_pose" and self.flow_config.source == "motion" and not self._said_no_pose:
+            self._said_no_pose = True
+            log.warning("model.flow.source: motion, but the stream's frames carry no camera "
+                        "pose (odometry, TF or a dataset's poses): the flow network's flow "
+                        "is used")
+        elif why in ("jump", "intrinsics") and self.motion_fallbacks[why] == 1:
+            log.warning("motion flow: %s between two frames; the flow network's flow is "
+                        "used there (counted)", {"jump": "the pose jumps",
+                                                 "intrinsics": "the intrinsics change"}[why])
+        return "network"
 
 
     def _segment2_crop(self, frame: Frame, roi: np.ndarray, plane) -> np.ndarray:
