@@ -214,3 +214,72 @@ def test_torch_and_onnxruntime_agree_with_the_motion_flow(tmp_path):
         assert a.flow_source == b.flow_source
         assert (a.scene != b.scene).mean() < 1e-3 and (a.stage2 != b.stage2).mean() < 1e-3
     assert by_ort.flow_sources == {"network": 0, "motion": 2}
+
+
+# ------------------------------------------------------------ the drifting odometry
+
+
+def test_odometry_drift_scales_each_step_and_turns_it_about_the_vertical():
+    from smallobstacle.geometry.odometry_drift import OdometryDrift
+
+    pitch = Rotation.from_euler("x", -105.0, degrees=True).as_matrix()  # optical z ahead
+    true = []
+    for k in range(11):                     # 1 m ahead in 0.1 m steps, world y forward
+        p = np.eye(4)
+        p[:3, :3] = pitch
+        p[:3, 3] = (0.0, 0.1 * k, 0.8)
+        true.append(p)
+    drift = OdometryDrift(0.01, 0.5, seed=3)
+    out = [drift.perturb(p) for p in true]
+    assert np.array_equal(out[0], true[0])
+    for k in range(1, 11):
+        step = np.linalg.inv(out[k - 1]) @ out[k]
+        assert np.linalg.norm(step[:3, 3]) == pytest.approx(0.1 * (1 + drift.s), rel=1e-9)
+    # the heading turned by 0.5 degrees per metre about the world's z, the height kept
+    yaw = Rotation.from_matrix(out[10][:3, :3] @ pitch.T).as_rotvec()
+    assert np.abs(yaw[:2]).max() < 1e-9
+    assert abs(np.rad2deg(yaw[2])) == pytest.approx(0.5 * 1.0 * (1 + drift.s), rel=0.02)
+    assert abs(out[10][2, 3] - 0.8) < 1e-9
+    assert abs(drift.s) == 0.01
+    # signs drawn per sequence, the same for the same seed
+    again = OdometryDrift(0.01, 0.5, seed=3)
+    assert (again.s, again.rate) == (OdometryDrift(0.01, 0.5, seed=3).s, drift.rate)
+
+
+def test_the_drift_is_parsed_and_checked():
+    from smallobstacle.frame import InputError
+    from smallobstacle.geometry.odometry_drift import parse_drift
+
+    assert parse_drift("0.01,0.5") == (0.01, 0.5)
+    for bad in ("1", "0.01,-1", "2,0.5", "a,b"):
+        with pytest.raises(InputError, match="odometry drift"):
+            parse_drift(bad)
+
+
+def test_eval_takes_the_motion_flow_and_the_drift_and_says_so(tmp_path, capsys):
+    import json
+
+    from tinyconfig import tiny_config
+    from tinydata import generated_dataset
+
+    from smallobstacle.cli import main
+    from smallobstacle.models.config import model_config
+    from smallobstacle.segmenters.network import build_two_stage, save_model
+
+    data = generated_dataset(tmp_path / "data")          # 2 sequences x 3 frames, poses
+    model = tmp_path / "tiny.safetensors"
+    save_model(build_two_stage(model_config(tiny_config())), tiny_config(), model)
+    runs = {}
+    for flags in ([], ["--odometry-drift"], ["--flow-source", "network"]):
+        assert main(["eval", "--data", str(data), "--model", str(model), "--json",
+                     *flags]) == 0
+        runs[" ".join(flags)] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert runs[""]["network"]["flow_sources"] == {"network": 0, "motion": 4}
+    assert runs[""]["odometry_drift"] is None
+    assert runs["--odometry-drift"]["odometry_drift"] == {"scale": 0.01, "deg_per_m": 0.5}
+    assert runs["--odometry-drift"]["network"]["flow_sources"]["motion"] == 4
+    assert runs["--flow-source network"]["network"]["flow_sources"] == {"network": 4,
+                                                                        "motion": 0}
+    assert main(["eval", "--data", str(data), "--model", str(model),
+                 "--odometry-drift", "2,0"]) == 2
+    assert "odometry drift" in capsys.readouterr().err

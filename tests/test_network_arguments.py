@@ -101,3 +101,17 @@ def test_bench_model_without_propagation_times_the_loop_without_the_flow(tiny, c
     off = reports[True]
     assert off["propagation"] is False and off["median_ms"]["flow"] == 0.0
     assert off["fps"] > 0 and off["loop_fps"] < off["fps"]
+
+
+def test_bench_model_with_poses_times_the_flow_from_the_motion(tiny, capsys):
+    config, weights = tiny
+    base = ["bench", "model", "--config", str(config), "--weights", str(weights), "--runs",
+            "2", "--warmup", "0", "--frame-size", "64x48", "--json"]
+    sources = {}
+    for flag in ([], ["--poses"], ["--poses", "--flow-source", "network"]):
+        assert main([*base, *flag]) == 0
+        report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert report["propagation"] is True and report["median_ms"]["flow"] > 0
+        sources[" ".join(flag)] = report["flow_source"]
+    assert sources == {"": "network", "--poses": "motion",
+                       "--poses --flow-source network": "network"}

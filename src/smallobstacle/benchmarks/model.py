@@ -8,7 +8,10 @@ each, so every timed frame after the first propagates the previous frame's featu
 warp, ROI, stage 2, on the ROI cut-out with ``model.stage2.roi_crop``). Reports the
 median of ``--runs`` timed steps after ``--warmup`` untimed ones. With
 ``--no-propagation`` (or a network without flow) no frame propagates: the loop is timed
-without the flow and warp (``"propagation": false`` in the report).
+without the flow and warp (``"propagation": false`` in the report). With ``--poses`` the
+frames carry the camera's pose (walking forward at 1 m/s) and the flow comes from the
+motion (:mod:`smallobstacle.geometry.motion_flow`, ``model.flow.source`` ``auto`` or
+``motion``); ``"flow_source"`` says which flow the timed frames propagated by.
 
 ``--precision fp32 int8`` times each precision in the same run (onnxruntime; INT8:
 ``--onnx-dir``'s graphs, from ``smallobstacle export --precision int8``; ``fp32 fp16``
@@ -63,21 +66,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warmup", type=int, default=3, help="untimed frames first")
     parser.add_argument("--threads", type=int, default=2, help="torch / onnxruntime threads")
     parser.add_argument("--device", default="cpu", help="torch device (torch backend)")
+    parser.add_argument("--poses", action="store_true",
+                        help="the frames carry the camera's pose (walking at 1 m/s): the "
+                             "flow comes from the motion, not the flow network "
+                             "(model.flow.source auto or motion; \"flow_source\" says which)")
     parser.add_argument("--frame-size", default="640x480", metavar="WxH",
                         help="the camera frames' size (default 640x480); the network "
                              "resizes them to its own input")
 
 
-def synthetic_sequence(n: int, size: tuple[int, int], step_px: int = 2) -> list[Frame]:
-    """``n`` frames ``size = (h, w)``: a smooth textured scene panning ``step_px`` per frame."""
+def synthetic_sequence(n: int, size: tuple[int, int], step_px: int = 2,
+                       poses: bool = False) -> list[Frame]:
+    """``n`` frames ``size = (h, w)``: a smooth textured scene panning ``step_px`` per frame;
+    with ``poses`` each carries the camera's pose, walking forward at ``WALK_MPS`` (the
+    flow then comes from the motion: :mod:`smallobstacle.geometry.motion_flow`)."""
     h, w = size
     rng = np.random.default_rng(0)
     base = rng.integers(0, 256, (h // 8 + 1, (w + step_px * n) // 8 + 2, 3), dtype=np.uint8)
     big = cv2.resize(base, (base.shape[1] * 8, base.shape[0] * 8), interpolation=cv2.INTER_CUBIC)
     depth = np.tile(np.linspace(6.0, 0.5, h, dtype=np.float32)[:, None], (1, w))
     cam = CameraIntrinsics.default(w, h)
+    def pose(i: int) -> np.ndarray | None:
+        if not poses:
+            return None
+        m = np.eye(4)
+        m[2, 3] = WALK_MPS * i / FPS
+        return m
     return [Frame(np.ascontiguousarray(big[:h, i * step_px:i * step_px + w]), depth, cam,
-                  timestamp=i / 30) for i in range(n)]
+                  timestamp=i / FPS, pose=pose(i)) for i in range(n)]
+
+
+FPS = 30.0       # the synthetic camera's frame rate
+WALK_MPS = 1.0   # and its walking speed with --poses
 
 
 def _frame_size(text: str) -> tuple[int, int]:
@@ -148,7 +168,9 @@ def _time(seg, args: argparse.Namespace, size: tuple[int, int], precision: str) 
     # without propagation (--no-propagation) every frame runs on its own
     seg.flow_config = dataclasses.replace(seg.flow_config, scene_cut=math.inf)
     back_half = BackHalf(postprocess_config(seg.config), planning_config(seg.config))
-    frames = synthetic_sequence(args.warmup + args.runs + 1, size)
+    frames = synthetic_sequence(args.warmup + args.runs + 1, size,
+                                poses=getattr(args, "poses", False))
+    before = dict(getattr(seg, "flow_sources", {}))
     ground = GroundModel(frames[0].intrinsics, 1.2, 15.0)
     seg.step(frames[0])  # the first frame has nothing to propagate
     times: dict[str, list[float]] = {k: [] for k in PARTS}
@@ -165,8 +187,11 @@ def _time(seg, args: argparse.Namespace, size: tuple[int, int], precision: str) 
             back.append(t)
     median = {k: round(statistics.median(v), 2) for k, v in times.items()}
     back_ms = round(statistics.median(back), 2)
+    used = {k: n for k, v in getattr(seg, "flow_sources", {}).items()
+            if (n := v - before.get(k, 0)) > 0}
     return {"median_ms": median, "fps": round(1000.0 / median["total"], 2),
-            "back_half_ms": back_ms, "loop_fps": round(1000.0 / (median["total"] + back_ms), 2)}
+            "back_half_ms": back_ms, "loop_fps": round(1000.0 / (median["total"] + back_ms), 2),
+            "flow_source": (max(used, key=used.get) if used else None)}
 
 
 def _device(args: argparse.Namespace) -> str:

@@ -63,6 +63,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "640x480, scaled with the image area (default: 25)")
     parser.add_argument("--path-range-m", type=float, default=5.0,
                         help="compare planned and true paths up to this far ahead (metres)")
+    parser.add_argument("--odometry-drift", nargs="?", const="0.01,0.5", default=None,
+                        metavar="SCALE,DEG_PER_M",
+                        help="perturb the frames' camera poses as a wheel odometry drifts "
+                             "(a scale error of SCALE and DEG_PER_M degrees of heading per "
+                             "metre, signs drawn per sequence; default 0.01,0.5): what the "
+                             "flow from the motion meets on a robot "
+                             "(smallobstacle.geometry.odometry_drift)")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
 
 
@@ -142,10 +149,14 @@ def labelled_source(data: str, max_frames: int | None = None) -> tuple:
 
 def evaluate(segmenter, cfg: dict, data: str, max_frames: int | None = None,
              range_m: float | None = None, min_area_px: float = 25.0,
-             path_range_m: float = 5.0, progress: bool = True) -> tuple[dict, Evaluator]:
+             path_range_m: float = 5.0, progress: bool = True,
+             odometry_drift: tuple[float, float] | None = None) -> tuple[dict, Evaluator]:
     """``segmenter`` and the back half of ``cfg`` scored on ``data`` (a dataset folder or a
-    labelled reader), at most ``max_frames`` frames. Returns ``(report, evaluator)``:
-    :meth:`Evaluator.report` with ``model``, ``data`` and ``skipped``."""
+    labelled reader), at most ``max_frames`` frames; ``odometry_drift`` ``(scale,
+    deg_per_m)`` perturbs the frames' poses (:class:`~smallobstacle.geometry.
+    odometry_drift.OdometryDrift`, seed 0). Returns ``(report, evaluator)``:
+    :meth:`Evaluator.report` with ``model``, ``data``, ``skipped`` and ``odometry_drift``."""
+    from smallobstacle.geometry.odometry_drift import OdometryDrift
     from smallobstacle.pipeline import Pipeline
     from smallobstacle.planning.backhalf import BackHalf
     from smallobstacle.sources.base import with_sequence_starts
@@ -162,7 +173,10 @@ def evaluate(segmenter, cfg: dict, data: str, max_frames: int | None = None,
                           unavailable=list(unavailable))
     frames = tqdm(source, desc="eval", unit="frame", total=total, leave=False,
                   disable=not progress)
+    drift = None if odometry_drift is None else OdometryDrift(*odometry_drift)
     for starts, frame in with_sequence_starts(frames):
+        if drift is not None:
+            frame = drift.frame(frame, starts)
         if starts:
             pipeline.reset()
         if starts or frame.extras.get("after_skip"):
@@ -181,6 +195,8 @@ def evaluate(segmenter, cfg: dict, data: str, max_frames: int | None = None,
         "motion_fallbacks": dict(getattr(segmenter, "motion_fallbacks", {}))}
     result = {**evaluator.report(), "model": getattr(segmenter, "model_sha256", None),
               "network": network, "data": str(data),
+              "odometry_drift": None if odometry_drift is None else {
+                  "scale": odometry_drift[0], "deg_per_m": odometry_drift[1]},
               "skipped": {"count": len(skipped),
                           "frames": [f"{k.name}: {k.detail}" for k in skipped[:20]]}}
     return result, evaluator
@@ -195,6 +211,7 @@ def format_table(result: dict, evaluator: Evaluator) -> str:
     e = evaluator
     filt = f"<= {e.range_m:g} m, >= {e.min_area_px:g} px @640x480"
     haus = result["hausdorff_m"] or {}
+    net = result.get("network") or {}
     rows = [("mIoU1 (%)", _pct(result["miou1"])),
             ("mIoU2 (%)", _pct(result["miou2"])),
             (f"ODR (%) [{filt}]", _pct(result["odr"])),
@@ -213,6 +230,9 @@ def format_table(result: dict, evaluator: Evaluator) -> str:
               f"{_pct(haus.get('no_path'))}; {_pct(haus.get('median_failed_inf'), 1, 3)}"),
              ("temporal consistency", _pct(result["temporal_consistency"], 1, 3)),
              ("FPS (segmenter + back half)", _pct(result["fps"], 1, 1)),
+             ("flow propagated: motion / network (frames)",
+              " / ".join(str((net.get("flow_sources") or {}).get(k, 0))
+                         for k in ("motion", "network")) if net else "-"),
              ("frames (unreadable, skipped)",
               f"{result['frames']} ({result.get('skipped', {}).get('count', 0)})")]
     width = max(len(r[0]) for r in rows)
@@ -230,10 +250,14 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"{flag} must be a positive number, got {value}")
     if not (math.isfinite(args.min_area_px) and args.min_area_px >= 0):
         raise InputError(f"--min-area-px must be >= 0, got {args.min_area_px}")
+    from smallobstacle.geometry.odometry_drift import parse_drift
+
+    drift = None if args.odometry_drift is None else parse_drift(args.odometry_drift)
     segmenter = build_segmenter(args)
     cfg = apply_sets(getattr(segmenter, "config", None) or network_config(args), args.set)
     result, evaluator = evaluate(segmenter, cfg, args.data, args.max_frames, args.range_m,
-                                 args.min_area_px, args.path_range_m)
+                                 args.min_area_px, args.path_range_m,
+                                 odometry_drift=drift)
     result["segmenter"] = args.segmenter
     result["overrides"] = set_values(args.set)
     result["config_sha256"] = config_sha256(cfg)
