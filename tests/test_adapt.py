@@ -61,7 +61,10 @@ def test_adapt_end_to_end_on_a_tiny_config(tmp_path, capsys, tiny_model):
     assert model_config(config) == model_config(tiny_config())
     record = json.loads((tmp_path / "robot.adapt" / "adapt.json").read_text())
     assert set(record["done"]) >= {"label", "split", "before", "train", "after", "model"}
-    # --model takes it
+    # --model takes it, and so does the Python API
+    from smallobstacle import Pipeline
+
+    assert Pipeline.default(model=out).segmenter.model_sha256 == sha
     assert main(["eval", "--data", str(tmp_path / "robot.adapt" / "holdout"), "--model",
                  str(out), "--json"]) == 0
     assert _summary(capsys)["model"] == sha
