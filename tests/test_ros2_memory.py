@@ -156,3 +156,26 @@ def test_pose_history_nearest_within_age_and_jumps():
     assert len(h.poses) == 1 and h.jumps == 1
     with pytest.raises(InputError, match="odometry: need"):
         PoseHistory(max_age_s=0)
+
+
+def test_the_nodes_odometry_gives_the_network_the_flow_from_the_motion():
+    """Frames of a node with odometry carry base_link's pose: the network propagates by
+    the camera's motion (the TF-less mounting composed with it), not its flow network."""
+    from test_segmenter import tiny_config
+
+    from smallobstacle.segmenters.network import NetworkSegmenter
+
+    cfg = tiny_config()
+    cfg["model"]["flow"]["scene_cut"] = 1.0           # a random network: propagate anyway
+    seg = NetworkSegmenter(cfg)
+    pipeline = Pipeline(seg, BackHalf(postprocess_config(cfg), planning_config(cfg)))
+    odometry, driver = memory_driver(planning_config(cfg))
+    p = StreamPlanner(pipeline, rosbags_factory(TS), CameraFlags(
+        camera_height_m=HEIGHT_M, camera_pitch_deg=PITCH_DEG), overlay=False, cloud=False,
+        odometry=odometry, driver=driver)
+    p.camera_info(info_msg(TS, STAMP, K, W, H, ros1=False))
+    for k in range(4):
+        stamp, x, colour, depth, _ = drive(k)
+        p.odom(odometry_msg(stamp, x))
+        p.step(colour, depth)
+    assert seg.flow_sources == {"network": 0, "motion": 3}

@@ -240,6 +240,10 @@ class StreamPlanner:
         try:
             frame = self.geometry.mount(self.frame(colour_msg, depth_msg, colour_type,
                                                    depth_type))
+            if self.odometry is not None:  # base_link's pose: the motion flow's (Eq. 1)
+                pose = self.drive.at(stamp_ns)
+                if pose is not None:
+                    frame.extras["odometry"] = [float(v) for v in pose]
             result = self.pipeline.step(frame)
             plan = result.plan
             if self.overlay:

@@ -1,0 +1,36 @@
+#!/bin/bash
+# Issue 34, item 7 (a) and (b): adapting where it can be judged (docs/adapt.md).
+# (a) the shift world: adapt on its unlabelled recording (shift-adapt, 10 x 90 frames),
+#     30 minutes, a 0.3 share of simulated train-world frames per batch; then eval on its
+#     labelled split (shift-eval) beside the shipped model and the range baseline.
+# (b) the outdoor test world: adapt on unlabelled walks of sim-outdoor-test's world with
+#     seeds disjoint from the split's (2301, 10 x 90 frames), 60 minutes; then eval on
+#     sim-outdoor-test itself.
+# About 2 h 15 min on two cores (the labelling apart: about 5 min per 900 frames).
+set -e
+source .venv/bin/activate
+OUT=runs/adapt
+mkdir -p "$OUT"
+gen() { [ -f "$1/meta.json" ] || smallobstacle generate --out "$@" --workers 2 --json; }
+gen data/shift-adapt --split shift-adapt
+gen data/shift-eval --split shift-eval
+gen data/mix-indoor --scenario indoor --world-split train --sequences 10 --frames 30 --seed 1101
+smallobstacle adapt --source data/shift-adapt --out "$OUT/shift.safetensors" --minutes 30 \
+    --mix data/mix-indoor:0.3 --threads 2 --json > "$OUT/adapt-shift.json"
+for m in shipped range adapted; do
+  case $m in
+    shipped) args=() ;;
+    range) args=(--segmenter range) ;;
+    adapted) args=(--model "$OUT/shift.safetensors") ;;
+  esac
+  smallobstacle eval --data data/shift-eval "${args[@]}" --json > "$OUT/eval-shift-$m.json"
+done
+gen data/sim-outdoor-test --split sim-outdoor-test
+gen data/outdoor-adapt --scenario outdoor --world-split test --sequences 10 --frames 90 --seed 2301
+gen data/mix-outdoor --scenario outdoor --world-split train --sequences 10 --frames 30 --seed 2101
+smallobstacle adapt --source data/outdoor-adapt --out "$OUT/outdoor.safetensors" --minutes 60 \
+    --mix data/mix-outdoor:0.3 --threads 2 --json > "$OUT/adapt-outdoor.json"
+for m in shipped adapted; do
+  args=(); [ $m = adapted ] && args=(--model "$OUT/outdoor.safetensors")
+  smallobstacle eval --data data/sim-outdoor-test "${args[@]}" --json > "$OUT/eval-outdoor-$m.json"
+done
