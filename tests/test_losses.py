@@ -69,3 +69,22 @@ def test_bad_loss_inputs_are_input_errors():
         pyramid_loss(five_outputs(b=1), target())
     with pytest.raises(InputError, match="no outputs"):
         pyramid_loss([], target())
+
+
+def test_not_road_loss_is_the_mean_negative_log_of_the_non_road_probability():
+    import torch
+
+    from smallobstacle.training.losses import not_road_loss
+
+    logits = torch.tensor([[[[2.0, 0.0]], [[0.0, 0.0]], [[1.0, -1.0]]]], requires_grad=True)
+    not_road = torch.tensor([[[True, False]]])           # (1, 1, 2): the first pixel only
+    loss = not_road_loss(logits, not_road, road_class_ids=[0])
+    p = torch.softmax(logits.detach()[0, :, 0, 0], 0)
+    assert float(loss.detach()) == pytest.approx(float(-torch.log(1 - p[0])), rel=1e-6)
+    loss.backward()
+    assert logits.grad[0, 0, 0, 0] > 0                   # lowers the road logit there
+    assert float(logits.grad[0, :, 0, 1].abs().sum()) == 0.0   # the other pixel: nothing
+    # no pixel counted: 0, and pyramid outputs add
+    assert float(not_road_loss(logits, torch.zeros_like(not_road), [0]).detach()) == 0.0
+    two = not_road_loss([logits, logits], not_road, [0])
+    assert float(two.detach()) == pytest.approx(2 * float(loss.detach()), rel=1e-6)

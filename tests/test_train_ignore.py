@@ -168,6 +168,42 @@ def test_stage_2_keeps_ignored_pixels_in_its_input_and_cuts_only_others():
     assert torch.all(depth[30:] == 0.2)
 
 
+def test_stage_1_learns_not_road_where_its_label_is_unknown_but_stage_2_knows():
+    """Geometry labels: scene 255 off the road, stage 2 'others' above the horizon and
+    'obstacle' on a box: stage 1's loss is the not-road term there, lowering the road
+    classes' probability; road pixels keep their cross-entropy."""
+    from smallobstacle.training.losses import not_road_loss, pyramid_loss
+
+    torch.manual_seed(0)
+    cfg = tiny_config()
+    net = build_two_stage(model_config(cfg)).train()
+    label = np.full(SIZE, IGNORE, np.uint8)
+    label[:10] = OTHERS
+    label[30:] = ROAD
+    label[32:36, 20:30] = OBSTACLE
+    scene = np.where(label == ROAD, 0, IGNORE).astype(np.uint8)
+    batch = to_batch(_samples(label, scene), torch.device("cpu"))
+    normalise_depth(batch, 10.0)
+    step = TrainStep(net, "1", train_config(cfg))
+    losses = step(batch, torch.zeros(2, dtype=torch.bool))
+    with torch.no_grad():
+        prev = net.stage1.encode(batch["rgb_prev"], batch["depth_prev"])
+    not_road = (batch["label"] == OTHERS) | (batch["label"] == OBSTACLE)
+    assert float(losses["stage1"].detach()) > 0.0
+    # the same forward pass again gives the two terms apart (the flow and skips as the step's)
+    from smallobstacle.models.flow import propagate
+    from smallobstacle.models.rednet import pad_to_multiple
+
+    flow, scales = net.flow(pad_to_multiple(batch["rgb"]), pad_to_multiple(batch["rgb_prev"]))
+    skips = propagate(net.stage1.skip_features(prev), flow, scales or None)
+    outputs = net.stage1.decode(net.stage1.encode(batch["rgb"], batch["depth"]), skips,
+                                size=SIZE, side_outputs=True)
+    expected = (pyramid_loss(outputs, batch["scene"])
+                + not_road_loss(outputs, not_road, net.road_class_ids))
+    assert float(losses["stage1"].detach()) == pytest.approx(float(expected.detach()), rel=1e-4)
+    assert float(not_road_loss(outputs, not_road, net.road_class_ids).detach()) > 0.0
+
+
 # ------------------------------------------------------------------------ data, --mix
 def test_a_folder_without_flow_pairs_its_frames_and_skips_the_flow_term(geo, tmp_path):
     cache = build_cache([str(geo)], tmp_path / "c", SIZE, "indoor", progress=False)

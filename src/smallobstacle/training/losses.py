@@ -6,12 +6,19 @@ loss is their sum. Downsampling is nearest-neighbour on the label map
 (``F.interpolate(mode="nearest")``: output pixel ``i`` takes label ``floor(i * H / h)``),
 so labels are never blended and the ignore label survives. A map whose pixels are all
 ``ignore_index`` adds 0 (``F.cross_entropy``'s mean would give NaN).
+
+:func:`not_road_loss` is stage one's loss where its own label is unknown (255) but the
+stage-2 label says *obstacle* or *others*: the pixel is not road, whatever its scene
+class. Geometry labels (``smallobstacle label``) know the floor and what stands on it or
+above the horizon, never the scene class of a wall; without this term stage one is shown
+road and nothing else, and learns to call everything road.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor
 
@@ -62,4 +69,31 @@ def pyramid_loss(outputs: Sequence[Tensor] | Tensor, target: Tensor,
         total = loss if total is None else total + loss
     if total is None:
         raise InputError("pyramid_loss: no outputs")
+    return total
+
+
+def not_road_loss(outputs: Sequence[Tensor] | Tensor, not_road: Tensor,
+                  road_class_ids: Sequence[int]) -> Tensor:
+    """Sum over score maps of the mean ``-log(1 - p_road)`` over the ``not_road`` pixels.
+
+    Args:
+        outputs: ``(B, C, h_k, w_k)`` stage-one logits (as :func:`pyramid_loss`).
+        not_road: ``(B, H, W)`` bool at full resolution, pixels known not to be road.
+        road_class_ids: the scene classes that are road.
+
+    Returns:
+        Scalar tensor; 0 where no pixel is counted. ``log(1 - p_road)`` is computed as
+        ``logsumexp(non-road logits) - logsumexp(all logits)`` (stable).
+    """
+    if isinstance(outputs, Tensor):
+        outputs = [outputs]
+    total = None
+    for out in outputs:
+        mask = downsample_labels(not_road.long(), tuple(out.shape[-2:])).bool()
+        other = [c for c in range(out.shape[1]) if c not in set(road_class_ids)]
+        log_not_road = (torch.logsumexp(out[:, other], dim=1) - torch.logsumexp(out, dim=1))
+        loss = -(log_not_road * mask).sum() / mask.sum().clamp(min=1)
+        total = loss if total is None else total + loss
+    if total is None:
+        raise InputError("not_road_loss: no outputs")
     return total

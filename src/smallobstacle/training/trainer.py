@@ -61,14 +61,14 @@ from tqdm import tqdm
 
 from smallobstacle.config import check_number, config_section
 from smallobstacle.frame import InputError
-from smallobstacle.labels import IGNORE, OTHERS
+from smallobstacle.labels import IGNORE, OBSTACLE, OTHERS
 from smallobstacle.models.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from smallobstacle.models.rednet import pad_to_multiple
 from smallobstacle.models.two_stage import TwoStageNet, apply_roi, roi_mask
 from smallobstacle.training.augment import Augment
 from smallobstacle.training.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from smallobstacle.training.data import TrainCache
-from smallobstacle.training.losses import pyramid_loss
+from smallobstacle.training.losses import not_road_loss, pyramid_loss
 
 log = logging.getLogger(__name__)
 
@@ -275,6 +275,12 @@ class TrainStep(nn.Module):
                 outputs1 = net.stage1.decode(features, skips, size=size, side_outputs=train1)
             if train1:
                 losses["stage1"] = pyramid_loss(outputs1, batch["scene"])
+                # scene unknown but stage 2 says obstacle / others: not road (losses.py)
+                not_road = (batch["scene"] == IGNORE) & ((batch["label"] == OBSTACLE)
+                                                          | (batch["label"] == OTHERS))
+                if bool(not_road.any()):
+                    losses["stage1"] = losses["stage1"] + not_road_loss(
+                        outputs1, not_road, net.road_class_ids)
 
         if stage in ("2", "joint"):
             label = batch["label"]
