@@ -66,7 +66,7 @@ from smallobstacle.geometry.plane import GroundPlane, heights_above
 from smallobstacle.geometry.sensing import reliable_range_m
 from smallobstacle.roi import road_roi
 
-VERSION = 1                   # of the rule below; recorded with every labelled dataset
+VERSION = 2                   # of the rule below, in every labelled dataset (2: 9 px normals)
 REFERENCE_AREA = 640 * 480    # the image area min_obstacle_area_px is given at
 _OPEN = np.ones((3, 3), np.uint8)
 
@@ -85,7 +85,7 @@ class LabelRule:
     independent_readings: int = 25
     obstacle_smooth_px: int = 3
     max_tilt_deg: float = 15.0
-    normal_window: int = 5
+    normal_window: int = 9       # real Kinect depth: 5 px normals left the office floor speckled
     edge_rel: float = 0.04
     edge_margin_px: int = 2
     min_obstacle_area_px: float = 25.0
