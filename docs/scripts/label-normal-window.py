@@ -5,7 +5,10 @@
 (frames per split, then ``LabelRule.normal_window`` values; one JSON object: road and
 obstacle precision / recall and the share ignored, per split and window.)
 """
-import sys, json, numpy as np
+
+import json
+import sys
+
 from smallobstacle.geometry.camera import CameraFlags, CameraGeometry, ground_plane
 from smallobstacle.geometry.plane import GroundPlaneTracker
 from smallobstacle.labelling.geometry import LabelRule, geometry_labels
@@ -13,24 +16,40 @@ from smallobstacle.labelling.quality import LabelQuality
 from smallobstacle.sim.sensor import DepthSensor
 from smallobstacle.sources import open_source
 from smallobstacle.sources.base import with_sequence_starts
-from smallobstacle.labels import SCENE_CLASSES
 
-windows = [int(w) for w in sys.argv[2].split(",")]
-out = {}
-for split, scenario in (("data/sim-indoor-test", "indoor"), ("data/sim-outdoor-test", "outdoor")):
-    src = open_source(split, int(sys.argv[1]))
-    q = {w: LabelQuality() for w in windows}
-    geo = CameraGeometry(CameraFlags(None, None, None, None), tracker=GroundPlaneTracker(alpha=1.0))
-    for starts, f in with_sequence_starts(src):
-        if starts:
-            geo.reset()
-        geo.mount(f)
-        plane = ground_plane(f)
-        if plane is None or geo.tracker.misses or plane.confidence < 0.3:
-            continue
-        sensor = DepthSensor.structured_light(focal_px=f.intrinsics.fx) if scenario == "indoor" else DepthSensor.stereo(f.intrinsics.fx)
-        for w in windows:
-            lab = geometry_labels(f, plane, sensor.sigma, LabelRule(normal_window=w), 0).stage2
-            q[w].update(f, plane, lab, f.extras["label"], f.extras.get("instance"))
-    out[scenario] = {w: {k: v for k, v in q[w].report().items() if k in ("road", "obstacle", "ignored")} for w in windows}
-print(json.dumps(out, indent=1))
+SPLITS = (("data/sim-indoor-test", "indoor"), ("data/sim-outdoor-test", "outdoor"))
+KEEP = ("road", "obstacle", "ignored")
+
+
+def sensor(frame, scenario: str) -> DepthSensor:
+    fx = frame.intrinsics.fx
+    return DepthSensor.structured_light(focal_px=fx) if scenario == "indoor" else \
+        DepthSensor.stereo(fx)
+
+
+def main(frames: int, windows: list[int]) -> dict:
+    out = {}
+    for split, scenario in SPLITS:
+        quality = {w: LabelQuality() for w in windows}
+        geometry = CameraGeometry(CameraFlags(None, None, None, None),
+                                  tracker=GroundPlaneTracker(alpha=1.0))
+        for starts, frame in with_sequence_starts(open_source(split, frames)):
+            if starts:
+                geometry.reset()
+            geometry.mount(frame)
+            plane = ground_plane(frame)
+            if plane is None or geometry.tracker.misses or plane.confidence < 0.3:
+                continue              # as `label`: a frame without its own plane is skipped
+            sigma = sensor(frame, scenario).sigma
+            for w in windows:
+                made = geometry_labels(frame, plane, sigma, LabelRule(normal_window=w), 0)
+                quality[w].update(frame, plane, made.stage2, frame.extras["label"],
+                                  frame.extras.get("instance"))
+        out[scenario] = {w: {k: v for k, v in quality[w].report().items() if k in KEEP}
+                         for w in windows}
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(int(sys.argv[1]), [int(w) for w in sys.argv[2].split(",")]),
+                     indent=1))

@@ -17,7 +17,8 @@ def last_json(path: Path) -> dict:
 
 
 def main(folder: Path) -> None:
-    print("| split | flow | ODR | NOFP | mIoU2 | temporal consistency | frames by motion / network |")
+    print("| split | flow | ODR | NOFP | mIoU2 | temporal consistency "
+          "| frames by motion / network |")
     print("|---|---|---|---|---|---|---|")
     for split in SPLITS:
         for key, name in FLOWS:
