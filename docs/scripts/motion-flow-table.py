@@ -23,8 +23,8 @@ def main(folder: Path) -> None:
     for split in SPLITS:
         for key, name in FLOWS:
             path = folder / f"{split}-{key}.json"
-            if not path.is_file():
-                continue
+            if not path.is_file() or not path.read_text().strip():
+                continue                                  # not run (yet)
             r = last_json(path)
             used = r["network"]["flow_sources"]
             print(f"| {split} | {name} | {100 * r['odr']:.1f} % | {r['nofp']:.2f} | "
