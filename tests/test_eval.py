@@ -30,7 +30,8 @@ CLASSES = ["floor", "wall"]
 KEYS = {"miou1", "miou2", "odr", "nofp", "odr_refined", "nofp_refined", "odr_refined_off_road",
         "odr_headline_by_size", "odr_by_size",
         "odr_by_distance", "hausdorff_m", "temporal_consistency", "fps", "frames",
-        "segmenter", "model", "network", "data", "skipped", "overrides", "config_sha256"}
+        "segmenter", "model", "network", "data", "skipped", "overrides", "config_sha256",
+        "odometry_drift"}
 
 
 def _truth() -> tuple[np.ndarray, np.ndarray, np.ndarray]:

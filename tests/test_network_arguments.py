@@ -100,7 +100,8 @@ def test_bench_model_without_propagation_times_the_loop_without_the_flow(tiny, c
     assert reports[False]["propagation"] is True and reports[False]["median_ms"]["flow"] > 0
     off = reports[True]
     assert off["propagation"] is False and off["median_ms"]["flow"] == 0.0
-    assert off["fps"] > 0 and off["loop_fps"] < off["fps"]
+    # the loop adds the back half (at 2 decimals its fps may round to the segmenter's)
+    assert off["fps"] > 0 and off["back_half_ms"] > 0 and off["loop_fps"] <= off["fps"]
 
 
 def test_bench_model_with_poses_times_the_flow_from_the_motion(tiny, capsys):

@@ -106,7 +106,7 @@ def test_bench_model_reports_every_part(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert {"config", "backend", "precision", "resolution", "frame_size", "depth_encoding",
             "stage2_size", "median_ms", "fps", "back_half_ms", "loop_fps", "params", "device",
-            "cpu", "torch_threads", "propagation"} == set(report)
+            "cpu", "torch_threads", "propagation", "flow_source"} == set(report)
     assert report["resolution"] == "96x72" and report["backend"] == "torch"
     assert report["precision"] == "fp32" and report["back_half_ms"] > 0
     assert report["loop_fps"] == pytest.approx(
