@@ -196,9 +196,11 @@ def run(args: argparse.Namespace) -> int:
     import yaml
 
     from smallobstacle.commands.label import label_source
-    from smallobstacle.commands.train import parse_mix, train_model
+    from smallobstacle.commands.train import build_caches, parse_mix, train_model
     from smallobstacle.labelling.holdout import split_holdout
+    from smallobstacle.models.config import model_config
     from smallobstacle.segmenters.network import DEFAULT_MODEL, load_model, save_model
+    from smallobstacle.training.trainer import train_config
 
     if not (math.isfinite(args.minutes) and args.minutes > 0):
         raise InputError(f"--minutes must be positive, got {args.minutes}")
@@ -246,10 +248,13 @@ def run(args: argparse.Namespace) -> int:
     run_dir = work / "train-run"
     config_path = work / "config.yaml"
     if "before" not in done:
-        config_path.write_text(yaml.safe_dump(fine_tune_config(init_cfg), sort_keys=False))
+        cfg = fine_tune_config(init_cfg)
+        config_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
         t0 = time.perf_counter()
-        cache_args = _train_args(args, config_path, init, train_dir, run_dir, 1.0, False)
-        _build_cache(cache_args, progress)
+        # built before the fine-tuning's budget is set, so that its time is known
+        # (train finds it built)
+        build_caches(_train_args(args, config_path, init, train_dir, run_dir, 1.0, False),
+                     model_config(cfg), train_config(cfg), progress)
         cache_s = time.perf_counter() - t0
         before = _score(init, holdout, progress)
         record["spent_s"] = elapsed()
@@ -288,21 +293,3 @@ def run(args: argparse.Namespace) -> int:
           "label_seconds": done["label"]["seconds"],
           "holdout": {"before": before_j, "after": after_j, "judged": CAVEAT}}, args.json)
     return 0
-
-
-def _build_cache(train_args: argparse.Namespace, progress: bool) -> None:
-    """The training cache (and ``--mix``'s) built before the budget of the fine-tuning is
-    set, so that its time is known (``train`` finds it built)."""
-    from smallobstacle.commands.train import parse_mix
-    from smallobstacle.config import load_config
-    from smallobstacle.models.config import model_config
-    from smallobstacle.training.data import MIX, build_cache
-
-    mc = model_config(load_config(train_args.config))
-    root = Path(train_args.out) / "cache"
-    build_cache(train_args.data, root, mc.size, mc.scene, progress=progress,
-                hha_mounting=mc.hha_mounting)
-    mix_data, _, _ = parse_mix(train_args.mix)
-    if mix_data is not None:
-        build_cache([mix_data], root / MIX, mc.size, mc.scene, progress=progress,
-                    hha_mounting=mc.hha_mounting)

@@ -110,7 +110,7 @@ def train_model(args: argparse.Namespace) -> dict | None:
     from smallobstacle.models.config import model_config
     from smallobstacle.segmenters.network import build_two_stage, load_model, load_weights
     from smallobstacle.sources import open_source
-    from smallobstacle.training.data import MIX, VAL, build_cache
+    from smallobstacle.training.data import VAL
     from smallobstacle.training.trainer import distributed, train, train_config
 
     if args.epochs is not None and args.epochs < 1:
@@ -148,44 +148,17 @@ def train_model(args: argparse.Namespace) -> dict | None:
     if world > 1:
         torch.distributed.init_process_group("nccl" if args.device.startswith("cuda")
                                              else "gloo")
-    cache_root = Path(args.cache) if args.cache else out / "cache"
-    build = build_cache
-    if tc.stage2_crops:  # stage 2 on the ROI cut-outs (training.crops), not the frames
-        if args.stage != "2" or mc.stage2.roi_crop is None:
-            raise InputError("train.stage2_crops: trains stage 2 alone (--stage 2) on its "
-                             "model.stage2.roi_crop cut-outs; this run has --stage "
-                             f"{args.stage}, roi_crop {mc.stage2.roi_crop}")
-        from smallobstacle.training.crops import CROPS, build_crop_cache
-
-        def build(specs, root, size, scene, progress, hha_mounting):
-            return build_crop_cache(specs, Path(root) / CROPS, mc.stage2.roi_crop, progress,
-                                    hha_mounting)
-    # rank 0 builds the cache; the others wait for it, then open it
+    # rank 0 builds the caches; the others wait for it, then open them
     if rank == 0:
-        cache = build(args.data, cache_root, mc.size, mc.scene,
-                      progress=not args.no_progress, hha_mounting=mc.hha_mounting)
+        cache, mix = build_caches(args, mc, tc, progress=not args.no_progress)
     if world > 1:
         torch.distributed.barrier()
     if rank != 0:
-        cache = build(args.data, cache_root, mc.size, mc.scene, progress=False,
-                      hha_mounting=mc.hha_mounting)
-    mix = None
-    if mix_data is not None:  # every process reads it the way it reads --data
-        mix_root = cache_root / MIX
-        if rank == 0:
-            mix = build([mix_data], mix_root, mc.size, mc.scene, progress=not args.no_progress,
-                        hha_mounting=mc.hha_mounting)
-        if world > 1:
-            torch.distributed.barrier()
-        if rank != 0:
-            mix = build([mix_data], mix_root, mc.size, mc.scene, progress=False,
-                        hha_mounting=mc.hha_mounting)
+        cache, mix = build_caches(args, mc, tc, progress=False)
     val = None
-    if args.val:
-        val_root = cache_root / VAL  # inside the folder the user named
-        if rank == 0:
-            val = build(args.val, val_root, mc.size, mc.scene,
-                        progress=not args.no_progress, hha_mounting=mc.hha_mounting)
+    if args.val and rank == 0:  # inside the folder the user named
+        val = cache_builder(args, mc, tc)(args.val, cache_root(args) / VAL,
+                                          not args.no_progress)
 
     parts = _init_parts(args)
     if parts is not None:
@@ -211,6 +184,45 @@ def train_model(args: argparse.Namespace) -> dict | None:
     return {**summary, "out": str(out), "model": str(out / "model.safetensors"),
             "metrics": str(out / "metrics.csv"), "curves": str(out / "curves.png"),
             "frames": len(cache)}
+
+
+def cache_root(args: argparse.Namespace) -> Path:
+    """The run's cache folder: ``--cache``, else ``OUT/cache``."""
+    return Path(args.cache) if args.cache else Path(args.out) / "cache"
+
+
+def cache_builder(args: argparse.Namespace, mc, tc):
+    """``build(specs, root, progress) -> cache`` for this run: the frames at the
+    network's size (:func:`~smallobstacle.training.data.build_cache`), or with
+    ``train.stage2_crops`` the ROI cut-outs (:mod:`smallobstacle.training.crops`, stage 2
+    alone)."""
+    from smallobstacle.training.data import build_cache
+
+    if not tc.stage2_crops:
+        return lambda specs, root, progress: build_cache(specs, root, mc.size, mc.scene,
+                                                         progress=progress,
+                                                         hha_mounting=mc.hha_mounting)
+    if args.stage != "2" or mc.stage2.roi_crop is None:
+        raise InputError("train.stage2_crops: trains stage 2 alone (--stage 2) on its "
+                         "model.stage2.roi_crop cut-outs; this run has --stage "
+                         f"{args.stage}, roi_crop {mc.stage2.roi_crop}")
+    from smallobstacle.training.crops import CROPS, build_crop_cache
+
+    return lambda specs, root, progress: build_crop_cache(
+        specs, Path(root) / CROPS, mc.stage2.roi_crop, progress, mc.hha_mounting)
+
+
+def build_caches(args: argparse.Namespace, mc, tc, progress: bool) -> tuple:
+    """``(cache, mix)``: ``--data``'s cache and ``--mix``'s (None without it; cached in
+    ``CACHE/mix``, read the way ``--data`` is), built or found up to date."""
+    from smallobstacle.training.data import MIX
+
+    build = cache_builder(args, mc, tc)
+    root = cache_root(args)
+    cache = build(args.data, root, progress)
+    mix_data, _, _ = parse_mix(args.mix)
+    mix = None if mix_data is None else build([mix_data], root / MIX, progress)
+    return cache, mix
 
 
 def parse_mix(values: list[str] | None) -> tuple[str | None, float, int | None]:
