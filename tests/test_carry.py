@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
-from smallobstacle.labelling.carry import LabelledView, camera_poses, carry_back
+from smallobstacle.geometry.camera_pose import camera_poses
+from smallobstacle.labelling.carry import LabelledView, carry_back
 from smallobstacle.labels import IGNORE, OBSTACLE, OTHERS, ROAD
 
 H, W = 48, 64

@@ -49,8 +49,9 @@ from pathlib import Path
 import numpy as np
 
 from smallobstacle.evaluation.metrics import instance_scores
+from smallobstacle.geometry.camera_pose import camera_poses
 from smallobstacle.geometry.sensing import reliable_range_m
-from smallobstacle.labelling.carry import LabelledView, camera_poses, carry_back
+from smallobstacle.labelling.carry import LabelledView, carry_back
 from smallobstacle.labels import IGNORE, OBSTACLE, ROAD, obstacle_instances
 from smallobstacle.sim.sensor import DepthSensor
 from smallobstacle.sources.smallobs import SmallObsDataset

@@ -1,5 +1,6 @@
-"""Helpers every sub-command uses: output, output folders, ``--set`` and the network's
-arguments (:mod:`smallobstacle.segmenters.from_args`, re-exported here).
+"""Helpers every sub-command uses: output, output folders, ``--set``, the camera and
+stream arguments of the commands that read recordings (``run``, ``label``, ``adapt``) and
+the network's arguments (:mod:`smallobstacle.segmenters.from_args`, re-exported here).
 
 Sub-commands import from here, never from :mod:`smallobstacle.cli` (the entry point).
 """
@@ -147,3 +148,63 @@ def config_sha256(cfg: dict) -> str:
     import hashlib
 
     return hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()
+
+
+# ------------------------------------------------------------- camera and streams
+
+ROBOT_FRAME_HELP = "robot frame on TF: the TF mounting hangs below it (default: base_link)"
+
+
+def add_camera_stream_arguments(parser: argparse.ArgumentParser, mounting: bool = True,
+                                robot_frame_help: str = ROBOT_FRAME_HELP):
+    """The "camera and streams" group: intrinsics flags, with ``mounting`` the camera's
+    height and pitch, bag topics, colour / depth matching, TUM depth units, odometry
+    topic and frames; returns the group (a command adds its own options to it). Read
+    back with :func:`camera_and_stream`."""
+    group = parser.add_argument_group("camera and streams")
+    for flag, what in (("--fx", "focal length x (px)"), ("--fy", "focal length y (px)"),
+                       ("--cx", "principal point x (px)"), ("--cy", "principal point y (px)")):
+        group.add_argument(flag, type=float, default=None,
+                           help=f"{what}, where the source has no intrinsics")
+    if mounting:
+        group.add_argument("--camera-height-m", type=float, default=None,
+                           help="camera height above the ground (default: the source's, else "
+                                "estimated from the depth)")
+        group.add_argument("--camera-pitch-deg", type=float, default=None,
+                           help="camera pitch, positive looking down (default: as the height)")
+    group.add_argument("--rgb-topic", default=None, help="bag colour topic (default: found)")
+    group.add_argument("--depth-topic", default=None, help="bag depth topic (default: found)")
+    group.add_argument("--info-topic", default=None,
+                       help="bag CameraInfo topic (default: beside the depth topic)")
+    group.add_argument("--max-time-diff", type=float, default=0.02, metavar="S",
+                       help="match colour and depth at most S seconds apart")
+    group.add_argument("--tum-depth-scale", type=float, default=5000.0, metavar="UNITS",
+                       help="tum:DIR depth PNG units per metre (default 5000, the TUM "
+                            "benchmark's; 1000 for a recording in millimetres)")
+    group.add_argument("--odom-topic", default=None,
+                       help="bag nav_msgs/Odometry topic (default: the only one, else TF)")
+    group.add_argument("--odom-frame", default="odom",
+                       help="odometry frame of the TF poses (default: odom)")
+    group.add_argument("--robot-frame", default="base_link", help=robot_frame_help)
+    return group
+
+
+def camera_and_stream(args: argparse.Namespace):
+    """``(CameraFlags, StreamOptions)`` from :func:`add_camera_stream_arguments`'s
+    arguments, checked (one line for a bad ``--max-time-diff`` or ``--tum-depth-scale``)."""
+    import math
+
+    from smallobstacle.geometry.camera import CameraFlags
+    from smallobstacle.sources.stream import StreamOptions
+
+    if not args.max_time_diff > 0:
+        raise InputError(f"--max-time-diff must be positive, got {args.max_time_diff}")
+    scale = args.tum_depth_scale
+    if not (math.isfinite(scale) and scale > 0):
+        raise InputError(f"--tum-depth-scale must be a positive number, got {scale}")
+    camera = CameraFlags(args.fx, args.fy, args.cx, args.cy,
+                         getattr(args, "camera_height_m", None),
+                         getattr(args, "camera_pitch_deg", None))
+    return camera, StreamOptions(camera, args.rgb_topic, args.depth_topic, args.info_topic,
+                                 args.max_time_diff, scale, args.odom_topic, args.odom_frame,
+                                 args.robot_frame)

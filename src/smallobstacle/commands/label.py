@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from smallobstacle import __version__
-from smallobstacle.commands._common import emit
+from smallobstacle.commands._common import add_camera_stream_arguments, camera_and_stream, emit
 from smallobstacle.frame import InputError
 
 OVERLAY_STRIDE = 10          # overlays: written frames 0, 10, 20 ... of a sequence
@@ -104,23 +104,7 @@ def add_label_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--horizon-s", type=float, default=5.0, metavar="S",
                         help="--carry: a frame takes labels from the views at most S "
                              "seconds later (default 5)")
-    group = parser.add_argument_group("camera and streams")
-    for flag, what in (("--fx", "focal length x (px)"), ("--fy", "focal length y (px)"),
-                       ("--cx", "principal point x (px)"), ("--cy", "principal point y (px)")):
-        group.add_argument(flag, type=float, default=None,
-                           help=f"{what}, where the source has no intrinsics")
-    group.add_argument("--rgb-topic", default=None, help="bag colour topic (default: found)")
-    group.add_argument("--depth-topic", default=None, help="bag depth topic (default: found)")
-    group.add_argument("--info-topic", default=None,
-                       help="bag CameraInfo topic (default: beside the depth topic)")
-    group.add_argument("--max-time-diff", type=float, default=0.02, metavar="S",
-                       help="match colour and depth at most S seconds apart")
-    group.add_argument("--tum-depth-scale", type=float, default=5000.0, metavar="UNITS",
-                       help="tum:DIR depth PNG units per metre (default 5000)")
-    group.add_argument("--odom-topic", default=None,
-                       help="bag nav_msgs/Odometry topic (default: the only one, else TF)")
-    group.add_argument("--odom-frame", default="odom", help="odometry frame of TF poses")
-    group.add_argument("--robot-frame", default="base_link", help="robot frame on TF")
+    add_camera_stream_arguments(parser, mounting=False)
 
 
 # --------------------------------------------------------------------------- the folder
@@ -250,20 +234,6 @@ def _sensor_kind(args: argparse.Namespace, scenario: str, dataset_meta: dict) ->
     return "structured_light" if scenario == "indoor" else "stereo"
 
 
-def _stream_options(args: argparse.Namespace):
-    from smallobstacle.geometry.camera import CameraFlags
-    from smallobstacle.sources.stream import StreamOptions
-
-    if not args.max_time_diff > 0:
-        raise InputError(f"--max-time-diff must be positive, got {args.max_time_diff}")
-    if not (math.isfinite(args.tum_depth_scale) and args.tum_depth_scale > 0):
-        raise InputError(f"--tum-depth-scale must be positive, got {args.tum_depth_scale}")
-    camera = CameraFlags(args.fx, args.fy, args.cx, args.cy)
-    return camera, StreamOptions(camera, args.rgb_topic, args.depth_topic, args.info_topic,
-                                 args.max_time_diff, args.tum_depth_scale, args.odom_topic,
-                                 args.odom_frame, args.robot_frame)
-
-
 def _check_args(args: argparse.Namespace) -> None:
     if args.every < 1:
         raise InputError(f"--every must be at least 1, got {args.every}")
@@ -303,8 +273,9 @@ def label_source(args: argparse.Namespace) -> dict:
     from tqdm import tqdm
 
     from smallobstacle.geometry.camera import CameraGeometry, ground_plane
+    from smallobstacle.geometry.camera_pose import frame_pose
     from smallobstacle.geometry.plane import GroundPlaneTracker
-    from smallobstacle.labelling.carry import LabelledView, carry_back, frame_pose
+    from smallobstacle.labelling.carry import LabelledView, carry_back
     from smallobstacle.labelling.geometry import VERSION, LabelRule, geometry_labels
     from smallobstacle.labelling.quality import LabelQuality
     from smallobstacle.labels import IGNORE, ROAD, ROAD_SCENE_CLASSES, SCENE_CLASSES
@@ -322,7 +293,7 @@ def label_source(args: argparse.Namespace) -> dict:
     _check_args(args)
     out = Path(args.out)
     earlier = claim_out(out, args.resume)          # before anything is read or written
-    camera, stream = _stream_options(args)
+    camera, stream = camera_and_stream(args)
     source = open_source(args.source, args.max_frames, stream)
     scenario = _scenario(args, source)
     scene_classes = SCENE_CLASSES[scenario]

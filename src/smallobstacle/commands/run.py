@@ -67,9 +67,11 @@ import numpy as np
 from tqdm import tqdm
 
 from smallobstacle.commands._common import (
+    add_camera_stream_arguments,
     add_network_arguments,
     add_set_argument,
     apply_sets,
+    camera_and_stream,
     emit,
     network_config,
     network_segmenter,
@@ -103,34 +105,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_stream_arguments(parser: argparse.ArgumentParser) -> None:
-    """Camera geometry, bag topics, matching and the ROS 2 bag output (recorded streams)."""
-    group = parser.add_argument_group("camera and streams")
-    for flag, what in (("--fx", "focal length x (px)"), ("--fy", "focal length y (px)"),
-                       ("--cx", "principal point x (px)"), ("--cy", "principal point y (px)")):
-        group.add_argument(flag, type=float, default=None,
-                           help=f"{what}, where the source has no intrinsics")
-    group.add_argument("--camera-height-m", type=float, default=None,
-                       help="camera height above the ground (default: the source's, else "
-                            "estimated from the depth)")
-    group.add_argument("--camera-pitch-deg", type=float, default=None,
-                       help="camera pitch, positive looking down (default: as the height)")
-    group.add_argument("--rgb-topic", default=None, help="bag colour topic (default: found)")
-    group.add_argument("--depth-topic", default=None, help="bag depth topic (default: found)")
-    group.add_argument("--info-topic", default=None,
-                       help="bag CameraInfo topic (default: beside the depth topic)")
-    group.add_argument("--max-time-diff", type=float, default=0.02, metavar="S",
-                       help="match colour and depth at most S seconds apart")
-    group.add_argument("--tum-depth-scale", type=float, default=5000.0, metavar="UNITS",
-                       help="tum:DIR depth PNG units per metre (default 5000, the TUM "
-                            "benchmark's; 1000 for a recording in millimetres)")
-    group.add_argument("--odom-topic", default=None,
-                       help="bag nav_msgs/Odometry topic (default: the only one, else TF)")
-    group.add_argument("--odom-frame", default="odom",
-                       help="odometry frame of the TF poses (default: odom)")
-    group.add_argument("--robot-frame", default="base_link",
-                       help="robot frame: the TF mounting hangs below it, and the "
-                            "camera's offset from it carries the recorded Path and clouds "
-                            "into it (default: base_link)")
+    """Camera geometry, bag topics, matching (:func:`add_camera_stream_arguments`), driving
+    and the ROS 2 bag output (recorded streams)."""
+    group = add_camera_stream_arguments(
+        parser, robot_frame_help="robot frame: the TF mounting hangs below it, and the "
+                                 "camera's offset from it carries the recorded Path and "
+                                 "clouds into it (default: base_link)")
     group.add_argument("--memory", action=argparse.BooleanOptionalAction, default=True,
                        help="with odometry: guard each command with the obstacle memory "
                             "(default: on)")
@@ -144,25 +124,6 @@ def add_stream_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--out-bag", default=None, metavar="DIR",
                        help="also write the plans as a ROS 2 bag (a new folder): nav_msgs/Path, "
                             "geometry_msgs/Twist, the overlay as sensor_msgs/Image")
-
-
-def _camera_and_stream(args: argparse.Namespace):
-    """``(CameraFlags, StreamOptions)`` from the stream arguments."""
-    from smallobstacle.geometry.camera import CameraFlags
-    from smallobstacle.sources.stream import StreamOptions
-
-    if not args.max_time_diff > 0:
-        raise InputError(f"--max-time-diff must be positive, got {args.max_time_diff}")
-    scale = getattr(args, "tum_depth_scale", 5000.0)
-    if not (math.isfinite(scale) and scale > 0):
-        raise InputError(f"--tum-depth-scale must be a positive number, got {scale}")
-    camera = CameraFlags(args.fx, args.fy, args.cx, args.cy, args.camera_height_m,
-                         args.camera_pitch_deg)
-    return camera, StreamOptions(camera, args.rgb_topic, args.depth_topic, args.info_topic,
-                                 args.max_time_diff, scale,
-                                 getattr(args, "odom_topic", None),
-                                 getattr(args, "odom_frame", "odom"),
-                                 getattr(args, "robot_frame", "base_link"))
 
 
 class _Drive:
@@ -270,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--fps must be positive, got {args.fps}")
     if not args.path_range_m > 0:
         raise InputError(f"--path-range-m must be positive, got {args.path_range_m}")
-    camera, stream = _camera_and_stream(args)
+    camera, stream = camera_and_stream(args)
     source = open_source(args.source, args.max_frames, stream)
     geometry = CameraGeometry(camera)
     drive = _Drive(args)

@@ -37,8 +37,8 @@ frames of the same sequence within ``horizon_s``:
   ROI and a kept label is a true obstacle.
 
 Poses are camera → odometry (world) ``(4, 4)`` matrices, OpenCV optical axes
-(:func:`camera_poses` reads them off what each source carries). A pose that is not a
-finite rigid transform counts as none (``bad_poses``); a view without a pose is left as it
+(:func:`smallobstacle.geometry.camera_pose.camera_poses` reads them off what each source
+carries). A pose that is not a finite rigid transform counts as none (``bad_poses``); a view without a pose is left as it
 was and neither gives nor takes labels (``unposed``). Between consecutive posed views of
 a sequence, a motion faster than a robot moves (farther than ``jump_m + max_speed_mps *
 dt``, turned more than ``jump_rad + max_turn_rad_s * dt``) or a stamp that goes back is a
@@ -58,14 +58,7 @@ import cv2
 import numpy as np
 
 from smallobstacle.frame import CameraIntrinsics, InputError
-from smallobstacle.geometry.camera_pose import (  # noqa: F401 (camera_poses, frame_pose)
-    JUMP_RAD,
-    MAX_TURN_RAD_S,
-    camera_poses,
-    frame_pose,
-    pose_jumps,
-    rigid,
-)
+from smallobstacle.geometry.camera_pose import JUMP_RAD, MAX_TURN_RAD_S, pose_jumps, rigid
 from smallobstacle.geometry.poses import JUMP_M, MAX_SPEED_MPS
 from smallobstacle.labels import IGNORE, OBSTACLE, ROAD
 from smallobstacle.roi import road_roi

@@ -349,7 +349,6 @@ class NetworkSegmenter:
         # which flow propagated (Eq. 1), and why the motion's was not taken
         self.flow_sources = {"network": 0, "motion": 0}
         self.motion_fallbacks = {"no_pose": 0, "bad_pose": 0, "jump": 0, "intrinsics": 0}
-        self._said_no_pose = False
         self.tracker = (GroundPlaneTracker() if self.model_config.depth_encoding == "hha"
                         or self.model_config.obstacle_min_height_m is not None else None)
         self.reset()
@@ -471,8 +470,8 @@ class NetworkSegmenter:
         if why is None:
             return "motion"
         self.motion_fallbacks[why] += 1
-        if why == "no_pose" and self.flow_config.source == "motion" and not self._said_no_pose:
-            self._said_no_pose = True
+        if why == "no_pose" and self.flow_config.source == "motion" and \
+                self.motion_fallbacks[why] == 1:
             log.warning("model.flow.source: motion, but the stream's frames carry no camera "
                         "pose (odometry, TF or a dataset's poses): the flow network's flow "
                         "is used")
