@@ -80,10 +80,16 @@ def test_label_writes_a_dataset_of_geometry_labels_scored_against_the_truth(tmp_
     assert meta["labels"]["method"] == "geometry" and meta["labels"]["ignore"] == 255
     assert meta["labels"]["rule"]["obstacle_height_m"] == 0.05
     assert meta["intrinsics"] == K.to_dict() and meta["scene_classes"][0] == "floor"
+    # the model's classes and "not road" (what stands above the floor), which is no road
+    assert meta["scene_classes"][-1] == "not road" and meta["road_scene_classes"] == ["floor"]
+    not_road_id = len(meta["scene_classes"]) - 1
+    assert quality["not_road"]["precision"] == 1.0 and quality["not_road"]["labelled_px"] > 0
     sample = out.sequences[0][0]
     assert set(np.unique(sample.label)) <= {ROAD, OBSTACLE, OTHERS, IGNORE}
-    assert set(np.unique(sample.scene)) == {0, IGNORE}
+    assert set(np.unique(sample.scene)) == {0, not_road_id, IGNORE}
     assert ((sample.scene == 0) == (sample.label == ROAD)).all()
+    # stage 2's obstacles and others are not road for stage 1
+    assert (sample.scene[np.isin(sample.label, (OBSTACLE, OTHERS))] == not_road_id).all()
     assert out.sequences[0].poses is not None          # the source's poses carried over
     assert (tmp_path / "out" / "overlays" / "seq000_000000.png").is_file()
     seq_meta = json.loads((tmp_path / "out" / "seq000" / "meta.json").read_text())

@@ -70,8 +70,34 @@ def test_a_floor_with_a_box_road_on_the_floor_obstacle_on_the_box():
     assert (depth > made.road_range_m).sum() > 1000
     assert (stage2[(depth > made.road_range_m) & floor] == IGNORE).all()
     assert not made.obstacle[depth > made.obstacle_range_m].any()
-    # stage 1: the road scene id on the road, ignore elsewhere
+    # stage 1: the road scene id on the road, ignore elsewhere (no not-road id given)
     assert (made.scene[made.road] == 0).all() and (made.scene[~made.road] == IGNORE).all()
+    # every obstacle pixel is known not road
+    assert made.obstacle.any() and (made.not_road[made.obstacle]).all()
+
+
+def test_a_tall_box_far_away_is_not_road_for_stage_1_and_ignore_for_stage_2():
+    """Beyond the reliable range geometry cannot say obstacle (the road's contour ends
+    before it), but a reading half a metre above the floor is no floor: stage 1's label
+    says not road there, stage 2's stays ignore; the floor is never not road, even noisy."""
+    far = {"forward": (6.0, 6.4), "lateral": (-0.5, 0.5), "up": (0.0, 0.5)}
+    depth, surface, plane = render_floor_and_box(box=far)
+    noisy = DepthSensor.structured_light(random_dropout=0.0, edge_rel=0.0).apply(
+        depth, None, np.random.default_rng(1))
+    made = geometry_labels(_frame(noisy), plane, SIGMA, road_scene_id=0, not_road_scene_id=6)
+    box, floor = surface > 0, (surface == 0) & (noisy > 0)
+    assert not made.obstacle[box].any()
+    assert (made.stage2[box] == IGNORE).all()
+    true_height = heights_above(depth, K, plane)
+    tall = _inner(box, 3) & (true_height >= 0.3)
+    assert tall.sum() > 100
+    assert made.not_road[tall].mean() > 0.9
+    assert (made.scene[made.not_road] == 6).all() and (made.scene[made.road] == 0).all()
+    assert not made.not_road[floor].any()
+    # the box's bottom rows (within the plane's error at 6 m of the floor) are not claimed
+    assert not made.not_road[box & (true_height < 0.1)].any()
+    with pytest.raises(InputError, match="not_road_scene_id"):
+        geometry_labels(_frame(depth), plane, SIGMA, not_road_scene_id=255)
 
 
 def test_a_box_lower_than_the_threshold_is_never_obstacle_nor_road():

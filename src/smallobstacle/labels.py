@@ -23,6 +23,12 @@ import numpy as np
 from smallobstacle.frame import InputError
 
 IGNORE = 255
+# A training cache's stage-1 maps: known not road, scene class unknown (a dataset class
+# the model lacks that the dataset does not call road, e.g. NOT_ROAD_CLASS).
+NOT_ROAD = 254
+# The extra scene class of geometry-labelled datasets (``smallobstacle label``): readings
+# standing above the floor, whose class geometry cannot tell.
+NOT_ROAD_CLASS = "not road"
 
 # Stage 2 (Eq. 4): C = {road, obstacle, others}, and the dataset format's label/ PNGs.
 STAGE2_CLASSES: tuple[str, ...] = ("road", "obstacle", "others")
@@ -77,14 +83,19 @@ def sunrgbd_to_scene_lut() -> np.ndarray:
 
 
 def scene_lut(data_classes: tuple[str, ...] | list[str],
-              model_classes: tuple[str, ...] | list[str]) -> np.ndarray:
+              model_classes: tuple[str, ...] | list[str],
+              data_road_classes: tuple[str, ...] | list[str] | None = None) -> np.ndarray:
     """``(256,)`` uint8 lookup from a dataset's scene ids (its ``scene_classes``) to a
-    model's, by class name; ids whose name the model lacks, and 255, map to :data:`IGNORE`."""
+    model's, by class name; ids whose name the model lacks, and 255, map to :data:`IGNORE`,
+    except that where the dataset names its road classes (``data_road_classes``), a class
+    the model lacks and the dataset does not call road maps to :data:`NOT_ROAD`."""
     lut = np.full(256, IGNORE, np.uint8)
     model = list(model_classes)
     for i, name in enumerate(data_classes):
         if name in model:
             lut[i] = model.index(name)
+        elif data_road_classes is not None and name not in data_road_classes:
+            lut[i] = NOT_ROAD
     return lut
 
 

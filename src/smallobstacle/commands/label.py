@@ -3,7 +3,8 @@
 Any source ``open_source`` takes (``sim:``, a ``smallobstacle-v1`` folder, ``tum:``, ROS
 1/2 bags, ``realsense``) in; ``smallobstacle-v1`` frames out (docs/dataset-format.md):
 ``rgb/`` and ``depth/`` as read, ``label/`` the stage-2 labels and ``scene/`` the stage-1
-ones of :func:`smallobstacle.labelling.geometry.geometry_labels` (255 = ignore), ``poses.txt``
+ones of :func:`smallobstacle.labelling.geometry.geometry_labels` (255 = ignore; the
+model's classes and one more, ``"not road"``, what stands above the floor), ``poses.txt``
 where the source has poses. The labels never look at the source's own labels; where the
 source has them, they are only used to score the made ones
 (:class:`~smallobstacle.labelling.quality.LabelQuality`, the ``quality`` block of the
@@ -200,7 +201,7 @@ class _Sequence:
     skipped_no_plane: int = 0
     intrinsics: dict | None = None
     size: tuple[int, int] | None = None
-    pending: list = field(default_factory=list)   # (k, frame, plane, stage2): to carry
+    pending: list = field(default_factory=list)  # (k, frame, plane, stage2, not_road): to carry
 
 
 def _scenario(args: argparse.Namespace, source) -> str:
@@ -278,7 +279,15 @@ def label_source(args: argparse.Namespace) -> dict:
     from smallobstacle.labelling.carry import LabelledView, carry_back
     from smallobstacle.labelling.geometry import VERSION, LabelRule, geometry_labels
     from smallobstacle.labelling.quality import LabelQuality
-    from smallobstacle.labels import IGNORE, ROAD, ROAD_SCENE_CLASSES, SCENE_CLASSES
+    from smallobstacle.labels import (
+        IGNORE,
+        NOT_ROAD_CLASS,
+        OBSTACLE,
+        OTHERS,
+        ROAD,
+        ROAD_SCENE_CLASSES,
+        SCENE_CLASSES,
+    )
     from smallobstacle.sim.sensor import DepthSensor
     from smallobstacle.sources import open_source
     from smallobstacle.sources.base import with_sequence_starts
@@ -298,6 +307,7 @@ def label_source(args: argparse.Namespace) -> dict:
     scenario = _scenario(args, source)
     scene_classes = SCENE_CLASSES[scenario]
     road_scene_id = scene_classes.index(ROAD_SCENE_CLASSES[scenario][0])
+    not_road_scene_id = len(scene_classes)    # NOT_ROAD_CLASS, after the model's classes
     rule = LabelRule(obstacle_height_m=args.obstacle_height_m)
     dataset_meta = _dataset_meta(args.source)
     sensor_kind = _sensor_kind(args, scenario, dataset_meta)
@@ -314,15 +324,24 @@ def label_source(args: argparse.Namespace) -> dict:
     seq: _Sequence | None = None
     counts = {"read": 0, "tried": 0, "with_depth": 0, "written": 0, "kept": 0}
 
-    def scene_of(stage2: np.ndarray) -> np.ndarray:
-        return np.where(stage2 == ROAD, road_scene_id, IGNORE).astype(np.uint8)
+    def scene_of(stage2: np.ndarray, not_road: np.ndarray) -> np.ndarray:
+        """Stage 1's labels: road where stage 2's (carried or not) are, not road where
+        geometry or stage 2 says obstacle / others, else 255."""
+        known_not_road = (not_road | (stage2 == OBSTACLE) | (stage2 == OTHERS)) & (
+            stage2 != ROAD)
+        scene = np.where(stage2 == ROAD, road_scene_id, IGNORE).astype(np.uint8)
+        scene[known_not_road] = not_road_scene_id
+        return scene
 
-    def write(s: _Sequence, k: int, frame, plane, stage2: np.ndarray) -> None:
-        writer.write_frame(s.name, k, frame.rgb, frame.depth, stage2, scene=scene_of(stage2))
+    def write(s: _Sequence, k: int, frame, plane, stage2: np.ndarray,
+              not_road: np.ndarray) -> None:
+        scene = scene_of(stage2, not_road)
+        writer.write_frame(s.name, k, frame.rgb, frame.depth, stage2, scene=scene)
         counts["written"] += 1
         if carried_quality is not None:
             carried_quality.update(frame, plane, stage2, frame.extras["label"],
-                                   _instances(frame, frame.extras["label"]))
+                                   _instances(frame, frame.extras["label"]),
+                                   scene == not_road_scene_id)
         if s.overlays < args.overlays and k % OVERLAY_STRIDE == 0:
             _overlay(frame, stage2, out / "overlays" / f"{s.name}_{k:06d}.png")
             s.overlays += 1
@@ -333,11 +352,11 @@ def label_source(args: argparse.Namespace) -> dict:
         if not s.pending:
             return
         views = [LabelledView(f.depth, f.intrinsics, frame_pose(f), float(f.timestamp),
-                              stage2, s.name) for _, f, _, stage2 in s.pending]
+                              stage2, s.name) for _, f, _, stage2, _ in s.pending]
         labels_out, stats = carry_back(views, args.horizon_s, sensor_for(s.pending[0][1]).sigma)
         carry_stats = stats if carry_stats is None else _add_stats(carry_stats, stats)
-        for (k, f, plane, _), stage2 in zip(s.pending, labels_out, strict=True):
-            write(s, k, f, plane, stage2)
+        for (k, f, plane, _, not_road), stage2 in zip(s.pending, labels_out, strict=True):
+            write(s, k, f, plane, stage2, not_road)
         s.pending.clear()
     t0 = time.perf_counter()
 
@@ -353,7 +372,7 @@ def label_source(args: argparse.Namespace) -> dict:
         sensor = sensor_for(frame)
         return {"width": frame.width, "height": frame.height,
                 "intrinsics": frame.intrinsics.to_dict(), "scenario": scenario,
-                "scene_classes": list(scene_classes),
+                "scene_classes": [*scene_classes, NOT_ROAD_CLASS],
                 "road_scene_classes": [ROAD_SCENE_CLASSES[scenario][0]],
                 "labels": {"method": "geometry", "version": VERSION,
                            "rule": rule.to_json(), "sensor": sensor_kind,
@@ -447,24 +466,30 @@ def label_source(args: argparse.Namespace) -> dict:
             if k < seq.done:                   # written by the interrupted run: kept
                 counts["kept"] += 1
                 if truth is not None:
-                    stage2 = cv2.imread(str(frame_file(writer.sequence_dir(seq.name), "label",
-                                                       k)), cv2.IMREAD_UNCHANGED)
+                    written = writer.sequence_dir(seq.name)
+                    stage2, scene = (cv2.imread(str(frame_file(written, kind, k)),
+                                                cv2.IMREAD_UNCHANGED) for kind in ("label",
+                                                                                    "scene"))
+                    not_road = None if scene is None else scene == not_road_scene_id
                     instances = _instances(frame, truth)
                     if carried_quality is not None:
-                        carried_quality.update(frame, plane, stage2, truth, instances)
-                        stage2 = geometry_labels(frame, plane, sensor_for(frame).sigma, rule,
-                                                 road_scene_id).stage2
-                    quality.update(frame, plane, stage2, truth, instances)
+                        carried_quality.update(frame, plane, stage2, truth, instances,
+                                               not_road)
+                        made = geometry_labels(frame, plane, sensor_for(frame).sigma, rule,
+                                               road_scene_id)
+                        stage2, not_road = made.stage2, made.not_road
+                    quality.update(frame, plane, stage2, truth, instances, not_road)
                 continue
             made = geometry_labels(frame, plane, sensor_for(frame).sigma, rule, road_scene_id)
             if truth is not None:
-                quality.update(frame, plane, made.stage2, truth, _instances(frame, truth))
+                quality.update(frame, plane, made.stage2, truth, _instances(frame, truth),
+                               made.not_road)
             if carrying:
-                seq.pending.append((k, frame, plane, made.stage2))
+                seq.pending.append((k, frame, plane, made.stage2, made.not_road))
                 if len(seq.pending) >= MAX_PENDING:
                     flush(seq)
             else:
-                write(seq, k, frame, plane, made.stage2)
+                write(seq, k, frame, plane, made.stage2, made.not_road)
         if seq is not None:
             finish_sequence(seq)
     finally:

@@ -38,14 +38,14 @@ frames of the same sequence within ``horizon_s``:
 
 Poses are camera → odometry (world) ``(4, 4)`` matrices, OpenCV optical axes
 (:func:`smallobstacle.geometry.camera_pose.camera_poses` reads them off what each source
-carries). A pose that is not a finite rigid transform counts as none (``bad_poses``); a view without a pose is left as it
-was and neither gives nor takes labels (``unposed``). Between consecutive posed views of
-a sequence, a motion faster than a robot moves (farther than ``jump_m + max_speed_mps *
-dt``, turned more than ``jump_rad + max_turn_rad_s * dt``) or a stamp that goes back is a
-**jump** (odometry reset, a bag replayed from its start): carrying stops at it, nothing
-crosses it, and :class:`CarryStats` counts it. Only the views' own labels are carried
-(no chaining: a carried label is never carried again). numpy and OpenCV, vectorised over
-pixels; loops over view pairs.
+carries). A pose that is not a finite rigid transform counts as none (``bad_poses``); a
+view without a pose is left as it was and neither gives nor takes labels (``unposed``).
+Between consecutive posed views of a sequence, a motion faster than a robot moves (farther
+than ``jump_m + max_speed_mps * dt``, turned more than ``jump_rad + max_turn_rad_s * dt``)
+or a stamp that goes back is a **jump** (odometry reset, a bag replayed from its start):
+carrying stops at it, nothing crosses it, and :class:`CarryStats` counts it. Only the
+views' own labels are carried (no chaining: a carried label is never carried again). numpy
+and OpenCV, vectorised over pixels; loops over view pairs.
 """
 
 from __future__ import annotations

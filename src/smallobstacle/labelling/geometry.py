@@ -37,6 +37,16 @@ readings in a ``smooth_px`` box around it (holes left out). With ``k = sigmas`` 
   Raised readings outside the road's contour below the horizon stay ignore: the labelled
   road ends at the road range, so its contour is smaller than the true road's and an
   obstacle beyond it may well lie inside the true one;
+* **not road** (stage 1 only, version 3): a reading at any depth, not within
+  ``edge_margin_px`` of a depth step larger than both the edge rule's and ``3 k
+  sigma(z)`` (far readings' noise is no edge), whose raw and
+  3x3 heights both stand at least ``max(obstacle_height_m, k sigma(z)) + z
+  tan(plane_error_deg)`` above the plane (the plane's own tilt error grows with depth),
+  after a 3x3 opening in a component of at least ``min_obstacle_area_px``, and every
+  obstacle and others pixel. Whether such a reading far away is an obstacle or a wall
+  depends on a road contour the geometry cannot see there (stage 2: ignore), but it is
+  no floor: stage 1 learns *not road* on it (:func:`smallobstacle.training.losses.
+  not_road_loss`), which keeps a fine-tuned road off the far walls and furniture;
 * **ignore** (255): everything else: no reading, beyond the ranges, heights in the band
   between the road tolerance and the obstacle height or below the plane (holes, steps
   down, noise), tilted surfaces, depth edges, small components.
@@ -46,7 +56,9 @@ is a subset of the true ROI (filling outer contours is monotone), so an obstacle
 inside it is a true obstacle wherever the reading truly stands above the floor.
 
 Stage-1 labels: the model's road scene class (``road_scene_id``, e.g. ``floor`` indoors,
-:mod:`smallobstacle.labels`) on the road, 255 elsewhere. Whole-image numpy / OpenCV work,
+:mod:`smallobstacle.labels`) on the road, ``not_road_scene_id`` (the labelled dataset's
+extra class :data:`smallobstacle.labels.NOT_ROAD_CLASS`) on the not-road pixels, 255
+elsewhere. Whole-image numpy / OpenCV work,
 no loop over pixels.
 """
 
@@ -66,7 +78,7 @@ from smallobstacle.geometry.plane import GroundPlane, heights_above
 from smallobstacle.geometry.sensing import reliable_range_m
 from smallobstacle.roi import road_roi
 
-VERSION = 2                   # of the rule below, in every labelled dataset (2: 9 px normals)
+VERSION = 3  # of the rule below, in every labelled dataset (2: 9 px normals, 3: not road)
 REFERENCE_AREA = 640 * 480    # the image area min_obstacle_area_px is given at
 _OPEN = np.ones((3, 3), np.uint8)
 
@@ -91,6 +103,7 @@ class LabelRule:
     min_obstacle_area_px: float = 25.0
     seed_rows: float = 0.1
     horizon_margin_deg: float = 3.0
+    plane_error_deg: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("obstacle_height_m", "sigmas", "road_tolerance_min_m", "edge_rel",
@@ -120,6 +133,8 @@ class LabelRule:
             raise InputError(f"labels: seed_rows must lie in (0, 1], got {self.seed_rows}")
         if not 0 <= self.horizon_margin_deg < 90:
             raise InputError("labels: horizon_margin_deg must lie in [0, 90)")
+        if not 0 <= self.plane_error_deg < 45:
+            raise InputError("labels: plane_error_deg must lie in [0, 45)")
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -146,7 +161,8 @@ class GeometryLabels:
     """One frame's labels. ``stage2``: ``(H, W)`` uint8 0 road / 1 obstacle / 2 others /
     255 ignore; ``scene``: ``(H, W)`` uint8, the road scene id on the road, else 255;
     ``road``, ``obstacle``, ``others``: ``(H, W)`` bool; ``height``: ``(H, W)`` float32
-    smoothed metres above the plane (NaN without a reading); ``road_range_m`` and
+    smoothed metres above the plane (NaN without a reading); ``not_road``: ``(H, W)``
+    bool, known not road (stage 1; obstacle and others included); ``road_range_m`` and
     ``obstacle_range_m``: the depths the two classes were labelled up to."""
 
     stage2: np.ndarray
@@ -154,6 +170,7 @@ class GeometryLabels:
     road: np.ndarray
     obstacle: np.ndarray
     others: np.ndarray
+    not_road: np.ndarray
     height: np.ndarray
     road_range_m: float
     obstacle_range_m: float
@@ -174,14 +191,15 @@ def _box_mean(values: np.ndarray, valid: np.ndarray, size: int) -> np.ndarray:
 
 
 def depth_edges(depth: np.ndarray, valid: np.ndarray, edge_rel: float,
-                margin_px: int) -> np.ndarray:
+                margin_px: int, min_step_m: np.ndarray | float = 0.0) -> np.ndarray:
     """``(H, W)`` bool: readings within ``margin_px`` of a depth discontinuity, where the
-    depth range of the 3x3 readings around a reading (holes left out) exceeds
-    ``edge_rel`` times its depth."""
+    depth range of the 3x3 readings around a reading (holes left out) exceeds both
+    ``edge_rel`` times its depth and ``min_step_m`` (metres, or ``(H, W)``: e.g. a
+    multiple of the sensor's noise, so that noise alone is no edge)."""
     z = np.where(valid, depth, 0).astype(np.float32)
     near_max = cv2.dilate(z, _OPEN)
     near_min = cv2.erode(np.where(valid, z, np.float32(1e6)), _OPEN)
-    edge = valid & (near_max - near_min > edge_rel * z)
+    edge = valid & (near_max - near_min > np.maximum(edge_rel * z, min_step_m))
     if margin_px > 0:
         size = 2 * margin_px + 1
         edge = cv2.dilate(edge.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
@@ -219,7 +237,8 @@ def _components_at_least(mask: np.ndarray, min_area: float) -> np.ndarray:
 
 
 def geometry_labels(frame: Frame, plane: GroundPlane, sigma: Sigma,
-                    rule: LabelRule | None = None, road_scene_id: int = 0) -> GeometryLabels:
+                    rule: LabelRule | None = None, road_scene_id: int = 0,
+                    not_road_scene_id: int | None = None) -> GeometryLabels:
     """The geometry labels of ``frame`` on ``plane`` (module docstring).
 
     Args:
@@ -228,15 +247,17 @@ def geometry_labels(frame: Frame, plane: GroundPlane, sigma: Sigma,
         sigma: the sensor's axial noise, metres at depth ``z`` (a vectorised callable).
         rule: the thresholds (default :class:`LabelRule()`).
         road_scene_id: the stage-1 id of the model's road scene class (``scene`` labels).
+        not_road_scene_id: the ``scene`` id of the not-road pixels (None: 255 there).
     """
     if not isinstance(frame, Frame):
         raise InputError(f"geometry_labels: expected a Frame, got {type(frame).__name__}")
     if not isinstance(plane, GroundPlane):
         raise InputError(f"geometry_labels: expected a GroundPlane, got {type(plane).__name__}")
     rule = LabelRule() if rule is None else rule
-    if not 0 <= road_scene_id < labels.IGNORE:
-        raise InputError(f"geometry_labels: road_scene_id must lie in 0..254, got "
-                         f"{road_scene_id}")
+    for name, value in (("road_scene_id", road_scene_id),
+                        ("not_road_scene_id", not_road_scene_id)):
+        if value is not None and not 0 <= value < labels.IGNORE:
+            raise InputError(f"geometry_labels: {name} must lie in 0..254, got {value}")
     depth = frame.depth
     shape = depth.shape
     valid = frame.valid_depth
@@ -258,6 +279,13 @@ def geometry_labels(frame: Frame, plane: GroundPlane, sigma: Sigma,
         road = (usable & (z <= road_range) & level & (np.abs(raw) <= outlier)
                 & (np.abs(height) <= tolerance))
         raised = usable & (z <= obstacle_range) & (local >= rule.obstacle_height_m)
+        standing = (np.maximum(rule.obstacle_height_m, rule.sigmas * noise)
+                    + z * np.float32(math.tan(math.radians(rule.plane_error_deg))))
+        # noise-aware edges: far readings' own noise is no depth step (a 3x3 range of
+        # pure noise is about 3 sigma, and 9 sigma practically never)
+        steady = valid & ~depth_edges(depth, valid, rule.edge_rel, rule.edge_margin_px,
+                                      3 * rule.sigmas * noise)
+        above = steady & (raw >= standing) & (local >= standing)
     road = cv2.morphologyEx(road.astype(np.uint8), cv2.MORPH_OPEN, _OPEN) > 0
     h, w = shape
     seed = np.zeros(shape, bool)
@@ -265,17 +293,21 @@ def geometry_labels(frame: Frame, plane: GroundPlane, sigma: Sigma,
     road = _components_touching(road, seed)
 
     raised = cv2.morphologyEx(raised.astype(np.uint8), cv2.MORPH_OPEN, _OPEN) > 0
-    raised = _components_at_least(raised, rule.min_obstacle_area_px * depth.size
-                                  / REFERENCE_AREA)
+    min_area = rule.min_obstacle_area_px * depth.size / REFERENCE_AREA
+    raised = _components_at_least(raised, min_area)
     obstacle = raised & (road_roi(road) != 0) & ~road
     others = valid & above_horizon(shape, frame, plane, rule.horizon_margin_deg) \
         & ~road & ~obstacle
+    above = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_OPEN, _OPEN) > 0
+    not_road = (_components_at_least(above, min_area) | obstacle | others) & ~road
 
     stage2 = np.full(shape, labels.IGNORE, np.uint8)
     stage2[others] = labels.OTHERS
     stage2[obstacle] = labels.OBSTACLE
     stage2[road] = labels.ROAD
     scene = np.full(shape, labels.IGNORE, np.uint8)
+    if not_road_scene_id is not None:
+        scene[not_road] = not_road_scene_id
     scene[road] = road_scene_id
-    return GeometryLabels(stage2, scene, road, obstacle, others, height, road_range,
-                          obstacle_range)
+    return GeometryLabels(stage2, scene, road, obstacle, others, not_road, height,
+                          road_range, obstacle_range)

@@ -12,7 +12,10 @@ For a source that has true labels (the simulated splits), labelled as if it had 
   :func:`~smallobstacle.evaluation.evaluator.obstacle_geometry` measures them): obstacle
   recall over the true instances of each size (pixels, and instances with at least one
   pixel labelled obstacle), precision over the labelled obstacle components of each size;
-* **ignored**: the share of all pixels left 255.
+* **ignored**: the share of all pixels left 255;
+* **not road** (stage 1's label, where given): precision = of the pixels labelled not
+  road where the truth is not ignore, the share the truth does not call road; recall =
+  of the true non-road pixels (obstacle and others), the share labelled so.
 """
 
 from __future__ import annotations
@@ -65,6 +68,7 @@ class LabelQuality:
         self.labelled = {c: np.zeros(nd, np.int64) for c in CLASSES}
         self.correct = {c: np.zeros(nd, np.int64) for c in CLASSES}
         self.truth = {c: np.zeros(nd, np.int64) for c in CLASSES}
+        self.not_road = {k: np.zeros(nd, np.int64) for k in ("labelled", "correct", "truth")}
         # obstacles by size bin: true pixels, found pixels, instances, instances labelled;
         # labelled components' pixels (truth not ignore) and correct ones
         self.size_truth = np.zeros(ns, np.int64)
@@ -75,10 +79,11 @@ class LabelQuality:
         self.size_correct = np.zeros(ns, np.int64)
 
     def update(self, frame: Frame, plane: GroundPlane, made: np.ndarray, truth: np.ndarray,
-               instance: np.ndarray | None = None) -> None:
+               instance: np.ndarray | None = None, not_road: np.ndarray | None = None) -> None:
         """Score one frame: ``made`` and ``truth`` ``(H, W)`` uint8 stage-2 labels (0 road,
         1 obstacle, 2 others, 255 ignore); ``instance``: the true obstacle instances
         (``(H, W)`` ids, 0 = none; default the 8-connected components of ``truth == 1``);
+        ``not_road``: ``(H, W)`` bool, stage 1's known-not-road pixels (None: not scored);
         distances on ``plane``."""
         made, truth = np.asarray(made), np.asarray(truth)
         if made.shape != truth.shape or made.shape != frame.depth.shape:
@@ -100,6 +105,11 @@ class LabelQuality:
             self.labelled[name] += count((made == c) & known)
             self.correct[name] += count((made == c) & (truth == c))
             self.truth[name] += count(truth == c)
+        if not_road is not None:
+            true_not_road = known & (truth != labels.ROAD)
+            self.not_road["labelled"] += count(not_road & known)
+            self.not_road["correct"] += count(not_road & true_not_road)
+            self.not_road["truth"] += count(true_not_road)
         self._update_sizes(frame, plane, made, truth, instance)
 
     def _update_sizes(self, frame: Frame, plane: GroundPlane, made: np.ndarray,
@@ -139,16 +149,24 @@ class LabelQuality:
                 "recall": _ratio(self.correct[name][sel].sum(), self.truth[name][sel].sum()),
                 "labelled_px": int(self.labelled[name][sel].sum())}
 
+    def _not_road_scores(self, sel: slice | int = slice(None)) -> dict:
+        c, n, t = (self.not_road[k][sel].sum() for k in ("correct", "labelled", "truth"))
+        return {"precision": _ratio(c, n), "recall": _ratio(c, t), "labelled_px": int(n)}
+
     def report(self) -> dict:
-        """``{"frames", "ignored", "road", "obstacle", "others", "by_distance",
-        "by_size"}``: precisions and recalls (None where nothing was counted), the share
-        of pixels ignored, per distance bin and obstacle size bin (module docstring)."""
+        """``{"frames", "ignored", "road", "obstacle", "others", "not_road",
+        "by_distance", "by_size"}``: precisions and recalls (None where nothing was
+        counted; ``not_road`` None where no frame gave one), the share of pixels ignored,
+        per distance bin and obstacle size bin (module docstring)."""
+        scored = bool(self.not_road["truth"].sum() or self.not_road["labelled"].sum())
         return {
             "frames": self.frames,
             "ignored": _ratio(self.ignored.sum(), self.pixels.sum()),
             **{name: self._scores(name) for name in CLASSES},
+            "not_road": self._not_road_scores() if scored else None,
             "by_distance": {
                 label: {"road": self._scores("road", i), "obstacle": self._scores("obstacle", i),
+                        **({"not_road": self._not_road_scores(i)} if scored else {}),
                         "ignored": _ratio(self.ignored[i], self.pixels[i])}
                 for i, label in enumerate(DISTANCE_BIN_LABELS)},
             "by_size": {

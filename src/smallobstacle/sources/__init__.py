@@ -115,6 +115,7 @@ class _Source:
     scene_classes: tuple[str, ...] | None = None  # what the ``scene`` ids name
     count: int | None = None  # frames it yields, when known before reading (datasets)
     skip_log: SkipLog | None = None  # frames it could not read, of the last pass
+    road_scene_classes: tuple[str, ...] | None = None  # which of them are road, if it says
 
     def __iter__(self) -> Iterator[Frame]:
         if self.skip_log is not None:
@@ -169,7 +170,9 @@ def open_source(spec: str, limit: int | None = None,
         ("scene", "scene"), ("flow", "flow"), ("flow_valid", "flow"), ("path_mean", "path"))
         if all(seq.has(sub) for seq in dataset.sequences)}
     classes = dataset.meta.get("scene_classes")
+    roads = dataset.meta.get("road_scene_classes")
     count = len(dataset) if limit is None else min(limit, len(dataset))
     skip_log = SkipLog(spec)
     return _Source(spec, frozenset(carried), lambda: dataset_frames(path, skip_log), limit,
-                   tuple(classes) if classes else None, count, skip_log)
+                   tuple(classes) if classes else None, count, skip_log,
+                   tuple(roads) if roads else None)

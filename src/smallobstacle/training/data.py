@@ -36,7 +36,9 @@ one after an unreadable frame) is paired with itself by
 
 Scene ids are mapped from each source's ``scene_classes`` to the model's by name
 (:func:`smallobstacle.labels.scene_lut`), so one cache serves a model over both
-scenarios.
+scenarios; a class the model lacks that the source's ``road_scene_classes`` do not name
+(the geometry labels' ``"not road"``) becomes :data:`~smallobstacle.labels.NOT_ROAD`
+(254), which the trainer reads as *not road* (``losses.not_road_loss``).
 
 ``cache.json`` records what a cache was built from: the source strings, the size, the
 classes and a fingerprint of the data itself (every file under each source's path with
@@ -75,7 +77,7 @@ from smallobstacle.geometry.hha import DEFAULT_MOUNTING, PLANE_SOURCES, hha, hha
 from smallobstacle.geometry.plane import GroundPlaneTracker
 from smallobstacle.labels import IGNORE, SCENE_CLASSES, scene_lut
 
-CACHE_VERSION = 4  # 4: frames without a flow file are paired too
+CACHE_VERSION = 5  # 4: frames without a flow file are paired too; 5: NOT_ROAD scene ids
 ARRAYS = ("rgb", "depth", "hha", "scene", "label", "flow", "flow_valid")
 PER_FRAME = ("plane", "plane_source", "prev", "anchor")
 FILES = (*(f"{k}.npy" for k in (*ARRAYS, *PER_FRAME)), "cache.json")
@@ -285,7 +287,8 @@ def build_cache(specs: list[str], root: str | Path, size: tuple[int, int],
             classes = source_scene_classes(source, frame)
             if scene is not None and classes is not None:
                 if classes not in luts:
-                    luts[classes] = scene_lut(classes, model_classes)
+                    luts[classes] = scene_lut(classes, model_classes,
+                                              getattr(source, "road_scene_classes", None))
                 scene = luts[classes][scene]
             else:
                 scene = np.full(ex["label"].shape, IGNORE, np.uint8)

@@ -7,11 +7,13 @@ loss is their sum. Downsampling is nearest-neighbour on the label map
 so labels are never blended and the ignore label survives. A map whose pixels are all
 ``ignore_index`` adds 0 (``F.cross_entropy``'s mean would give NaN).
 
-:func:`not_road_loss` is stage one's loss where its own label is unknown (255) but the
-stage-2 label says *obstacle* or *others*: the pixel is not road, whatever its scene
-class. Geometry labels (``smallobstacle label``) know the floor and what stands on it or
-above the horizon, never the scene class of a wall; without this term stage one is shown
-road and nothing else, and learns to call everything road.
+:func:`not_road_loss` is stage one's loss where its scene class is unknown but the pixel
+is known not to be road: its scene label is :data:`~smallobstacle.labels.NOT_ROAD` (a
+dataset class the model lacks and the dataset does not call road), or it is 255 and the
+stage-2 label says *obstacle* or *others*. Geometry labels (``smallobstacle label``)
+know the floor and what stands on it, above it or above the horizon, never the scene
+class of a wall; without this term stage one is shown road and nothing else, and learns
+to call everything road.
 """
 
 from __future__ import annotations

@@ -61,7 +61,7 @@ from tqdm import tqdm
 
 from smallobstacle.config import check_number, config_section
 from smallobstacle.frame import InputError
-from smallobstacle.labels import IGNORE, OBSTACLE, OTHERS
+from smallobstacle.labels import IGNORE, NOT_ROAD, OBSTACLE, OTHERS
 from smallobstacle.models.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from smallobstacle.models.rednet import pad_to_multiple
 from smallobstacle.models.two_stage import TwoStageNet, apply_roi, roi_mask
@@ -274,10 +274,13 @@ class TrainStep(nn.Module):
                 features = net.stage1.encode(batch["rgb"], batch["depth"])
                 outputs1 = net.stage1.decode(features, skips, size=size, side_outputs=train1)
             if train1:
-                losses["stage1"] = pyramid_loss(outputs1, batch["scene"])
-                # scene unknown but stage 2 says obstacle / others: not road (losses.py)
-                not_road = (batch["scene"] == IGNORE) & ((batch["label"] == OBSTACLE)
-                                                          | (batch["label"] == OTHERS))
+                scene = batch["scene"]
+                # known not road (NOT_ROAD), or scene unknown but stage 2 says obstacle /
+                # others: not road, whatever the class (losses.py)
+                not_road = (scene == NOT_ROAD) | ((scene == IGNORE) & (
+                    (batch["label"] == OBSTACLE) | (batch["label"] == OTHERS)))
+                losses["stage1"] = pyramid_loss(outputs1, scene.masked_fill(
+                    scene == NOT_ROAD, IGNORE))
                 if bool(not_road.any()):
                     losses["stage1"] = losses["stage1"] + not_road_loss(
                         outputs1, not_road, net.road_class_ids)
@@ -364,7 +367,7 @@ def validate(net: TwoStageNet, cache: TrainCache, frames: int, max_depth: float,
         normalise_depth(batch, max_depth, encoding)
         out = net(batch["rgb"], batch["depth"])
         scene = out.stage1.argmax(1)[0].cpu().numpy().astype(np.uint8)
-        cm1.update(scene, s["scene"])
+        cm1.update(scene, np.where(s["scene"] == NOT_ROAD, IGNORE, s["scene"]))
         cm2.update(stage2_classes(out.stage2[0], out.roi[0]), s["label"])
     net.train(was_training)
     iou2 = cm2.iou()
