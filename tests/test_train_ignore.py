@@ -14,7 +14,7 @@ from tinydata import tiny_dataset
 
 from smallobstacle.cli import main
 from smallobstacle.frame import CameraIntrinsics
-from smallobstacle.labels import IGNORE, OBSTACLE, OTHERS, ROAD
+from smallobstacle.labels import IGNORE, NOT_ROAD, NOT_ROAD_CLASS, OBSTACLE, OTHERS, ROAD
 from smallobstacle.models.config import model_config
 from smallobstacle.segmenters.network import build_two_stage, load_model, save_model
 from smallobstacle.sources.smallobs import SmallObsWriter
@@ -34,13 +34,18 @@ H, W = 24, 32
 CLASSES = ["floor", "wall", "window", "ceiling", "furniture", "objects"]
 
 
-def geometry_dataset(root: Path, frames: int = 4) -> Path:
+def geometry_dataset(root: Path, frames: int = 4,
+                     road_classes: tuple[str, ...] | None = ("floor",)) -> Path:
     """What ``smallobstacle label`` writes, in small: one sequence, no flow files, stage-2
     labels road (bottom rows) / obstacle (a block on it) / 255 (the rest, unsure), scene
-    labels floor (0) where road and 255 elsewhere."""
+    labels floor (0) where road, ``"not road"`` (6) on the top rows, 255 elsewhere;
+    ``road_classes``: meta's ``road_scene_classes`` (None: left out)."""
     meta = {"width": W, "height": H, "intrinsics": CameraIntrinsics.default(W, H).to_dict(),
-            "camera_height_m": 0.5, "camera_pitch_deg": 10.0, "scene_classes": CLASSES,
-            "road_scene_classes": ["floor"], "sequences": ["seq000"], "scenario": "indoor"}
+            "camera_height_m": 0.5, "camera_pitch_deg": 10.0,
+            "scene_classes": [*CLASSES, NOT_ROAD_CLASS], "sequences": ["seq000"],
+            "scenario": "indoor"}
+    if road_classes is not None:
+        meta["road_scene_classes"] = list(road_classes)
     writer = SmallObsWriter(root, meta)
     writer.write_meta()
     rng = np.random.default_rng(1)
@@ -49,6 +54,7 @@ def geometry_dataset(root: Path, frames: int = 4) -> Path:
         label[14:] = ROAD
         label[16:20, 10 + i:16 + i] = OBSTACLE
         scene = np.where(label == ROAD, 0, IGNORE).astype(np.uint8)
+        scene[:3] = len(CLASSES)                       # NOT_ROAD_CLASS
         writer.write_frame("seq000", i, rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
                            np.full((H, W), 2.0, np.float32), label, scene=scene)
     return root
@@ -182,13 +188,16 @@ def test_stage_1_learns_not_road_where_its_label_is_unknown_but_stage_2_knows():
     label[30:] = ROAD
     label[32:36, 20:30] = OBSTACLE
     scene = np.where(label == ROAD, 0, IGNORE).astype(np.uint8)
+    scene[12:18] = NOT_ROAD                  # known not road, stage 2 unsure (255)
     batch = to_batch(_samples(label, scene), torch.device("cpu"))
     normalise_depth(batch, 10.0)
     step = TrainStep(net, "1", train_config(cfg))
     losses = step(batch, torch.zeros(2, dtype=torch.bool))
     with torch.no_grad():
         prev = net.stage1.encode(batch["rgb_prev"], batch["depth_prev"])
-    not_road = (batch["label"] == OTHERS) | (batch["label"] == OBSTACLE)
+    not_road = ((batch["label"] == OTHERS) | (batch["label"] == OBSTACLE)
+                | (batch["scene"] == NOT_ROAD))
+    assert int(not_road[:, 12:18].sum()) == 2 * 6 * SIZE[1]
     assert float(losses["stage1"].detach()) > 0.0
     # the same forward pass again gives the two terms apart (the flow and skips as the step's)
     from smallobstacle.models.flow import propagate
@@ -198,7 +207,8 @@ def test_stage_1_learns_not_road_where_its_label_is_unknown_but_stage_2_knows():
     skips = propagate(net.stage1.skip_features(prev), flow, scales or None)
     outputs = net.stage1.decode(net.stage1.encode(batch["rgb"], batch["depth"]), skips,
                                 size=SIZE, side_outputs=True)
-    expected = (pyramid_loss(outputs, batch["scene"])
+    scene_target = batch["scene"].masked_fill(batch["scene"] == NOT_ROAD, IGNORE)
+    expected = (pyramid_loss(outputs, scene_target)
                 + not_road_loss(outputs, not_road, net.road_class_ids))
     assert float(losses["stage1"].detach()) == pytest.approx(float(expected.detach()), rel=1e-4)
     assert float(not_road_loss(outputs, not_road, net.road_class_ids).detach()) > 0.0
@@ -210,7 +220,8 @@ def test_a_folder_without_flow_pairs_its_frames_and_skips_the_flow_term(geo, tmp
     assert cache.arrays["prev"].tolist() == [-1, 0, 1, 2]
     assert not np.asarray(cache.arrays["flow_valid"]).any()
     scene = np.asarray(cache.arrays["scene"])
-    assert set(np.unique(scene)) == {0, IGNORE}
+    assert set(np.unique(scene)) == {0, NOT_ROAD, IGNORE}
+    assert (scene[:, :3] == NOT_ROAD).all()     # "not road": the model lacks it, not road
     cfg = tiny_config()
     torch.manual_seed(0)
     net = build_two_stage(model_config(cfg)).train()
@@ -221,6 +232,19 @@ def test_a_folder_without_flow_pairs_its_frames_and_skips_the_flow_term(geo, tmp
     losses = TrainStep(net, "joint", train_config(cfg))(batch, torch.zeros(2, dtype=torch.bool))
     values = {k: float(v.detach()) for k, v in losses.items()}
     assert values["flow"] == 0.0 and values["stage1"] > 0 and values["stage2"] > 0
+
+
+def test_a_class_the_model_lacks_is_not_road_only_where_the_data_names_its_roads(tmp_path):
+    """Without ``road_scene_classes`` the data does not say what is road: an unknown
+    class stays 255; a class it names as road is never NOT_ROAD."""
+    plain = geometry_dataset(tmp_path / "plain", frames=2, road_classes=None)
+    scene = np.asarray(build_cache([str(plain)], tmp_path / "c1", SIZE, "indoor",
+                                   progress=False).arrays["scene"])
+    assert set(np.unique(scene)) == {0, IGNORE}
+    roads = geometry_dataset(tmp_path / "roads", frames=2, road_classes=("floor", "not road"))
+    scene = np.asarray(build_cache([str(roads)], tmp_path / "c2", SIZE, "indoor",
+                                   progress=False).arrays["scene"])
+    assert set(np.unique(scene)) == {0, IGNORE}
 
 
 def test_mix_counts_hold_the_share_exactly_even_at_batch_2():
