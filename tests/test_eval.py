@@ -214,6 +214,24 @@ def test_scene_class_lists_map_by_name_and_unknown_classes_count_as_wrong(data):
     assert r["miou1"] == pytest.approx((1.0 + iou_wall) / 2, abs=1e-4)
 
 
+def test_the_geometry_labels_not_road_class_is_no_class_for_miou1(data):
+    """A geometry-labelled dataset's ``"not road"`` pixels name no class a model predicts:
+    they are out of mIoU1, not a class scored 0."""
+    ev = Evaluator([*CLASSES, labels.NOT_ROAD_CLASS], StubSegmenter.scene_classes)
+    pipe = Pipeline(StubSegmenter(), BackHalf())
+    not_road = len(CLASSES)
+    for starts, frame in with_sequence_starts(open_source(data)):
+        if starts:
+            pipe.reset()
+            ev.reset()
+        result = pipe.step(frame)
+        frame.extras["scene"] = np.where(frame.extras["scene"] == 1, not_road,
+                                         frame.extras["scene"]).astype(np.uint8)
+        frame.extras["scene"][:4] = 1                     # a few wall rows stay wall
+        ev.update(frame, result)
+    assert ev.report()["miou1"] == 1.0
+
+
 def test_missing_scene_and_path_files_give_null_not_zero(tmp_path):
     d = write_dataset(tmp_path, scene=False, path=False)
     lines = _cli(["eval", "--data", d, "--segmenter", "ground-truth", "--json"])

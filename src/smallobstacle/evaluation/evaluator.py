@@ -56,7 +56,7 @@ from smallobstacle.evaluation.metrics import ConfusionMatrix, hausdorff_m, insta
 from smallobstacle.evaluation.metrics import temporal_consistency as flow_consistency
 from smallobstacle.frame import CameraIntrinsics, Frame, InputError
 from smallobstacle.geometry.ground import GroundModel
-from smallobstacle.labels import IGNORE, STAGE2_CLASSES, obstacle_instances
+from smallobstacle.labels import IGNORE, NOT_ROAD_CLASS, STAGE2_CLASSES, obstacle_instances
 from smallobstacle.pipeline import PipelineResult, ground_model
 from smallobstacle.roi import predicted_obstacles  # noqa: F401 (re-exported)
 
@@ -203,6 +203,11 @@ class Evaluator:
         self.unavailable = set(unavailable)
         self.scene_classes = None if scene_classes is None else tuple(scene_classes)
         self._scene_lut = self._scene_mapping(predicted_scene_classes)
+        # geometry labels' "not road" names no class: out of mIoU1 (it is not a class a
+        # model predicts; stage 2's metrics judge the road)
+        self._no_class_id = (self.scene_classes.index(NOT_ROAD_CLASS) if
+                             self.scene_classes and NOT_ROAD_CLASS in self.scene_classes
+                             else None)
         self.stage1 = (None if self._scene_lut is None
                        else ConfusionMatrix(len(self.scene_classes) + 1))
         self.stage2 = ConfusionMatrix(len(STAGE2_CLASSES) + 1)  # last: anything else
@@ -249,6 +254,8 @@ class Evaluator:
         self.stage2.update(np.minimum(seg.stage2, len(STAGE2_CLASSES)), label)
         scene = frame.extras.get("scene")
         if self.stage1 is not None and scene is not None:
+            if self._no_class_id is not None:
+                scene = np.where(scene == self._no_class_id, IGNORE, scene)
             self.stage1.update(self._scene_lut[seg.scene], scene)
 
         ignore = label == IGNORE
