@@ -22,7 +22,9 @@ the floor and what stands on it), not how it does where geometry labels nothing 
 
 ``--minutes M`` is the budget of everything after the labelling: the training cache,
 both scorings and the fine-tuning, whose own minutes are what is left of M after the
-cache and twice the first scoring (at least ``MIN_TRAIN_MINUTES``). ``WORK`` (default
+cache, twice the first scoring and ``RESERVE_S`` (the training ends its last step and
+saves past its own minutes; the second scoring may take a little longer than the first;
+at least ``MIN_TRAIN_MINUTES``). ``WORK`` (default
 ``MODEL`` without its suffix + ``.adapt/``) keeps each step's output and ``adapt.json``,
 the record of the steps done; ``--resume`` continues an interrupted run of the same
 command from the step it stopped in (the labelling and the training resume inside).
@@ -45,6 +47,9 @@ from smallobstacle.frame import InputError
 
 GENERATOR = "smallobstacle adapt"
 MIN_TRAIN_MINUTES = 0.1
+# seconds of --minutes kept back from the fine-tuning (measured: the training ran 1.3 s
+# past its minutes, the whole run 1.6 s past a 30-minute budget without it)
+RESERVE_S = 20.0
 STEPS = ("label", "split", "before", "train", "after", "model")
 # the fine-tuning recipe (train --set values over the starting model's config): from a
 # trained model, a third of its learning rates and a short warm-up
@@ -262,7 +267,8 @@ def run(args: argparse.Namespace) -> int:
     if "train" not in done:
         plan = done.get("train_minutes")
         if plan is None:                                 # what is left after two scorings
-            left = 60.0 * args.minutes - elapsed() - done["before"]["report"]["seconds"]
+            left = (60.0 * args.minutes - elapsed() - done["before"]["report"]["seconds"]
+                    - RESERVE_S)
             plan = done["train_minutes"] = round(max(MIN_TRAIN_MINUTES, left / 60.0), 3)
             _save(work, record)
         resume = (run_dir / "checkpoint").is_dir() and any((run_dir / "checkpoint").iterdir())
