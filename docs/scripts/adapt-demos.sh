@@ -2,11 +2,12 @@
 # Issue 34, item 7 (a) and (b): adapting where it can be judged (docs/adapt.md).
 # (a) the shift world: adapt on its unlabelled recording (shift-adapt, 10 x 90 frames),
 #     30 minutes, a 0.3 share of simulated train-world frames per batch; then eval on its
-#     labelled split (shift-eval) beside the shipped model and the range baseline.
+#     labelled split (shift-eval) beside the shipped model and the range baseline, and
+#     the closed loop (simulate --world-split shift) with each.
 # (b) the outdoor test world: adapt on unlabelled walks of sim-outdoor-test's world with
 #     seeds disjoint from the split's (2301, 10 x 90 frames), 60 minutes; then eval on
 #     sim-outdoor-test itself.
-# About 2 h 15 min on two cores (the labelling apart: about 5 min per 900 frames).
+# About 2 h 50 min on two cores (the labelling apart: about 4-8 min per 900 frames).
 set -e
 source .venv/bin/activate
 OUT=runs/adapt
@@ -25,6 +26,12 @@ for m in shipped range adapted; do
   esac
   smallobstacle eval --data data/shift-eval "${args[@]}" --json > "$OUT/eval-shift-$m.json"
 done
+# the closed loop in the shift world, 50 fixed-seed episodes per mode (about 12 min each)
+smallobstacle simulate --world-split shift --scenario indoor --episodes 50 --perception ours \
+    --model "$OUT/shift.safetensors" --workers 2 --out "$OUT/sim-shift-adapted" --json \
+    > "$OUT/sim-shift-adapted.json"
+smallobstacle simulate --world-split shift --scenario indoor --episodes 50 \
+    --perception ours,range --workers 2 --out "$OUT/sim-shift" --json > "$OUT/sim-shift.json"
 gen data/sim-outdoor-test --split sim-outdoor-test
 gen data/outdoor-adapt --scenario outdoor --world-split test --sequences 10 --frames 90 --seed 2301
 gen data/mix-outdoor --scenario outdoor --world-split train --sequences 10 --frames 30 --seed 2101
