@@ -11,6 +11,7 @@ from test_label_command import _dataset
 from tinyconfig import tiny_config
 
 from smallobstacle.cli import main
+from smallobstacle.commands.adapt import worse_scores
 from smallobstacle.labelling.holdout import split_holdout
 from smallobstacle.models.config import model_config
 from smallobstacle.segmenters.network import build_two_stage, file_sha256, load_model, save_model
@@ -53,6 +54,8 @@ def test_adapt_end_to_end_on_a_tiny_config(tmp_path, capsys, tiny_model):
         judged = summary["holdout"][when]
         assert judged["frames"] == 2 and 0.0 <= judged["miou2"] <= 1.0
     assert "geometry labels" in summary["holdout"]["judged"]
+    assert summary["holdout"]["worse"] == worse_scores(summary["holdout"]["before"],
+                                                       summary["holdout"]["after"])
     # a model file as the shipped one is written: config inside, SHA-256 beside it
     assert summary["sha256"] == file_sha256(out)
     assert (tmp_path / "robot.safetensors.sha256").read_text().split()[0] == summary["sha256"]
@@ -159,3 +162,17 @@ def test_the_last_fifth_is_held_back_in_order(tmp_path):
 
     with pytest.raises(InputError, match="at least 5"):
         split_holdout(small, tmp_path / "t2", tmp_path / "h2")
+
+
+def test_worse_scores_name_what_the_fine_tuning_lost():
+    # the outdoor run of 2026-12-25 (docs/adapt.md): obstacle IoU 0.922 -> 0.812, mIoU2
+    # 0.973 -> 0.925, road IoU 0.998 -> 0.993 (within 1 point), NOFP 0.04 -> 0.01
+    before = {"miou2": 0.9726, "road_iou": 0.998, "obstacle_iou": 0.9222, "odr": 1.0,
+              "nofp": 0.0444, "odr_refined": 1.0, "nofp_refined": 0.0333}
+    after = {"miou2": 0.9251, "road_iou": 0.9931, "obstacle_iou": 0.8119, "odr": 1.0,
+             "nofp": 0.0056, "odr_refined": 1.0, "nofp_refined": 0.0056}
+    assert worse_scores(before, after) == ["miou2", "obstacle_iou"]
+    assert worse_scores(after, before) == []
+    # false obstacles up by more than 0.1 a frame; a score missing on one side is left out
+    assert worse_scores({"nofp": 0.5, "odr": None}, {"nofp": 0.65, "odr": 0.2}) == ["nofp"]
+    assert worse_scores({"nofp": 0.5}, {"nofp": 0.58}) == []

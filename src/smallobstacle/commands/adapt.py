@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 import time
@@ -55,6 +56,8 @@ STEPS = ("label", "split", "before", "train", "after", "model")
 # trained model, a third of its learning rates and a short warm-up
 RECIPE = {"lr_stage1": 1.0 / 3.0, "lr_stage2": 1.0 / 3.0}
 WARMUP_STEPS = 20
+WORSE_BY = 0.01      # an IoU or ODR this much lower after than before: said (worse_scores)
+WORSE_NOFP = 0.1     # false obstacles per frame this much higher after than before
 JUDGED = ("miou2", "odr", "nofp", "odr_refined", "nofp_refined")
 CAVEAT = ("judged on the held-back last fifth of the recording against its geometry labels "
           "(a user has nothing else to judge by): how far the model agrees with what geometry "
@@ -135,6 +138,23 @@ def _judged(report: dict) -> dict:
         "road_iou": (report.get("iou2") or {}).get("road"),
         "obstacle_iou": (report.get("iou2") or {}).get("obstacle"),
         "frames": report.get("frames"), "seconds": report.get("seconds")}
+
+
+def worse_scores(before: dict, after: dict) -> list[str]:
+    """The judged scores on which the fine-tuned model agrees *less* with the held-back
+    geometry labels than the starting model: an IoU or an ODR down by more than
+    :data:`WORSE_BY` (fractions), a NOFP up by more than :data:`WORSE_NOFP` (per frame).
+    Scores missing on either side are left out."""
+    worse = []
+    for key in ("miou2", "road_iou", "obstacle_iou", "odr", "odr_refined"):
+        b, a = before.get(key), after.get(key)
+        if b is not None and a is not None and a < b - WORSE_BY:
+            worse.append(key)
+    for key in ("nofp", "nofp_refined"):
+        b, a = before.get(key), after.get(key)
+        if b is not None and a is not None and a > b + WORSE_NOFP:
+            worse.append(key)
+    return worse
 
 
 def _table(before: dict, after: dict) -> str:
@@ -289,6 +309,14 @@ def run(args: argparse.Namespace) -> int:
     before_j = _judged(done["before"]["report"])
     after_j = _judged(done["after"]["report"])
     print(f"adapt: {CAVEAT}\n{_table(before_j, after_j)}", file=sys.stderr)
+    worse = worse_scores(before_j, after_j)
+    if worse:
+        logging.getLogger(__name__).warning(
+            "the adapted model agrees less than the starting one with the held-back "
+            "frames' geometry labels (%s): the fine-tuning may have lost more than it "
+            "learned; keep the starting model, or compare both with `smallobstacle eval` "
+            "on labelled frames of this world (a larger --mix share keeps more of it)",
+            ", ".join(worse))
     emit({"model": str(out), "sha256": done["model"]["sha256"], "work": str(work),
           "init": init, "init_sha256": init_sha, "source": args.source,
           "label": done["label"], "split": done["split"],
@@ -297,5 +325,6 @@ def run(args: argparse.Namespace) -> int:
           "train_minutes": done["train_minutes"],
           "minutes": args.minutes, "spent_after_label_s": round(record["spent_s"], 1),
           "label_seconds": done["label"]["seconds"],
-          "holdout": {"before": before_j, "after": after_j, "judged": CAVEAT}}, args.json)
+          "holdout": {"before": before_j, "after": after_j, "worse": worse,
+                      "judged": CAVEAT}}, args.json)
     return 0
