@@ -7,7 +7,7 @@
 # (b) the outdoor test world: adapt on unlabelled walks of sim-outdoor-test's world with
 #     seeds disjoint from the split's (2301, 10 x 90 frames), 60 minutes; then eval on
 #     sim-outdoor-test itself.
-# About 2 h 50 min on two cores (the labelling apart: about 4-8 min per 900 frames).
+# About 3 h 25 min on two cores (the labelling apart: about 4-8 min per 900 frames).
 set -e
 source .venv/bin/activate
 OUT=runs/adapt
@@ -41,3 +41,9 @@ for m in shipped adapted; do
   args=(); [ $m = adapted ] && args=(--model "$OUT/outdoor.safetensors")
   smallobstacle eval --data data/sim-outdoor-test "${args[@]}" --json > "$OUT/eval-outdoor-$m.json"
 done
+# the same labels, 0.6 of every batch simulated, 30 minutes (docs/adapt.md, second run)
+smallobstacle train --config "$OUT/outdoor.adapt/config.yaml" --stage joint \
+    --data "$OUT/outdoor.adapt/train" --init src/smallobstacle/weights/compact.safetensors \
+    --mix data/mix-outdoor:0.6 --minutes 30 --threads 2 --out "$OUT/outdoor-m06" --json
+smallobstacle eval --data data/sim-outdoor-test --model "$OUT/outdoor-m06/model.safetensors" \
+    --json > "$OUT/eval-outdoor-m06.json"
