@@ -10,7 +10,8 @@ One command for a user with a recording and no labels (issue 34):
    held-back frames against their geometry labels (:func:`smallobstacle.commands.eval.evaluate`);
 4. **fine-tune**: ``smallobstacle train --stage joint --init MODEL --data WORK/train``
    (255 out of every loss; ``--mix DATA:SHARE`` draws that share of every batch from a
-   labelled dataset), in ``WORK/train-run``;
+   labelled dataset; ``--keep W`` pulls the outputs where a label is 255 towards the
+   starting model's, :func:`smallobstacle.training.losses.keep_loss`), in ``WORK/train-run``;
 5. **after**: the fine-tuned model scored as in 3; ``--out`` written as the shipped
    model is (:func:`smallobstacle.segmenters.network.save_model`: the config inside,
    ``MODEL.sha256`` beside it), which ``--model`` takes everywhere.
@@ -56,6 +57,7 @@ STEPS = ("label", "split", "before", "train", "after", "model")
 # trained model, a third of its learning rates and a short warm-up
 RECIPE = {"lr_stage1": 1.0 / 3.0, "lr_stage2": 1.0 / 3.0}
 WARMUP_STEPS = 20
+KEEP = 0.0  # --keep's default weight
 WORSE_BY = 0.01      # an IoU or ODR this much lower after than before: said (worse_scores)
 WORSE_NOFP = 0.1     # false obstacles per frame this much higher after than before
 JUDGED = ("miou2", "odr", "nofp", "odr_refined", "nofp_refined")
@@ -74,6 +76,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mix", default=None, metavar="DATA:SHARE",
                         help="draw SHARE (0 <= SHARE < 1) of every batch from the labelled "
                              "dataset DATA (e.g. simulated frames: what geometry cannot teach)")
+    parser.add_argument("--keep", type=float, default=KEEP, metavar="W",
+                        help="where a label is 255 (the far field), pull the outputs towards "
+                             f"the starting model's, weight W (default {KEEP:g}; 0: off)")
     parser.add_argument("--init", default=None, metavar="MODEL",
                         help="the model to start from (default: the shipped model)")
     parser.add_argument("--work", default=None, metavar="DIR",
@@ -92,7 +97,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _settings(args: argparse.Namespace, init_sha: str) -> dict:
     """What must be equal for ``--resume`` to continue a run."""
-    keep = ("source", "minutes", "mix", "every", "max_frames", "scenario", "sensor",
+    keep = ("source", "minutes", "mix", "keep", "every", "max_frames", "scenario", "sensor",
             "obstacle_height_m", "carry", "horizon_s", "fx", "fy", "cx", "cy", "rgb_topic",
             "depth_topic", "info_topic", "max_time_diff", "tum_depth_scale", "odom_topic",
             "odom_frame", "robot_frame")
@@ -201,7 +206,8 @@ def _train_args(args: argparse.Namespace, config: Path, init: str, data: Path, o
     return argparse.Namespace(config=str(config), stage="joint", data=[str(data)], val=None,
                               out=str(out), cache=None, epochs=None, minutes=minutes,
                               resume=resume, set=[], init=init, init_parts=None,
-                              mix=[args.mix] if args.mix else None, device="cpu",
+                              mix=[args.mix] if args.mix else None, keep=args.keep,
+                              device="cpu",
                               threads=args.threads, no_progress=args.no_progress, json=False)
 
 

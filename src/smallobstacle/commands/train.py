@@ -2,7 +2,7 @@
 
     smallobstacle train --config compact --stage joint --data DIR [DIR ...] --out runs/x
                         [--val DIR] [--epochs N | --minutes M] [--resume] [--init MODEL]
-                        [--mix DATA:SHARE]
+                        [--mix DATA:SHARE] [--keep W]
 
 Every ``--data`` source (a ``smallobstacle-v1`` folder, or any ``--source`` string with
 labels) is read once into a cache at the network's input size (``--cache``, default
@@ -21,12 +21,16 @@ out of every loss (:mod:`smallobstacle.training.trainer`), and ``--mix DATA:SHAR
 per run) draws ``SHARE`` (0 <= SHARE < 1) of every batch's samples, over the run, from
 another labelled dataset (cached in ``CACHE/mix``; :func:`~smallobstacle.training.trainer.mix_count`
 says how a small batch is rounded), so the model keeps what geometry cannot teach.
+``--keep W`` keeps it another way: where a label is 255, the outputs are pulled towards
+the starting model's own (distillation, weight ``W``;
+:func:`~smallobstacle.training.losses.keep_loss`).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import shutil
 import sys
 from pathlib import Path
@@ -72,6 +76,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="draw SHARE (0 <= SHARE < 1) of every batch's samples from the "
                              "labelled dataset DATA, e.g. simulated frames beside --data's "
                              "geometry labels (one --mix per run)")
+    parser.add_argument("--keep", type=float, default=0.0, metavar="W",
+                        help="with --init: where a label is 255 (the far field geometry does "
+                             "not reach), pull the outputs towards the starting model's, "
+                             "weight W (distillation; default 0: off)")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch CPU threads (default: torch's own choice)")
@@ -117,6 +125,11 @@ def train_model(args: argparse.Namespace) -> dict | None:
         raise InputError(f"--epochs must be at least 1, got {args.epochs}")
     if args.minutes is not None and not args.minutes > 0:
         raise InputError(f"--minutes must be positive, got {args.minutes}")
+    keep = getattr(args, "keep", 0.0)
+    if not (math.isfinite(keep) and keep >= 0):
+        raise InputError(f"--keep {keep}: expected a weight >= 0")
+    if keep and args.init is None and args.init_parts is None:
+        raise InputError("--keep: distils the starting model, so it needs --init MODEL")
     if args.threads is not None:
         if args.threads < 1:
             raise InputError(f"--threads must be at least 1, got {args.threads}")
@@ -176,7 +189,7 @@ def train_model(args: argparse.Namespace) -> dict | None:
         net = build_two_stage(mc)  # ImageNet encoders when model.backbone_weights says so
     summary = train(cfg, net, cache, out, stage=args.stage, epochs=args.epochs,
                     minutes=args.minutes, resume=args.resume, val=val, device=args.device,
-                    progress=not args.no_progress, mix=mix, mix_share=mix_share)
+                    progress=not args.no_progress, mix=mix, mix_share=mix_share, keep=keep)
     if world > 1:
         torch.distributed.destroy_process_group()
     if rank != 0:

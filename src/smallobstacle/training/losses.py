@@ -14,6 +14,13 @@ stage-2 label says *obstacle* or *others*. Geometry labels (``smallobstacle labe
 know the floor and what stands on it, above it or above the horizon, never the scene
 class of a wall; without this term stage one is shown road and nothing else, and learns
 to call everything road.
+
+:func:`keep_loss` is ``train --keep``'s term: where a pixel's label is 255 (geometry is
+unsure, the far field beyond the sensor's reliable range), the model is pulled towards
+what the starting model (``--init``) outputs there, so fine-tuning on the near field
+does not erase what it knew of the far field: knowledge distillation (Hinton, Vinyals &
+Dean 2015) against the model's own earlier self, as in Learning without Forgetting (Li &
+Hoiem 2016), restricted to the pixels no label speaks for.
 """
 
 from __future__ import annotations
@@ -99,3 +106,25 @@ def not_road_loss(outputs: Sequence[Tensor] | Tensor, not_road: Tensor,
     if total is None:
         raise InputError("not_road_loss: no outputs")
     return total
+
+
+def keep_loss(student: Tensor, teacher: Tensor, mask: Tensor) -> Tensor:
+    """Mean over the ``mask`` pixels of ``KL(p_teacher || p_student)`` (softmax over classes).
+
+    Args:
+        student: ``(B, C, H, W)`` float logits of the model being trained.
+        teacher: ``(B, C, H, W)`` float logits of the starting model (no gradient).
+        mask: ``(B, H, W)`` bool, the pixels the term counts (e.g. labelled 255).
+
+    Returns:
+        Scalar tensor, 0 (with zero gradient) when ``mask`` is empty or the two agree.
+    """
+    if student.shape != teacher.shape or student.ndim != 4:
+        raise InputError(f"keep_loss: student {tuple(student.shape)} and teacher "
+                         f"{tuple(teacher.shape)} must be the same (B, C, H, W)")
+    if tuple(mask.shape) != (student.shape[0], *student.shape[-2:]):
+        raise InputError(f"keep_loss: mask {tuple(mask.shape)} does not match "
+                         f"{tuple(student.shape)}")
+    log_t = F.log_softmax(teacher.detach().float(), dim=1)
+    kl = (log_t.exp() * (log_t - F.log_softmax(student.float(), dim=1))).sum(1)
+    return (kl * mask).sum() / mask.sum().clamp(min=1)

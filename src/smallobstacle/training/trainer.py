@@ -29,6 +29,13 @@ cache (``mix``: labelled frames, e.g. simulated) and the rest from the training 
 (:func:`batch_samples`); an epoch is then ``floor(N / ((1 - SHARE) · batch))`` steps,
 so it still shows each training frame about once.
 
+``--keep W`` (with ``--init``): a frozen copy of the starting model runs beside the one
+being trained, and where a pixel's label is 255 (stage 1: scene unknown and not known
+to be non-road; stage 2: inside the ROI), :func:`~smallobstacle.training.losses.keep_loss`
+pulls the final output towards the starting model's, weight ``W``: the far field, which
+geometry labels do not reach, stays as the starting model saw it. It costs the starting
+model's forward pass (stage 1 on both frames of the pair, stage 2 on the cut input).
+
 The optimiser (SGD as in the paper, or AdamW), the learning rates of the two stages and
 the schedule (the paper's ×0.8 every 50 epochs, or cosine over the run's budget of
 epochs or minutes) come from the config's ``train`` section (:class:`TrainConfig`),
@@ -68,7 +75,7 @@ from smallobstacle.models.two_stage import TwoStageNet, apply_roi, roi_mask
 from smallobstacle.training.augment import Augment
 from smallobstacle.training.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from smallobstacle.training.data import TrainCache
-from smallobstacle.training.losses import not_road_loss, pyramid_loss
+from smallobstacle.training.losses import keep_loss, not_road_loss, pyramid_loss
 
 log = logging.getLogger(__name__)
 
@@ -230,9 +237,13 @@ def flow_target(flow: Tensor, valid: Tensor, grid: tuple[int, int], factor: int
 class TrainStep(nn.Module):
     """One forward pass of the training losses (a module, so DDP can wrap it)."""
 
-    def __init__(self, net: TwoStageNet, stage: str, tc: TrainConfig) -> None:
+    def __init__(self, net: TwoStageNet, stage: str, tc: TrainConfig,
+                 teacher: TwoStageNet | None = None, keep: float = 0.0) -> None:
         super().__init__()
-        self.net, self.stage, self.tc = net, stage, tc
+        self.net, self.stage, self.tc, self.keep = net, stage, tc, keep
+        self.teacher = teacher  # --keep's starting model, frozen
+        if teacher is not None:
+            teacher.eval().requires_grad_(False)
         self.register_buffer("class_weights", torch.tensor(tc.stage2_class_weights))
 
     def forward(self, batch: dict[str, Tensor], use_predicted_roi: Tensor
@@ -249,6 +260,9 @@ class TrainStep(nn.Module):
                 if part is not None:
                     part.train(trained)
         need1 = train1 or (stage in ("2", "joint") and bool(use_predicted_roi.any()))
+        teacher = self.teacher if self.keep > 0 else None
+        if teacher is not None:
+            teacher.eval()
 
         skips = None
         if net.flow is not None and (train1 or train_flow or need1):
@@ -268,6 +282,11 @@ class TrainStep(nn.Module):
 
                 with torch.set_grad_enabled(train1):
                     skips = propagate(net.stage1.skip_features(prev), flow, scales or None)
+                if teacher is not None and train1:
+                    with torch.no_grad():
+                        t_prev = teacher.stage1.encode(batch["rgb_prev"], batch["depth_prev"])
+                        t_skips = propagate(teacher.stage1.skip_features(t_prev), flow.detach(),
+                                            [s.detach() for s in scales] if scales else None)
         outputs1 = None
         if train1 or need1:
             with torch.set_grad_enabled(train1):
@@ -284,6 +303,14 @@ class TrainStep(nn.Module):
                 if bool(not_road.any()):
                     losses["stage1"] = losses["stage1"] + not_road_loss(
                         outputs1, not_road, net.road_class_ids)
+                if teacher is not None:
+                    with torch.no_grad():
+                        t_out1 = teacher.stage1.decode(
+                            teacher.stage1.encode(batch["rgb"], batch["depth"]),
+                            t_skips if skips is not None else None, size=size,
+                            side_outputs=False)[0]
+                    losses["keep"] = keep_loss(outputs1[0], t_out1,
+                                               (scene == IGNORE) & ~not_road)
 
         if stage in ("2", "joint"):
             label = batch["label"]
@@ -298,10 +325,16 @@ class TrainStep(nn.Module):
             features2 = net.stage2.encode(rgb, depth)
             outputs2 = net.stage2.decode(features2, size=size, side_outputs=True)
             losses["stage2"] = pyramid_loss(outputs2, target, weight=self.class_weights)
+            if teacher is not None:
+                with torch.no_grad():
+                    t_out2 = teacher.stage2.decode(teacher.stage2.encode(rgb, depth), size=size,
+                                                   side_outputs=False)[0]
+                kept = keep_loss(outputs2[0], t_out2, roi & (label == IGNORE))
+                losses["keep"] = losses.get("keep", 0.0) + kept
         if not losses:
             raise InputError(f"--stage {stage}: nothing to train with this config (no flow net?)")
-        total = sum(losses.get(k, 0.0) * (self.tc.flow_loss_weight if k == "flow" else 1.0)
-                    for k in losses)
+        weights = {"flow": self.tc.flow_loss_weight, "keep": self.keep}
+        total = sum(losses[k] * weights.get(k, 1.0) for k in losses)
         losses["total"] = total
         return losses
 
@@ -439,7 +472,8 @@ def batch_samples(cache: TrainCache, order: np.ndarray, mix: TrainCache | None, 
 def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: str = "joint",
           epochs: int | None = None, minutes: float | None = None, resume: bool = False,
           val: TrainCache | None = None, device: str = "cpu", progress: bool = True,
-          on_checkpoint=None, mix: TrainCache | None = None, mix_share: float = 0.0) -> dict:
+          on_checkpoint=None, mix: TrainCache | None = None, mix_share: float = 0.0,
+          keep: float = 0.0) -> dict:
     """Train ``net`` on ``cache`` and write checkpoints, ``metrics.csv``, ``curves.png``
     and ``model.safetensors`` into ``out``; returns the summary (also ``summary.json``).
 
@@ -448,6 +482,8 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
     ``on_checkpoint(state)``: called after each checkpoint (rank 0), e.g. to export.
     ``mix``, ``mix_share``: ``--mix``'s cache (of the same kind as ``cache``) and the share
     of every batch's samples it gives (:func:`mix_count`; 0 <= share < 1).
+    ``keep``: ``--keep``'s weight (0: off); a frozen copy of ``net`` as passed in (the
+    starting model, taken before any checkpoint is loaded) is the term's teacher.
     """
     from smallobstacle.models.config import model_config
 
@@ -466,20 +502,26 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
         raise InputError(f"--mix share {mix_share}: expected 0 <= SHARE < 1")
     if mix_share and (mix is None or isinstance(mix, CropCache) != crops):
         raise InputError("--mix: its data must be cached like --data (frames or cut-outs)")
+    if not (math.isfinite(keep) and keep >= 0.0):
+        raise InputError(f"--keep {keep}: expected a weight >= 0")
     epochs = epochs if epochs is not None else (None if minutes else tc.epochs)
     rank, world = distributed()
     dev = torch.device(device)
     if world > 1 and not torch.distributed.is_initialized():
         torch.distributed.init_process_group("nccl" if dev.type == "cuda" else "gloo")
     net.to(dev).train()
-    step_module = TrainStep(net, stage, tc).to(dev)
+    import copy
+
+    teacher = copy.deepcopy(net) if keep > 0 else None  # before a checkpoint is loaded
+    step_module = TrainStep(net, stage, tc, teacher, keep).to(dev)
     optimizer = make_optimizer(parameter_groups(net, stage, tc), tc)
     model = step_module
     if world > 1:
         model = nn.parallel.DistributedDataParallel(step_module, find_unused_parameters=True)
 
     state = {"epoch": 0, "position": 0, "step": 0, "elapsed_s": 0.0, "images": 0,
-             "rng": None, "stage": stage, "mix_share": mix_share, "mix_images": 0}
+             "rng": None, "stage": stage, "mix_share": mix_share, "mix_images": 0,
+             "keep": keep}
     checkpoint = latest_checkpoint(out) if resume else None
     if resume and checkpoint is None:
         raise InputError(f"{out}: --resume, but no checkpoint there")
@@ -488,6 +530,9 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
         if saved.get("mix_share", 0.0) != mix_share:
             raise InputError(f"{checkpoint}: a run with --mix share "
                              f"{saved.get('mix_share', 0.0)}; resume it with that share")
+        if saved.get("keep", 0.0) != keep:
+            raise InputError(f"{checkpoint}: a run with --keep {saved.get('keep', 0.0)}; "
+                             f"resume it with that weight")
         state.update(saved)
         if state.get("stage") != stage:
             raise InputError(f"{checkpoint}: a --stage {state.get('stage')} run; resume it "
@@ -511,10 +556,13 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
                          f"of {tc.batch_size}; lower train.batch_size")
     csv_path = out / "metrics.csv"
     fields = ["step", "epoch", "elapsed_s", "lr", "images_per_s", "total", "stage1", "flow",
-              "stage2", "val_miou1", "val_road_iou", "val_obstacle_iou"]
+              "stage2", "keep", "val_miou1", "val_road_iou", "val_obstacle_iou"]
     if rank == 0 and not csv_path.exists():
         with open(csv_path, "w", newline="") as f:
             csv.writer(f).writerow(fields)
+    elif rank == 0:  # resumed: keep the columns the run started with
+        with open(csv_path, newline="") as f:
+            fields = next(csv.reader(f), None) or fields
     start_elapsed, t_start = state["elapsed_s"], time.perf_counter()
     last_checkpoint = time.perf_counter()
     running: dict[str, list[float]] = {}
@@ -616,6 +664,8 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
         "world_size": world, "replica_max_abs_diff": diff}
     if mix is not None:  # --mix: the share asked and the samples drawn from its data
         summary.update(mix_share=mix_share, mix_images=state["mix_images"])
+    if keep:
+        summary.update(keep=keep)
     if rank == 0:
         (out / "summary.json").write_text(json.dumps(summary, indent=1))
     net.eval()
@@ -635,7 +685,7 @@ def plot_curves(csv_path: Path, png_path: Path) -> None:
         return
     t = [float(r["elapsed_s"]) / 60 for r in rows]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.6))
-    for key in ("total", "stage1", "stage2", "flow"):
+    for key in ("total", "stage1", "stage2", "flow", "keep"):
         ys = [float(r[key]) if r.get(key) else np.nan for r in rows]
         if not all(np.isnan(ys)):
             ax1.plot(t, ys, marker=".", label=key)
