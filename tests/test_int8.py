@@ -12,6 +12,7 @@ from tinydata import tiny_dataset
 from smallobstacle.cli import main
 from smallobstacle.deployment.export import net_fingerprint
 from smallobstacle.deployment.quantize import (
+    CALIBRATION_FRAMES,
     MAX_FLOAT_GROUPS,
     TARGET_SQNR_DB,
     calibration_pairs,
@@ -23,6 +24,12 @@ from smallobstacle.frame import InputError
 from smallobstacle.labels import OBSTACLE
 from smallobstacle.segmenters.network import NetworkSegmenter, build_two_stage, save_weights
 from smallobstacle.sources import open_source
+
+# Every graph but the flow in INT8, MinMax ranges, 8-bit weights, a 12 dB bar: the options
+# that exercise each graph's quantisation on the tiny random network (the default recipe,
+# which keeps stage 1's encoder in float, is tested on its own below).
+EVERY_GRAPH = ["--keep-float", "none", "--calibration-method", "minmax", "--no-reduce-range",
+               "--min-sqnr-db", "12", "--max-float-groups", "3"]
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +45,7 @@ def int8_export(tmp_path_factory):
     out = root / "int8"
     args = ["export", "--config", str(config), "--weights", str(weights), "--out", str(out),
             "--precision", "int8", "--calibration", str(data), "--calibration-frames", "4",
-            "--eval-data", str(data), "--eval-frames", "3", "--json"]
+            "--eval-data", str(data), "--eval-frames", "3", *EVERY_GRAPH, "--json"]
     assert main(args) == 0
     return root, config, weights, data, out
 
@@ -65,13 +72,40 @@ def test_int8_manifest_keeps_the_float_fingerprint_and_names_what_stayed_float(i
     assert set(kept["groups"]) == set(kept["sqnr_db"]) == {"stage1_encoder", "stage1_decoder",
                                                             "stage2"}
     for name, sqnr in kept["sqnr_db"].items():  # good enough, or as many groups as allowed
-        assert sqnr >= TARGET_SQNR_DB or len(kept["groups"][name]) == MAX_FLOAT_GROUPS, name
+        assert sqnr >= 12.0 or len(kept["groups"][name]) == 3, name  # EVERY_GRAPH's bar
         assert all(module_group(n) in kept["groups"][name] or module_group(n, fine=True) in
                    kept["groups"][name] or n.split("/")[-1].startswith(("Resize", "GridSample"))
                    for n in kept["nodes"][name]), name
     assert sorted(p.name for p in out.iterdir()) == sorted(
         ["stage1_encoder.onnx", "flow.onnx", "stage1_decoder.onnx", "stage2.onnx",
          "manifest.json"])
+
+
+def test_the_default_recipe_is_the_one_that_held_issue_20s_bounds(int8_export, tmp_path,
+                                                                 capsys):
+    """Percentile ranges, stage 1's encoder float, 7-bit weights, a 32 dB bar with up to 5
+    groups back (quantize.py's comment at TARGET_SQNR_DB says where it was measured)."""
+    root, config, weights, data, _ = int8_export
+    assert (TARGET_SQNR_DB, MAX_FLOAT_GROUPS, CALIBRATION_FRAMES) == (32.0, 5, 96)
+    out = tmp_path / "default"
+    assert main(["export", "--config", str(config), "--weights", str(weights), "--out",
+                 str(out), "--precision", "int8", "--calibration", str(data),
+                 "--calibration-frames", "4", "--json"]) == 0
+    report = _report(capsys.readouterr().out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["float"]["graphs"] == ["stage1_encoder", "flow"]
+    assert manifest["reduce_range"] is True and manifest["calibration_method"] == "percentile"
+    assert manifest["float"]["target_sqnr_db"] == 32.0
+    assert manifest["float"]["max_float_groups"] == 5
+    assert set(manifest["float"]["groups"]) == {"stage1_decoder", "stage2"}
+    # the random stage 2's gates are too constant for a histogram: minmax there, recorded
+    assert report["calibration_methods"] == manifest["calibration_methods"] == {
+        "stage1_decoder": "percentile", "stage2": "minmax"}
+    assert report["max_abs_diff"]["stage1_encoder"] == 0.0  # copied in float
+    seg = NetworkSegmenter(tiny_config(), weights=weights, backend="onnxruntime",
+                           onnx_dir=out, precision="int8")
+    frame = next(iter(open_source(str(data))))
+    assert seg.step(frame).scene.shape == frame.depth.shape
 
 
 def test_int8_graphs_hold_quantised_convolutions(int8_export):
@@ -90,7 +124,7 @@ def test_export_report_gives_parity_and_eval_deltas(int8_export, tmp_path, capsy
     assert main(["export", "--config", str(config), "--weights", str(weights), "--out",
                  str(out), "--precision", "int8", "--calibration", str(data),
                  "--calibration-frames", "2", "--eval-data", str(data), "--eval-frames", "2",
-                 "--json"]) == 0
+                 *EVERY_GRAPH, "--json"]) == 0
     report = _report(capsys.readouterr().out)
     assert report["calibration"] == {"data": [str(data)], "frames": 2}
     diffs, magnitude = report["max_abs_diff"], report["compared_magnitude"]
@@ -316,7 +350,7 @@ def test_module_groups_and_the_output_sqnr():
 def test_int8_export_bar_and_float_budget_are_options(int8_export, tmp_path, capsys):
     root, config, weights, data, _ = int8_export
     base = ["export", "--config", str(config), "--weights", str(weights), "--precision",
-            "int8", "--calibration", str(data), "--calibration-frames", "2"]
+            "int8", "--calibration", str(data), "--calibration-frames", "2", *EVERY_GRAPH]
     out = tmp_path / "none-float"
     assert main([*base, "--out", str(out), "--min-sqnr-db", "1000", "--max-float-groups",
                  "0"]) == 0
@@ -339,7 +373,7 @@ def test_int8_reduce_range_writes_seven_bit_weights(int8_export, tmp_path):
     out = tmp_path / "rr"
     assert main(["export", "--config", str(config), "--weights", str(weights), "--out",
                  str(out), "--precision", "int8", "--calibration", str(data),
-                 "--calibration-frames", "2", "--max-float-groups", "0",
+                 "--calibration-frames", "2", *EVERY_GRAPH, "--max-float-groups", "0",
                  "--reduce-range"]) == 0
     assert json.loads((out / "manifest.json").read_text())["reduce_range"] is True
     assert json.loads((full / "manifest.json").read_text())["reduce_range"] is False
@@ -377,7 +411,7 @@ def test_int8_keep_float_copies_the_named_graph(int8_export, tmp_path, capsys):
 
 
 def test_int8_calibration_method_is_an_option_recorded_in_the_manifest(int8_export, tmp_path,
-                                                                      capsys):
+                                                                      caplog):
     import onnx
     from onnx import numpy_helper
 
@@ -398,8 +432,8 @@ def test_int8_calibration_method_is_an_option_recorded_in_the_manifest(int8_expo
         assert main(["export", "--config", str(config), "--weights", str(weights), "--out",
                      str(out), "--precision", "int8", "--calibration", str(data),
                      "--calibration-frames", "4", "--max-float-groups", "0",
-                     "--calibration-method", method, "--keep-float", "stage1_encoder",
-                     "stage2"]) == 0
+                     "--no-reduce-range", "--calibration-method", method, "--keep-float",
+                     "stage1_encoder", "stage2"]) == 0
         assert json.loads((out / "manifest.json").read_text())["calibration_method"] == method
     minmax, percentile = activation_scales(outs["minmax"]), activation_scales(outs["percentile"])
     assert minmax.keys() == percentile.keys() and len(minmax) > 10
@@ -408,13 +442,19 @@ def test_int8_calibration_method_is_an_option_recorded_in_the_manifest(int8_expo
                             onnx_dir=outs["percentile"], precision="int8")
     frame = next(iter(open_source(str(data))))
     assert int8.step(frame).scene.shape == frame.depth.shape
-    capsys.readouterr()
+    caplog.clear()
+    # the gates: a histogram cannot range them, so that graph falls back to minmax, said
     assert main(["export", "--config", str(config), "--weights", str(weights), "--out",
                  str(tmp_path / "gates"), "--precision", "int8", "--calibration", str(data),
-                 "--calibration-frames", "4", "--calibration-method", "percentile"]) == 2
-    err = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
-    assert len(err) == 1 and "stage1_encoder: percentile calibration failed on a tensor of " \
-        "nearly constant value" in err[0], err
+                 "--calibration-frames", "4", "--calibration-method", "percentile",
+                 "--keep-float", "none", "--max-float-groups", "0"]) == 0
+    err = caplog.text
+    assert "stage1_encoder: percentile calibration failed on a tensor of nearly constant " \
+        "value" in err and "calibrating this graph with minmax" in err, err
+    used = json.loads((tmp_path / "gates" / "manifest.json").read_text())
+    assert used["calibration_method"] == "percentile"
+    assert used["calibration_methods"] == {"stage1_encoder": "minmax",
+                                           "stage1_decoder": "percentile", "stage2": "minmax"}
     with pytest.raises(InputError, match="calibration method 'kl'"):
         quantize_graph(full / "stage2.onnx", tmp_path / "x.onnx", [{}], calibration_method="kl")
 
@@ -463,14 +503,16 @@ def test_calibration_runs_in_equal_strides_and_minmax_over_strides_is_minmax_ove
                             (start_index, end_index)) or real(self, start_index, end_index))
     for stride in (6, 2):  # one pass, three strides of two
         monkeypatch.setattr(quantize, "CALIBRATION_STRIDE", stride)
-        quantize_graph(src, tmp_path / f"{stride}.onnx", feeds, max_float_groups=0)
+        quantize_graph(src, tmp_path / f"{stride}.onnx", feeds, max_float_groups=0,
+                       calibration_method="minmax")
         written[stride] = (tmp_path / f"{stride}.onnx").read_bytes()
     assert ranges == [(0, 6), (0, 2), (2, 4), (4, 6)]
     assert written[6] == written[2]
     ranges.clear()  # five feeds in strides of two: a shorter last one, the same ranges
     for stride in (5, 2):
         monkeypatch.setattr(quantize, "CALIBRATION_STRIDE", stride)
-        quantize_graph(src, tmp_path / f"5-{stride}.onnx", feeds[:5], max_float_groups=0)
+        quantize_graph(src, tmp_path / f"5-{stride}.onnx", feeds[:5], max_float_groups=0,
+                       calibration_method="minmax")
     assert ranges == [(0, 5), (0, 2), (2, 4), (4, 6)]
     assert (tmp_path / "5-5.onnx").read_bytes() == (tmp_path / "5-2.onnx").read_bytes()
     assert (tmp_path / "5-5.onnx").read_bytes() != written[6]  # the sixth feed counted

@@ -25,9 +25,13 @@ import logging
 
 from smallobstacle.commands._common import add_network_arguments, emit, network_segmenter
 from smallobstacle.deployment.quantize import (
+    CALIBRATION_FRAMES,
+    CALIBRATION_METHOD,
     CALIBRATION_METHODS,
+    DEFAULT_FLOAT_GRAPHS,
     FLOAT_GRAPHS,
     MAX_FLOAT_GROUPS,
+    REDUCE_RANGE,
     TARGET_SQNR_DB,
 )
 from smallobstacle.frame import InputError
@@ -45,10 +49,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibration", nargs="+", default=None, metavar="DATA",
                         help="--precision int8: datasets or readers whose frames calibrate "
                              "the quantisation (run-time preprocessing)")
-    parser.add_argument("--calibration-frames", type=int, default=64, metavar="N",
+    parser.add_argument("--calibration-frames", type=int, default=CALIBRATION_FRAMES,
+                        metavar="N",
                         help="calibration frames in all, in consecutive pairs spread over "
                              "the data, shared as evenly as the datasets allow (a short one "
-                             "gives all it has, the longer ones the rest; default 64)")
+                             "gives all it has, the longer ones the rest; default %(default)s)")
     parser.add_argument("--eval-data", nargs="+", default=None, metavar="DATA",
                         help="--precision int8: labelled datasets on which to report the "
                              "change of ODR, NOFP and mIoU2 from float to INT8")
@@ -61,18 +66,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-float-groups", type=int, default=MAX_FLOAT_GROUPS, metavar="N",
                         help="--precision int8: module groups a graph may give back to "
                              "float (default %(default)s)")
-    parser.add_argument("--reduce-range", action="store_true",
+    parser.add_argument("--reduce-range", action=argparse.BooleanOptionalAction,
+                        default=REDUCE_RANGE,
                         help="--precision int8: 7-bit weights, for x86 CPUs without VNNI "
-                             "(AVX2 only), whose 8-bit kernels can saturate")
+                             "(AVX2 only), whose 8-bit kernels can saturate; with the "
+                             "default search it held the accuracy on VNNI too (default on)")
     parser.add_argument("--calibration-method", choices=tuple(CALIBRATION_METHODS),
-                        default="minmax",
+                        default=CALIBRATION_METHOD,
                         help="--precision int8: how the activations' ranges are calibrated: "
                              "minmax (their extremes), percentile (99.999th percentile) or "
                              "entropy (default %(default)s)")
-    parser.add_argument("--keep-float", nargs="+", default=[], metavar="GRAPH",
-                        choices=[g for g in GRAPHS if g not in FLOAT_GRAPHS],
+    parser.add_argument("--keep-float", nargs="+", default=list(DEFAULT_FLOAT_GRAPHS),
+                        metavar="GRAPH",
+                        choices=["none", *(g for g in GRAPHS if g not in FLOAT_GRAPHS)],
                         help="--precision int8: graphs to keep in float whole (the flow "
-                             "graph always is)")
+                             "graph always is; default %(default)s; none: every other "
+                             "graph in INT8)")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime threads")
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
 
@@ -168,12 +177,15 @@ def export_int8(seg, args: argparse.Namespace) -> dict:
                                 args.calibration_frames)
     feeds = record_feeds(fp32, frames)
     manifest = quantize_export(fp32, feeds, args.out, args.min_sqnr_db, args.max_float_groups,
-                               args.reduce_range, args.keep_float, args.calibration_method)
+                               args.reduce_range,
+                               [g for g in args.keep_float if g != "none"],
+                               args.calibration_method)
     int8 = segmenter(onnx_dir=args.out, precision="int8")
     report = {"out": str(args.out), "precision": "int8",
               "config": seg.config.get("name", str(args.config)), "model": seg.model_sha256,
               "calibration": {"data": list(args.calibration), "frames": len(frames)},
               "float": manifest["float"],
+              "calibration_methods": manifest["calibration_methods"],
               **int8_parity(fp32.backend, int8.backend, feeds)}
     if args.eval_data:
         report["eval"] = []

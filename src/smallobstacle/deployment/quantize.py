@@ -12,14 +12,16 @@ parts to ``out_dir``:
    pair), so the decoder also sees propagated skips.
 2. **Quantisation** (``onnxruntime.quantization.quantize_static``): QDQ format,
    per-channel INT8 weights, UINT8 activations (the pair onnxruntime's VNNI kernels
-   use), MinMax calibration (or Percentile or Entropy: ``export --calibration-method``,
-   :data:`CALIBRATION_METHODS`), after onnxruntime's ``quant_pre_process`` (shape inference
-   and graph optimisation). Calibration runs at most :data:`CALIBRATION_STRIDE` inputs at
-   a time, in strides as equal as can be (:func:`calibration_stride`), and once per graph
-   (the search's trials reuse its ranges).
+   use), Percentile calibration (:data:`CALIBRATION_METHOD`; or MinMax or Entropy:
+   ``export --calibration-method``, :data:`CALIBRATION_METHODS`), after onnxruntime's
+   ``quant_pre_process`` (shape inference and graph optimisation). Calibration runs at
+   most :data:`CALIBRATION_STRIDE` inputs at a time, in strides as equal as can be
+   (:func:`calibration_stride`), and once per graph (the search's trials reuse its
+   ranges).
 3. **What stays in float**: the flow graph (:data:`FLOAT_GRAPHS`: its bilinear
    ``GridSample`` warp moves features by sub-pixel amounts that 8 bits would round
-   away) and any graph the caller names (``export --keep-float``), copied unchanged;
+   away) and the graphs the caller names (``export --keep-float``, by default stage 1's
+   encoder, :data:`DEFAULT_FLOAT_GRAPHS`), copied unchanged;
    ``Resize`` and ``GridSample`` nodes are left out of every quantised graph
    (:data:`FLOAT_OPS`). Then **the layers whose quantisation costs accuracy**
    (:func:`quantize_graph`): a graph whose outputs, INT8 against float on (up to 8 of)
@@ -35,8 +37,11 @@ parts to ``out_dir``:
    On the shipped model this finds the stage-1 decoder's ``agant`` convolutions, the
    1x1 layers that read the encoder's fused features and skips: with them in INT8 the
    decoder's logits fell to 2 dB (a third of the pixels changed class), with them in
-   float 36 dB (docs/benchmarks.md). ``reduce_range`` (``export --reduce-range``)
-   quantises weights to 7 bits, onnxruntime's advice for x86 CPUs without VNNI.
+   float 36 dB (docs/benchmarks.md). ``reduce_range`` (``export --reduce-range``, the
+   default; ``--no-reduce-range``) quantises weights to 7 bits, onnxruntime's advice for
+   x86 CPUs without VNNI; with the 32 dB search it also held the bounds on a VNNI CPU,
+   where 8-bit weights left stage 2 at 18 dB. The default recipe and what it was measured
+   to hold: the comment at :data:`TARGET_SQNR_DB`.
    Every list goes into the manifest and the report.
 
 The manifest is the float export's with ``"precision": "int8"``, the new files' SHA-256,
@@ -51,6 +56,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import logging
 import re
 import shutil
 import tempfile
@@ -63,14 +69,26 @@ import numpy as np
 from smallobstacle.frame import Frame, InputError
 from smallobstacle.sources.base import with_sequence_starts
 
+log = logging.getLogger(__name__)
+
 FLOAT_GRAPHS = ("flow",)
 FLOAT_OPS = ("Resize", "GridSample")
-# Outputs at least this close to float keep a graph whole. On the shipped model the
-# stage-1 encoder's five outputs keep 15-24 dB, which the decoder (its agant in float)
-# turns into logits at 30 dB, 99 % of pixels the same class; the decoder without that
-# fix fell to 2 dB. So the bar is set between: 12 dB.
-TARGET_SQNR_DB = 12.0
-MAX_FLOAT_GROUPS = 3    # module groups a graph may give back to float
+# The default recipe (``export --precision int8``'s defaults, issue 35): percentile
+# calibration on 96 frames, stage 1's encoder kept in float whole, 7-bit weights, and a
+# graph whose outputs keep less than 32 dB of SQNR gives up to 5 module groups back to
+# float. On the shipped model it holds issue 20's bounds (ODR within 1 point, NOFP within
+# 0.2 of float) on both whole test splits, on an AVX2 CPU (ODR 0 / 0, NOFP +0.02 / +0.05
+# on the 100-frame report) and on an AVX-512 VNNI one (300 frames: ODR 0 / -0.7 points,
+# NOFP -0.04 / +0.02); MinMax with nothing in float and a 12 dB bar, the earlier
+# default, missed the ODR bound indoors by one obstacle on VNNI (-1.5 points) and by 5.9
+# points on AVX2 (docs/benchmarks.md#int8-on-onnxruntime). The search takes 8-10 minutes
+# on two cores instead of one.
+TARGET_SQNR_DB = 32.0   # outputs at least this close to float keep a graph whole
+MAX_FLOAT_GROUPS = 5    # module groups a graph may give back to float
+CALIBRATION_FRAMES = 96
+CALIBRATION_METHOD = "percentile"
+REDUCE_RANGE = True
+DEFAULT_FLOAT_GRAPHS = ("stage1_encoder",)  # kept float whole (the flow graph always is)
 SQNR_FEEDS = 8          # calibration inputs the SQNR is measured on
 # Calibration runs over this many inputs at a time: onnxruntime's calibrators keep every
 # output of every tensor of the inputs they are given until they reduce them (to extremes
@@ -246,8 +264,9 @@ def _session(path: Path):
 
 def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
                    min_sqnr_db: float = TARGET_SQNR_DB,
-                   max_float_groups: int = MAX_FLOAT_GROUPS, reduce_range: bool = False,
-                   calibration_method: str = "minmax") -> dict:
+                   max_float_groups: int = MAX_FLOAT_GROUPS,
+                   reduce_range: bool = REDUCE_RANGE,
+                   calibration_method: str = CALIBRATION_METHOD) -> dict:
     """One graph ``src`` → INT8 QDQ ``dst``, calibrated on ``feeds``, with the module
     groups that cost accuracy kept in float (module docstring) until its outputs keep
     ``min_sqnr_db`` or ``max_float_groups`` groups are back. ``reduce_range``: 7-bit
@@ -255,7 +274,10 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
     pairs of products in 16 bits and can saturate). ``calibration_method``: a key of
     :data:`CALIBRATION_METHODS`. Returns ``{"nodes":
     names left in float, "groups": the groups given back, "sqnr_db": the outputs' SQNR
-    in the end, "tried": {group: SQNR with it in float} of the last search round}``."""
+    in the end, "tried": {group: SQNR with it in float} of the last search round,
+    "calibration_method": the method used}``: a histogram method (percentile, entropy)
+    that cannot range a tensor of nearly constant value falls back to minmax for the
+    graph, with a warning."""
     import onnx
     from onnxruntime.quantization import (
         CalibrationDataReader,
@@ -295,7 +317,10 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
                  if "calibration_cache_path" in inspect.signature(quantize_static).parameters
                  else {})
 
+        used = calibration_method
+
         def quantized(groups: list[str], path: Path) -> float:
+            nonlocal method, used
             reader = type("Reader", (_Reader, CalibrationDataReader), {})(feeds, stride)
             try:
                 quantize_static(str(pre), str(path), reader, quant_format=QuantFormat.QDQ,
@@ -304,12 +329,15 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
                                 nodes_to_exclude=floated(groups), reduce_range=reduce_range,
                                 extra_options={"CalibStridedMinMax": stride}, **cache)
             except ValueError as e:  # numpy's histogram of a (nearly) constant tensor
-                if "bins" not in str(e):
+                if "bins" not in str(e) or used == "minmax":
                     raise
-                raise InputError(
-                    f"{src.stem}: {calibration_method} calibration failed on a tensor of "
-                    f"nearly constant value ({e}); calibrate it with minmax or keep the "
-                    "graph in float (--keep-float)") from None
+                # a histogram method cannot range such a tensor; MinMax, its extremes, can
+                log.warning("%s: %s calibration failed on a tensor of nearly constant value "
+                            "(%s); calibrating this graph with minmax", src.stem, used, e)
+                used, method = "minmax", CalibrationMethod.MinMax
+                for leftover in Path(tmp).glob("ranges.json*"):
+                    leftover.unlink()
+                return quantized(groups, path)
             return output_sqnr_db(reference, _session(path), measured)
 
         groups: list[str] = []
@@ -323,16 +351,17 @@ def quantize_graph(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]],
                 break  # no group helps
             groups.append(best)
             sqnr = quantized(groups, dst)
-        return {"nodes": floated(groups),
+        return {"nodes": floated(groups), "calibration_method": used,
                 "groups": groups, "sqnr_db": round(sqnr, 2),
                 "tried": {g: round(v, 2) for g, v in tried.items()}}
 
 
 def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
                     out_dir: str | Path, min_sqnr_db: float = TARGET_SQNR_DB,
-                    max_float_groups: int = MAX_FLOAT_GROUPS, reduce_range: bool = False,
-                    float_graphs: Iterable[str] = (), calibration_method: str = "minmax"
-                    ) -> dict:
+                    max_float_groups: int = MAX_FLOAT_GROUPS,
+                    reduce_range: bool = REDUCE_RANGE,
+                    float_graphs: Iterable[str] = DEFAULT_FLOAT_GRAPHS,
+                    calibration_method: str = CALIBRATION_METHOD) -> dict:
     """INT8 graphs of ``segmenter``'s float onnxruntime export, calibrated on ``feeds``
     (:func:`record_feeds`), written to ``out_dir`` with their manifest (module docstring;
     ``min_sqnr_db``, ``max_float_groups``, ``reduce_range`` and ``calibration_method`` as in
@@ -357,7 +386,8 @@ def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
                 "float": {"graphs": [], "ops": list(FLOAT_OPS), "nodes": {}, "groups": {},
                           "sqnr_db": {}, "target_sqnr_db": min_sqnr_db,
                           "max_float_groups": max_float_groups},
-                "reduce_range": reduce_range, "calibration_method": calibration_method}
+                "reduce_range": reduce_range, "calibration_method": calibration_method,
+                "calibration_methods": {}}
     for name, graph in float_manifest["graphs"].items():
         src, dst = backend.dir / graph["file"], out / graph["file"]
         if name in whole:
@@ -369,6 +399,7 @@ def quantize_export(segmenter, feeds: dict[str, list[dict[str, np.ndarray]]],
             manifest["float"]["nodes"][name] = kept["nodes"]
             manifest["float"]["groups"][name] = kept["groups"]
             manifest["float"]["sqnr_db"][name] = kept["sqnr_db"]
+            manifest["calibration_methods"][name] = kept["calibration_method"]
         manifest["graphs"][name]["sha256"] = _sha256(dst)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return manifest
