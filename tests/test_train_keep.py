@@ -97,7 +97,7 @@ def test_the_term_counts_only_ignored_pixels_and_is_zero_for_the_starting_model(
     batch = _batch(label, scene)
     none = torch.zeros(2, dtype=torch.bool)
     losses = step(batch, none)
-    assert float(losses["keep"].detach()) == pytest.approx(0.0, abs=1e-6)  # the model is its teacher
+    assert float(losses["keep"].detach()) == pytest.approx(0.0, abs=1e-6)  # its own teacher
     with torch.no_grad():                               # the model moves away from it
         for p in net.parameters():
             p.add_(0.05 * torch.randn_like(p))
