@@ -8,16 +8,13 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
-import yaml
 from tinyconfig import SIZE, tiny_config
-from tinydata import tiny_dataset
+from tinydata import geometry_dataset, tiny_dataset
 
 from smallobstacle.cli import main
-from smallobstacle.frame import CameraIntrinsics
-from smallobstacle.labels import IGNORE, NOT_ROAD, NOT_ROAD_CLASS, OBSTACLE, OTHERS, ROAD
+from smallobstacle.labels import IGNORE, NOT_ROAD, OBSTACLE, OTHERS, ROAD
 from smallobstacle.models.config import model_config
-from smallobstacle.segmenters.network import build_two_stage, load_model, save_model
-from smallobstacle.sources.smallobs import SmallObsWriter
+from smallobstacle.segmenters.network import build_two_stage, load_model
 from smallobstacle.training.data import TrainCache, build_cache
 from smallobstacle.training.losses import downsample_labels, pyramid_loss
 from smallobstacle.training.trainer import (
@@ -30,56 +27,11 @@ from smallobstacle.training.trainer import (
     train_config,
 )
 
-H, W = 24, 32
-CLASSES = ["floor", "wall", "window", "ceiling", "furniture", "objects"]
-
-
-def geometry_dataset(root: Path, frames: int = 4,
-                     road_classes: tuple[str, ...] | None = ("floor",)) -> Path:
-    """What ``smallobstacle label`` writes, in small: one sequence, no flow files, stage-2
-    labels road (bottom rows) / obstacle (a block on it) / 255 (the rest, unsure), scene
-    labels floor (0) where road, ``"not road"`` (6) on the top rows, 255 elsewhere;
-    ``road_classes``: meta's ``road_scene_classes`` (None: left out)."""
-    meta = {"width": W, "height": H, "intrinsics": CameraIntrinsics.default(W, H).to_dict(),
-            "camera_height_m": 0.5, "camera_pitch_deg": 10.0,
-            "scene_classes": [*CLASSES, NOT_ROAD_CLASS], "sequences": ["seq000"],
-            "scenario": "indoor"}
-    if road_classes is not None:
-        meta["road_scene_classes"] = list(road_classes)
-    writer = SmallObsWriter(root, meta)
-    writer.write_meta()
-    rng = np.random.default_rng(1)
-    for i in range(frames):
-        label = np.full((H, W), IGNORE, np.uint8)
-        label[14:] = ROAD
-        label[16:20, 10 + i:16 + i] = OBSTACLE
-        scene = np.where(label == ROAD, 0, IGNORE).astype(np.uint8)
-        scene[:3] = len(CLASSES)                       # NOT_ROAD_CLASS
-        writer.write_frame("seq000", i, rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
-                           np.full((H, W), 2.0, np.float32), label, scene=scene)
-    return root
-
-
-@pytest.fixture(scope="module")
-def geo(tmp_path_factory) -> Path:
-    return geometry_dataset(tmp_path_factory.mktemp("geo") / "geo")
-
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory) -> Path:
     """A labelled dataset to mix in (all-road labels, no scene files)."""
     return tiny_dataset(tmp_path_factory.mktemp("sim") / "sim", frames=4)
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> tuple[Path, Path]:
-    """``(config file, model file)`` of the tiny config."""
-    folder = tmp_path_factory.mktemp("model")
-    cfg = tiny_config()
-    (folder / "tiny.yaml").write_text(yaml.safe_dump(cfg))
-    torch.manual_seed(0)
-    save_model(build_two_stage(model_config(cfg)), cfg, folder / "init.safetensors")
-    return folder / "tiny.yaml", folder / "init.safetensors"
 
 
 # ------------------------------------------------------------------------------ losses

@@ -4,38 +4,21 @@ import copy
 import csv
 import json
 from argparse import Namespace
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
-import yaml
-from test_train_ignore import _samples, geometry_dataset
+from test_train_ignore import _samples
 from tinyconfig import SIZE, tiny_config
 
 from smallobstacle.cli import main
 from smallobstacle.commands.adapt import _train_args
 from smallobstacle.labels import IGNORE, OBSTACLE, OTHERS, ROAD
 from smallobstacle.models.config import model_config
-from smallobstacle.segmenters.network import build_two_stage, load_model, save_model
+from smallobstacle.segmenters.network import build_two_stage, load_model
 from smallobstacle.training.losses import keep_loss
 from smallobstacle.training.trainer import TrainStep, normalise_depth, to_batch, train_config
-
-
-@pytest.fixture(scope="module")
-def geo(tmp_path_factory) -> Path:
-    return geometry_dataset(tmp_path_factory.mktemp("geo") / "geo")
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> tuple[Path, Path]:
-    folder = tmp_path_factory.mktemp("model")
-    cfg = tiny_config()
-    (folder / "tiny.yaml").write_text(yaml.safe_dump(cfg))
-    torch.manual_seed(0)
-    save_model(build_two_stage(model_config(cfg)), cfg, folder / "init.safetensors")
-    return folder / "tiny.yaml", folder / "init.safetensors"
 
 
 # -------------------------------------------------------------------------- the loss

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from smallobstacle.frame import CameraIntrinsics
+from smallobstacle.labels import IGNORE, NOT_ROAD_CLASS, OBSTACLE, ROAD
 from smallobstacle.sources.smallobs import SmallObsWriter
 
 H, W = 24, 32
@@ -39,4 +40,33 @@ def generated_dataset(root: Path) -> Path:
     assert main(["generate", "--scenario", "indoor", "--sequences", "2", "--frames", "3",
                  "--width", "96", "--height", "72", "--seed", "3", "--out", str(root),
                  "--no-progress"]) == 0
+    return root
+
+
+GEOMETRY_CLASSES = ["floor", "wall", "window", "ceiling", "furniture", "objects"]
+
+
+def geometry_dataset(root: Path, frames: int = 4,
+                     road_classes: tuple[str, ...] | None = ("floor",)) -> Path:
+    """What ``smallobstacle label`` writes, in small: one sequence, no flow files, stage-2
+    labels road (bottom rows) / obstacle (a block on it) / 255 (the rest, unsure), scene
+    labels floor (0) where road, ``"not road"`` (6) on the top rows, 255 elsewhere;
+    ``road_classes``: meta's ``road_scene_classes`` (None: left out)."""
+    meta = {"width": W, "height": H, "intrinsics": CameraIntrinsics.default(W, H).to_dict(),
+            "camera_height_m": 0.5, "camera_pitch_deg": 10.0,
+            "scene_classes": [*GEOMETRY_CLASSES, NOT_ROAD_CLASS], "sequences": ["seq000"],
+            "scenario": "indoor"}
+    if road_classes is not None:
+        meta["road_scene_classes"] = list(road_classes)
+    writer = SmallObsWriter(root, meta)
+    writer.write_meta()
+    rng = np.random.default_rng(1)
+    for i in range(frames):
+        label = np.full((H, W), IGNORE, np.uint8)
+        label[14:] = ROAD
+        label[16:20, 10 + i:16 + i] = OBSTACLE
+        scene = np.where(label == ROAD, 0, IGNORE).astype(np.uint8)
+        scene[:3] = len(GEOMETRY_CLASSES)              # NOT_ROAD_CLASS
+        writer.write_frame("seq000", i, rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
+                           np.full((H, W), 2.0, np.float32), label, scene=scene)
     return root
