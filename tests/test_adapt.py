@@ -48,6 +48,7 @@ def test_adapt_end_to_end_on_a_tiny_config(tmp_path, capsys, tiny_model):
     assert summary["split"] == {"train_frames": 8, "holdout_frames": 2,
                                 "cut": {"sequence": "seq001", "frame": 3}}
     assert summary["train"]["steps"] >= 1 and summary["train"]["stopped_by"] == "minutes"
+    assert summary["train"]["keep"] == 1.0               # the starting model kept where 255
     # the budget after the labelling: cache, both scorings and the training
     assert summary["spent_after_label_s"] <= 0.4 * 60 + 10
     for when in ("before", "after"):

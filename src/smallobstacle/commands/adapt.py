@@ -57,7 +57,12 @@ STEPS = ("label", "split", "before", "train", "after", "model")
 # trained model, a third of its learning rates and a short warm-up
 RECIPE = {"lr_stage1": 1.0 / 3.0, "lr_stage2": 1.0 / 3.0}
 WARMUP_STEPS = 20
-KEEP = 0.0  # --keep's default weight
+# --keep's default weight: where the geometry labels are 255, the starting model's outputs
+# are kept (losses.keep_loss). Measured (docs/adapt.md): in the shift world it held NOFP
+# under the shipped model's (1.74 without it, 0.94 with it, shipped 1.05) at ODR 99.6 %;
+# outdoors it kept the shipped model's ODR (83.0 % without it, 86.1 with it, shipped 86.1)
+# and cut NOFP 0.44 -> 0.39.
+KEEP = 1.0
 WORSE_BY = 0.01      # an IoU or ODR this much lower after than before: said (worse_scores)
 WORSE_NOFP = 0.1     # false obstacles per frame this much higher after than before
 JUDGED = ("miou2", "odr", "nofp", "odr_refined", "nofp_refined")
@@ -327,7 +332,8 @@ def run(args: argparse.Namespace) -> int:
           "init": init, "init_sha256": init_sha, "source": args.source,
           "label": done["label"], "split": done["split"],
           "train": {k: done["train"].get(k) for k in ("steps", "epochs", "stopped_by",
-                                                      "elapsed_s", "images", "mix_images")},
+                                                      "elapsed_s", "images", "mix_images",
+                                                      "keep")},
           "train_minutes": done["train_minutes"],
           "minutes": args.minutes, "spent_after_label_s": round(record["spent_s"], 1),
           "label_seconds": done["label"]["seconds"],
