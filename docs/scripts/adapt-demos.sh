@@ -1,7 +1,8 @@
 #!/bin/bash
 # Issue 34, item 7 (a) and (b): adapting where it can be judged (docs/adapt.md).
 # (a) the shift world: adapt on its unlabelled recording (shift-adapt, 10 x 90 frames),
-#     30 minutes, a 0.3 share of simulated train-world frames per batch; then eval on its
+#     30 minutes, a 0.3 share of simulated train-world frames per batch, the starting
+#     model kept where the labels are 255 (--keep 1, adapt's default); then eval on its
 #     labelled split (shift-eval) beside the shipped model and the range baseline, and
 #     the closed loop (simulate --world-split shift) with each.
 # (b) the outdoor test world: adapt on unlabelled walks of sim-outdoor-test's world with
@@ -35,8 +36,9 @@ smallobstacle simulate --world-split shift --scenario indoor --episodes 50 \
 gen data/sim-outdoor-test --split sim-outdoor-test
 gen data/outdoor-adapt --scenario outdoor --world-split test --sequences 10 --frames 90 --seed 2301
 gen data/mix-outdoor --scenario outdoor --world-split train --sequences 10 --frames 30 --seed 2101
+# --keep 0: the documented run was made before --keep (adapt's default now)
 smallobstacle adapt --source data/outdoor-adapt --out "$OUT/outdoor.safetensors" --minutes 60 \
-    --mix data/mix-outdoor:0.3 --threads 2 --json > "$OUT/adapt-outdoor.json"
+    --mix data/mix-outdoor:0.3 --keep 0 --threads 2 --json > "$OUT/adapt-outdoor.json"
 for m in shipped adapted; do
   args=(); [ $m = adapted ] && args=(--model "$OUT/outdoor.safetensors")
   smallobstacle eval --data data/sim-outdoor-test "${args[@]}" --json > "$OUT/eval-outdoor-$m.json"
