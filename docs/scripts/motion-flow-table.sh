@@ -2,10 +2,27 @@
 # Issue 35, item 2: the flow network's flow beside the camera's motion (exact poses, and
 # poses drifting as a wheel odometry: 1 % of the distance, 0.5 degrees per metre) on the
 # test splits and their blurred twins (smallobstacle eval), then the table
-# (docs/scripts/motion-flow-table.py). About 25 minutes on two cores; the closed loop
-# with the motion flow is the last command (about 50 minutes).
+# (docs/scripts/motion-flow-table.py). About 25 minutes on two cores.
+# --closed-loop runs only the closed loop with the motion flow instead (100 episodes per
+# scenario, about an hour), resumable like closed-loop.sh: run it again and the finished
+# episodes of runs/sim-motion are kept; SAVE=1 ... --closed-loop copies them to
+# docs/data/sim-motion for a later session (a fresh checkout resumes from that copy).
 set -e
 source .venv/bin/activate
+if [ "$1" = "--closed-loop" ]; then
+  RUN=runs/sim-motion SAVED=docs/data/sim-motion
+  if [ -n "$SAVE" ]; then
+    mkdir -p "$SAVED" && cp "$RUN"/{run.json,config.yaml,episodes.jsonl} "$SAVED"/
+    echo "saved $(wc -l < "$SAVED/episodes.jsonl") episodes to $SAVED"; exit 0
+  fi
+  if [ ! -f "$RUN/run.json" ] && [ -f "$SAVED/run.json" ]; then
+    mkdir -p "$RUN" && cp "$SAVED"/{run.json,config.yaml,episodes.jsonl} "$RUN"/
+  fi
+  R=""; [ -f "$RUN/run.json" ] && R=--resume
+  smallobstacle simulate --scenario indoor,outdoor --episodes 100 --perception ours \
+      --flow-source motion --backend onnxruntime --workers 2 --json --out "$RUN" $R
+  exit 0
+fi
 OUT=runs/motion-flow
 mkdir -p "$OUT"
 for split in sim-indoor-test sim-outdoor-test sim-indoor-test-blur sim-outdoor-test-blur; do
@@ -16,7 +33,3 @@ for split in sim-indoor-test sim-outdoor-test sim-indoor-test-blur sim-outdoor-t
       > "$OUT/$split-drift.json"
 done
 python docs/scripts/motion-flow-table.py "$OUT"
-if [ "$1" = "--closed-loop" ]; then
-  smallobstacle simulate --scenario indoor,outdoor --episodes 100 --perception ours \
-      --flow-source motion --backend onnxruntime --workers 2 --json --out runs/sim-motion
-fi
