@@ -14,15 +14,8 @@
 set -e
 source .venv/bin/activate
 NAME=${NAME:-sim-v7}
-RUN=runs/$NAME SAVED=docs/data/$NAME
-if [ -n "$SAVE" ]; then
-  mkdir -p "$SAVED" && cp "$RUN"/{run.json,config.yaml,episodes.jsonl} "$SAVED"/
-  echo "saved $(wc -l < "$SAVED/episodes.jsonl") episodes to $SAVED"; exit 0
-fi
-if [ ! -f "$RUN/run.json" ] && [ -f "$SAVED/run.json" ]; then
-  mkdir -p "$RUN" && cp "$SAVED"/{run.json,config.yaml,episodes.jsonl} "$RUN"/
-fi
-R=""; [ -f "$RUN/run.json" ] && R=--resume
+RUN=runs/$NAME
+source docs/scripts/saved-run.sh && saved_run "$RUN" "docs/data/$NAME"
 smallobstacle simulate --scenario indoor,outdoor --episodes "${EPISODES:-100}" \
   --perception oracle,range,ours,fused --backend onnxruntime --workers "${WORKERS:-2}" \
   --json --out "$RUN" $R

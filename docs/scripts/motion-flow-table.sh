@@ -10,15 +10,8 @@
 set -e
 source .venv/bin/activate
 if [ "$1" = "--closed-loop" ]; then
-  RUN=runs/sim-motion SAVED=docs/data/sim-motion
-  if [ -n "$SAVE" ]; then
-    mkdir -p "$SAVED" && cp "$RUN"/{run.json,config.yaml,episodes.jsonl} "$SAVED"/
-    echo "saved $(wc -l < "$SAVED/episodes.jsonl") episodes to $SAVED"; exit 0
-  fi
-  if [ ! -f "$RUN/run.json" ] && [ -f "$SAVED/run.json" ]; then
-    mkdir -p "$RUN" && cp "$SAVED"/{run.json,config.yaml,episodes.jsonl} "$RUN"/
-  fi
-  R=""; [ -f "$RUN/run.json" ] && R=--resume
+  RUN=runs/sim-motion
+  source docs/scripts/saved-run.sh && saved_run "$RUN" docs/data/sim-motion
   smallobstacle simulate --scenario indoor,outdoor --episodes 100 --perception ours \
       --flow-source motion --backend onnxruntime --workers 2 --json --out "$RUN" $R
   exit 0
