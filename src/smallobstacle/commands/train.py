@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import shutil
 import sys
 from pathlib import Path
@@ -119,15 +118,14 @@ def train_model(args: argparse.Namespace) -> dict | None:
     from smallobstacle.segmenters.network import build_two_stage, load_model, load_weights
     from smallobstacle.sources import open_source
     from smallobstacle.training.data import VAL
-    from smallobstacle.training.trainer import distributed, train, train_config
+    from smallobstacle.training.trainer import check_keep, distributed, train, train_config
 
     if args.epochs is not None and args.epochs < 1:
         raise InputError(f"--epochs must be at least 1, got {args.epochs}")
     if args.minutes is not None and not args.minutes > 0:
         raise InputError(f"--minutes must be positive, got {args.minutes}")
-    keep = getattr(args, "keep", 0.0)
-    if not (math.isfinite(keep) and keep >= 0):
-        raise InputError(f"--keep {keep}: expected a weight >= 0")
+    keep = args.keep
+    check_keep(keep)
     if keep and args.init is None and args.init_parts is None:
         raise InputError("--keep: distils the starting model, so it needs --init MODEL")
     if args.threads is not None:

@@ -50,6 +50,7 @@ buffers (BatchNorm statistics) are broadcast from rank 0 and the replicas compar
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import json
@@ -135,6 +136,12 @@ class TrainConfig:
             raise InputError(f"config train.stage2_class_weights: expected 3 numbers, got {w!r}")
         for x in w:
             check_number("train.stage2_class_weights", x, 0)
+
+
+def check_keep(keep: float) -> None:
+    """``--keep``'s weight: finite and >= 0 (0: off), else an InputError."""
+    if not (math.isfinite(keep) and keep >= 0.0):
+        raise InputError(f"--keep {keep}: expected a weight >= 0")
 
 
 def train_config(cfg: dict | None) -> TrainConfig:
@@ -264,7 +271,7 @@ class TrainStep(nn.Module):
         if teacher is not None:
             teacher.eval()
 
-        skips = None
+        skips = t_skips = None  # propagated skips of the net and of --keep's teacher
         if net.flow is not None and (train1 or train_flow or need1):
             with torch.set_grad_enabled(train_flow or train1):
                 rgb_c, rgb_p = pad_to_multiple(batch["rgb"]), pad_to_multiple(batch["rgb_prev"])
@@ -307,7 +314,7 @@ class TrainStep(nn.Module):
                     with torch.no_grad():
                         t_out1 = teacher.stage1.decode(
                             teacher.stage1.encode(batch["rgb"], batch["depth"]),
-                            t_skips if skips is not None else None, size=size,
+                            t_skips, size=size,
                             side_outputs=False)[0]
                     losses["keep"] = keep_loss(outputs1[0], t_out1,
                                                (scene == IGNORE) & ~not_road)
@@ -502,16 +509,13 @@ def train(config: dict, net: TwoStageNet, cache: TrainCache, out: Path, stage: s
         raise InputError(f"--mix share {mix_share}: expected 0 <= SHARE < 1")
     if mix_share and (mix is None or isinstance(mix, CropCache) != crops):
         raise InputError("--mix: its data must be cached like --data (frames or cut-outs)")
-    if not (math.isfinite(keep) and keep >= 0.0):
-        raise InputError(f"--keep {keep}: expected a weight >= 0")
+    check_keep(keep)
     epochs = epochs if epochs is not None else (None if minutes else tc.epochs)
     rank, world = distributed()
     dev = torch.device(device)
     if world > 1 and not torch.distributed.is_initialized():
         torch.distributed.init_process_group("nccl" if dev.type == "cuda" else "gloo")
     net.to(dev).train()
-    import copy
-
     teacher = copy.deepcopy(net) if keep > 0 else None  # before a checkpoint is loaded
     step_module = TrainStep(net, stage, tc, teacher, keep).to(dev)
     optimizer = make_optimizer(parameter_groups(net, stage, tc), tc)
@@ -706,6 +710,6 @@ def plot_curves(csv_path: Path, png_path: Path) -> None:
     tmp.replace(png_path)
 
 
-__all__ = ["STAGES", "TrainConfig", "TrainStep", "augment_config", "batch_samples",
+__all__ = ["STAGES", "TrainConfig", "TrainStep", "augment_config", "batch_samples", "check_keep",
            "flow_target", "label_roi", "learning_rate_factor", "mix_count", "mix_total",
            "plot_curves", "train", "train_config"]
