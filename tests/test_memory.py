@@ -11,7 +11,7 @@ import pytest
 from smallobstacle.frame import CameraIntrinsics, InputError
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import Plan
-from smallobstacle.planning.memory import ObstacleMemory, odometry_frame, thin
+from smallobstacle.planning.memory import ObstacleMemory, odometry_frame, thin, unread_edges
 from smallobstacle.sim.drive import Driver, Robot, arc, sweep_times
 
 K = CameraIntrinsics(262.5, 262.5, 159.5, 119.5)  # 320x240
@@ -295,6 +295,44 @@ def test_a_pixel_without_a_reading_takes_the_nearest_reading_not_the_ground_behi
     assert alone.points[:, 0].max() > 1.5 and alone.points[:, 0].min() == pytest.approx(1.4)
     with pytest.raises(InputError):
         ObstacleMemory(GROUND, behind_m=0.0, window_px=0)
+
+
+def test_the_sensors_blind_band_at_the_left_edge_is_no_obstacle_a_dark_box_inside_is():
+    """The floor read everywhere but the D400's invalid band, the 24 leftmost columns, and a
+    dark box (no reading) 2 m ahead: the range detector calls both non-road. The band,
+    unread up to the image's edge, is the sensor's, not a thing seen: nothing is stored
+    from it (placed at their rays' ground points its pixels drew a wall along the left
+    edge of the view) and a point remembered there is not taken as seen again; the box,
+    unread but enclosed by readings, is stored at its rays' ground points."""
+    depth = plane_depth(0.0)
+    depth[:, :24] = 0.0
+    box = road_with_hole(2.0, 0.0) == 0
+    depth[box] = 0.0
+    road = (depth > 0).astype(np.uint8)
+    blind = unread_edges(depth, road == 0)
+    assert blind[:, :24].all() and not blind[box].any() and not blind[depth > 0].any()
+    memory = ObstacleMemory(GROUND, behind_m=0.0, stride=1, keep_m=3.0)
+    memory.update(road, (0.0, 0.0, 0.0), depth=depth)
+    assert len(memory.points) > 20
+    assert np.abs(memory.points - (2.0, 0.0)).max() < 0.1  # the box alone
+    box_points = memory.points.copy()
+    # turned right until the box lies at column 10, in the band; the frame reads floor
+    yaws = np.radians(np.linspace(-40.0, 0.0, 4001))
+    rows, cols = GROUND.ground_to_pixel(2.0 * np.cos(yaws), -2.0 * np.sin(yaws))
+    yaw = float(yaws[np.argmin(np.abs(cols - 10.0))])
+    assert rows[np.argmin(np.abs(cols - 10.0))] < H - 20  # in view
+    floor = plane_depth(0.0)
+    floor[:, :24] = 0.0
+    memory.update((floor > 0).astype(np.uint8), (0.0, 0.0, yaw), t=5.0, depth=floor)
+    np.testing.assert_array_equal(memory.points, box_points)  # unseen: kept, nothing added
+    memory.update(np.ones((H, W), np.uint8), (0.0, 0.0, 0.0), t=5.0, depth=plane_depth(0.0))
+    assert len(memory.points) == 0  # seen as road at t = 5 s: forgotten
+    none, nothing = np.zeros((4, 6), np.float32), np.ones((4, 6), bool)
+    assert unread_edges(none, nothing).all() and not unread_edges(none, ~nothing).any()
+    assert not unread_edges(np.ones((4, 6), np.float32), nothing).any()
+    road_between = nothing.copy()
+    road_between[:, [1, 4]] = False  # unread road between the edges and the middle
+    np.testing.assert_array_equal(unread_edges(none, road_between)[0], [1, 0, 0, 0, 0, 1])
 
 
 def test_flat_non_road_beside_a_raised_pixel_stays_an_obstacle():

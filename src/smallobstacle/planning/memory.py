@@ -26,6 +26,13 @@ robot is about to make against it, as a robot's local costmap does:
   takes the nearest reading within ``window_px`` (stereo leaves holes on small
   obstacles; their own face is the nearest surface around), and its ray's ground point
   only where there is none or it lies below the ground. A
+  non-road pixel without a reading whose run of such pixels reaches the image's left
+  or right edge (:func:`unread_edges`) is neither stored nor counts as seeing a stored
+  point: that is the sensor's blind band, not a thing seen (an active-stereo camera such
+  as Intel's D400 reads nothing in its leftmost ``f b / z`` columns, which the second
+  imager does not see; a registered Kinect's depth has empty borders); placed at their
+  rays' ground points, those columns drew a wall along the left edge of every view, and
+  the robot turning left beside a cabinet in the shift world walled itself in. A
   non-road pixel the depth puts within ``flat_m`` of the ground (2.5 cm: half the
   smallest obstacle, about 4 sigma of the structured-light sensor's height noise 2 m
   ahead), with all non-road within the window as flat, lies flat on it: a marking or a
@@ -118,6 +125,21 @@ def footprint_hits(points: np.ndarray, states, length_m: float, width_m: float,
     if not len(points):
         return False
     return bool(in_footprint(points, states, length_m, width_m, margin_m).any())
+
+
+def unread_edges(depth: np.ndarray, obstacle: np.ndarray) -> np.ndarray:
+    """``(H, W)`` bool: the ``obstacle`` ``(H, W)`` (non-road) pixels without a reading in
+    ``depth`` ``(H, W)`` (metres; 0 or NaN: none) that are 4-connected, through such
+    pixels, to the image's left or right column: the sensor's blind band (module
+    docstring). Unread road between them and the edge (the far floor outdoors) keeps an
+    obstacle the segmenter saw on it."""
+    d = np.asarray(depth, np.float32)
+    unread = (~(np.isfinite(d) & (d > 0)) & obstacle).astype(np.uint8)
+    _, ids = cv2.connectedComponents(unread, connectivity=4)
+    edge = np.zeros(int(ids.max()) + 1, bool)
+    edge[ids[:, 0]] = edge[ids[:, -1]] = True
+    edge[0] = False  # the read pixels and the road
+    return edge[ids]
 
 
 def thin(points: np.ndarray, seen_s: np.ndarray, cell_m: float = CELL_M):
@@ -238,13 +260,16 @@ class ObstacleMemory:
         x0, y0, yaw = (float(v) for v in pose)
         h, w = road.shape
         obstacle = np.equal(road, 0) if self.borders else predicted_obstacles(road)
+        blind = None if depth is None else unread_edges(depth, obstacle)
+        if blind is not None:
+            obstacle = obstacle & ~blind  # the sensor's blind band: nothing seen there
         stored = np.concatenate([self.points, self.flat_points])
         was_flat = np.arange(len(stored)) >= len(self.points)
         seen_s = np.concatenate([self.seen_s, self.flat_seen_s])
         keep = np.zeros(len(stored), bool)
         if len(stored):  # into the robot frame: drop the re-observed and the far
             fx, fy = (a[0] for a in robot_frame(stored, (x0, y0, yaw)))
-            seen, again = self._seen(fx, fy, obstacle, depth)
+            seen, again = self._seen(fx, fy, obstacle, depth, blind)
             held = t - seen_s < self.hold_s
             keep = (~seen | (held & ~again)) & (np.hypot(fx, fy) <= self.keep_m)
         rows, cols, gx, gy, grid_shape = self._grid((h, w))
@@ -267,14 +292,16 @@ class ObstacleMemory:
                                                   np.concatenate([seen_s[soft], now[flat]]))
 
     def _seen(self, x: np.ndarray, y: np.ndarray, obstacle: np.ndarray,
-              depth: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+              depth: np.ndarray | None, blind: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
         """Which stored points, at robot-frame ``(x, y)`` ``(G,)``, this frame sees:
         ``(seen, again)`` ``(G,)`` bool. ``seen``: the point projects onto a pixel below the
         horizon, and that pixel's reading, where ``depth`` has one, reaches the point's
         own range: a reading standing more than :data:`FLAT_M` above the ground there
         (the memory's noise rule) stops short of it on something nearer that hides it
         (module docstring), and the point is unseen; ``again``: seen, and the pixel is
-        non-``obstacle`` ``(H, W)`` bool's (the frame shows it again)."""
+        non-``obstacle`` ``(H, W)`` bool's (the frame shows it again). A point on a
+        ``blind`` ``(H, W)`` pixel (:func:`unread_edges`) is unseen."""
         h, w = obstacle.shape
         r, q = self.ground.ground_to_pixel(x, y)
         seen = (np.isfinite(r) & (r > self.ground.horizon_row) & (r > -0.5)
@@ -286,6 +313,8 @@ class ObstacleMemory:
             read = seen & np.isfinite(d) & (d > 0)
             _, _, z = self.ground.pixel_to_robot(ri, qi, np.where(read, d, 0.0))
             seen &= ~(read & (z > FLAT_M))  # hidden behind a nearer reading
+        if blind is not None:
+            seen &= ~blind[ri, qi]
         return seen, seen & obstacle[ri, qi]
 
     def _volumes(self, x: np.ndarray, y: np.ndarray, flat: np.ndarray, placed: np.ndarray):
