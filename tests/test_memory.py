@@ -301,16 +301,18 @@ def test_the_sensors_blind_band_at_the_left_edge_is_no_obstacle_a_dark_box_insid
     """The floor read everywhere but the D400's invalid band, the 24 leftmost columns, and a
     dark box (no reading) 2 m ahead: the range detector calls both non-road. The band,
     unread up to the image's edge, is the sensor's, not a thing seen: nothing is stored
-    from it (placed at their rays' ground points its pixels drew a wall along the left
-    edge of the view) and a point remembered there is not taken as seen again; the box,
-    unread but enclosed by readings, is stored at its rays' ground points."""
+    from it (placed at their rays' ground points, or at the floor reading beside them,
+    its pixels drew a wall along the left edge of the view) and a point remembered there
+    is not taken as seen again; the box, unread but enclosed by readings, is stored at its
+    rays' ground points."""
     depth = plane_depth(0.0)
     depth[:, :24] = 0.0
     box = road_with_hole(2.0, 0.0) == 0
     depth[box] = 0.0
     road = (depth > 0).astype(np.uint8)
     blind = unread_edges(depth, road == 0)
-    assert blind[:, :24].all() and not blind[box].any() and not blind[depth > 0].any()
+    assert blind[:, :24].all()
+    assert not blind[box].any() and not blind[depth > 0].any()
     memory = ObstacleMemory(GROUND, behind_m=0.0, stride=1, keep_m=3.0)
     memory.update(road, (0.0, 0.0, 0.0), depth=depth)
     assert len(memory.points) > 20

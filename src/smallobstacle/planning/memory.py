@@ -26,13 +26,15 @@ robot is about to make against it, as a robot's local costmap does:
   takes the nearest reading within ``window_px`` (stereo leaves holes on small
   obstacles; their own face is the nearest surface around), and its ray's ground point
   only where there is none or it lies below the ground. A
-  non-road pixel without a reading whose run of such pixels reaches the image's left
-  or right edge (:func:`unread_edges`) is neither stored nor counts as seeing a stored
-  point: that is the sensor's blind band, not a thing seen (an active-stereo camera such
-  as Intel's D400 reads nothing in its leftmost ``f b / z`` columns, which the second
-  imager does not see; a registered Kinect's depth has empty borders); placed at their
-  rays' ground points, those columns drew a wall along the left edge of every view, and
-  the robot turning left beside a cabinet in the shift world walled itself in. A
+  non-road pixel without a reading whose run of such pixels reaches the image's left or
+  right edge (:func:`unread_edges`) is neither stored nor counts as seeing a stored
+  point: that is the sensor's blind band, not a thing seen (an active-stereo camera
+  such as Intel's D400 reads nothing in its leftmost ``f b / z`` columns, which the
+  second imager does not see; a registered Kinect's depth has empty borders); placed at
+  their rays' ground points, or at the floor reading beside them, those columns drew a
+  wall along the left edge of every view, and the robot turning left beside a cabinet
+  in the shift world walled itself in. What such a run cuts off elsewhere is a depth
+  edge's sliver or a dark surface's dropouts, whose readings around them are stored. A
   non-road pixel the depth puts within ``flat_m`` of the ground (2.5 cm: half the
   smallest obstacle, about 4 sigma of the structured-light sensor's height noise 2 m
   ahead), with all non-road within the window as flat, lies flat on it: a marking or a
