@@ -17,7 +17,7 @@ from smallobstacle.commands.adapt import _train_args
 from smallobstacle.labels import IGNORE, OBSTACLE, OTHERS, ROAD
 from smallobstacle.models.config import model_config
 from smallobstacle.segmenters.network import build_two_stage, load_model
-from smallobstacle.training.losses import keep_loss
+from smallobstacle.training.losses import beyond_road, keep_loss
 from smallobstacle.training.trainer import TrainStep, normalise_depth, to_batch, train_config
 
 
@@ -97,6 +97,36 @@ def test_the_term_counts_only_ignored_pixels_and_is_zero_for_the_starting_model(
     assert "keep" not in TrainStep(net, "joint", train_config(cfg)).eval()(batch, none)
     assert "keep" not in TrainStep(net, "joint", train_config(cfg), teacher, 0.0).eval()(
         batch, none)
+
+
+def test_only_the_far_field_beyond_the_labelled_road_is_kept():
+    """255 above the farthest road label of a column is the far field the term keeps; a
+    255 among the labelled floor (a dark tile without a reading) is the near field, where
+    the starting model is what adapting corrects: not kept."""
+    label = torch.full((1, 5, 3), IGNORE)
+    label[0, 2:, 0] = ROAD            # column 0: road from row 2 down
+    label[0, 3, 0] = IGNORE           # ... with an unread tile in it
+    label[0, 4, 1] = ROAD             # column 1: only the bottom row
+    label[0, 1, 1] = OBSTACLE         # (an obstacle label is no road)
+    np.testing.assert_array_equal(beyond_road(label, ROAD)[0].numpy(),
+                                  [[1, 1, 1], [1, 1, 1], [0, 1, 1], [0, 1, 1], [0, 0, 1]])
+    torch.manual_seed(0)
+    cfg = tiny_config()
+    net = build_two_stage(model_config(cfg)).eval()
+    teacher = copy.deepcopy(net)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    step = TrainStep(net, "joint", train_config(cfg), teacher, keep=1.0).eval()
+    none = torch.zeros(2, dtype=torch.bool)
+    floor = np.full(SIZE, ROAD, np.uint8)
+    floor[:6] = OTHERS
+    floor[20:24, 10:20] = IGNORE  # holes in the floor: near field
+    scene = np.where(floor == ROAD, 0, np.where(floor == IGNORE, IGNORE, 1)).astype(np.uint8)
+    assert float(step(_batch(floor, scene), none)["keep"].detach()) == 0.0
+    floor[:6] = IGNORE            # the far field unlabelled: kept
+    scene[:6] = IGNORE
+    assert float(step(_batch(floor, scene), none)["keep"].detach()) > 1e-4
 
 
 # ------------------------------------------------------------------------ the command

@@ -20,7 +20,14 @@ unsure, the far field beyond the sensor's reliable range), the model is pulled t
 what the starting model (``--init``) outputs there, so fine-tuning on the near field
 does not erase what it knew of the far field: knowledge distillation (Hinton, Vinyals &
 Dean 2015) against the model's own earlier self, as in Learning without Forgetting (Li &
-Hoiem 2016), restricted to the pixels no label speaks for.
+Hoiem 2016), restricted to the pixels no label speaks for, and of those to the ones
+beyond the labelled road (:func:`beyond_road`): above the farthest road label of their
+image column. A 255
+among the labelled floor (a dark tile the depth sensor did not read) is the near field,
+where the starting model is what adapting corrects: kept there, the shipped model's
+view from a 1.2 m camera left holes in the floor just ahead of a 0.5 m one (the shift
+world: the adapted model called 30 % of the unread floor in the image's bottom fifth
+non-road against 4 % of the read floor, and the robot stopped, blocked).
 """
 
 from __future__ import annotations
@@ -106,6 +113,14 @@ def not_road_loss(outputs: Sequence[Tensor] | Tensor, not_road: Tensor,
     if total is None:
         raise InputError("not_road_loss: no outputs")
     return total
+
+
+def beyond_road(label: Tensor, road: int) -> Tensor:
+    """``(B, H, W)`` bool: the pixels of ``label`` ``(B, H, W)`` above the topmost pixel
+    labelled ``road`` in their column (all of a column without one): the far field beyond
+    the labelled road, where :func:`keep_loss` counts (module docstring)."""
+    is_road = (label == road).to(torch.uint8)
+    return torch.cummax(is_road, dim=1).values == 0
 
 
 def keep_loss(student: Tensor, teacher: Tensor, mask: Tensor) -> Tensor:

@@ -69,14 +69,14 @@ from tqdm import tqdm
 
 from smallobstacle.config import check_number, config_section
 from smallobstacle.frame import InputError
-from smallobstacle.labels import IGNORE, NOT_ROAD, OBSTACLE, OTHERS
+from smallobstacle.labels import IGNORE, NOT_ROAD, OBSTACLE, OTHERS, ROAD
 from smallobstacle.models.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from smallobstacle.models.rednet import pad_to_multiple
 from smallobstacle.models.two_stage import TwoStageNet, apply_roi, roi_mask
 from smallobstacle.training.augment import Augment
 from smallobstacle.training.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from smallobstacle.training.data import TrainCache
-from smallobstacle.training.losses import keep_loss, not_road_loss, pyramid_loss
+from smallobstacle.training.losses import beyond_road, keep_loss, not_road_loss, pyramid_loss
 
 log = logging.getLogger(__name__)
 
@@ -316,8 +316,8 @@ class TrainStep(nn.Module):
                             teacher.stage1.encode(batch["rgb"], batch["depth"]),
                             t_skips, size=size,
                             side_outputs=False)[0]
-                    losses["keep"] = keep_loss(outputs1[0], t_out1,
-                                               (scene == IGNORE) & ~not_road)
+                    losses["keep"] = keep_loss(outputs1[0], t_out1, (scene == IGNORE)
+                                               & ~not_road & beyond_road(batch["label"], ROAD))
 
         if stage in ("2", "joint"):
             label = batch["label"]
@@ -336,7 +336,8 @@ class TrainStep(nn.Module):
                 with torch.no_grad():
                     t_out2 = teacher.stage2.decode(teacher.stage2.encode(rgb, depth), size=size,
                                                    side_outputs=False)[0]
-                kept = keep_loss(outputs2[0], t_out2, roi & (label == IGNORE))
+                kept = keep_loss(outputs2[0], t_out2,
+                                 roi & (label == IGNORE) & beyond_road(label, ROAD))
                 losses["keep"] = losses.get("keep", 0.0) + kept
         if not losses:
             raise InputError(f"--stage {stage}: nothing to train with this config (no flow net?)")
