@@ -10,12 +10,15 @@
 # guard without its margin for a wedged robot, 2026-12-22); sim-v7 began as the 261
 # episodes of sim-v6 that the new rule cannot change (docs/results.md, "sim-v7"); sim-v6
 # (the detour's hold and the floor tracker's reset, 290 episodes) and sim-v5 (800, the
-# run before them) are kept in docs/data.
+# run before them) are kept in docs/data. PERCEPTION=ours (a comma-separated list) runs
+# those modes only: NAME=sim-blind PERCEPTION=ours EPISODES=50 is the check of the
+# sensor's blind band rule (2026-12-25) against docs/data/sim-motion (the same flow,
+# the rule before it).
 set -e
 source .venv/bin/activate
 NAME=${NAME:-sim-v7}
 RUN=runs/$NAME
 source docs/scripts/saved-run.sh && saved_run "$RUN" "docs/data/$NAME"
 smallobstacle simulate --scenario indoor,outdoor --episodes "${EPISODES:-100}" \
-  --perception oracle,range,ours,fused --backend onnxruntime --workers "${WORKERS:-2}" \
+  --perception "${PERCEPTION:-oracle,range,ours,fused}" --backend onnxruntime --workers "${WORKERS:-2}" \
   --json --out "$RUN" $R
