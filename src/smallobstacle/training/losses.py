@@ -22,12 +22,13 @@ does not erase what it knew of the far field: knowledge distillation (Hinton, Vi
 Dean 2015) against the model's own earlier self, as in Learning without Forgetting (Li &
 Hoiem 2016), restricted to the pixels no label speaks for, and of those to the ones
 beyond the labelled road (:func:`beyond_road`): above the farthest road label of their
-image column. A 255
-among the labelled floor (a dark tile the depth sensor did not read) is the near field,
-where the starting model is what adapting corrects: kept there, the shipped model's
-view from a 1.2 m camera left holes in the floor just ahead of a 0.5 m one (the shift
-world: the adapted model called 30 % of the unread floor in the image's bottom fifth
-non-road against 4 % of the read floor, and the robot stopped, blocked).
+image column. A 255 among the labelled floor (a dark tile the depth sensor did not
+read) is the near field, where the starting model is what adapting corrects: kept
+there, the shipped model's view from a 1.2 m camera left holes in the floor just ahead
+of a 0.5 m one (the shift world: the adapted model called 27 % of the unread floor in
+the image's bottom fifth non-road against 3.5 % of the read floor, and the robot
+stopped, blocked; with the far field alone kept, 10 % and 0.5 %:
+``docs/scripts/near-band-recall.py``).
 """
 
 from __future__ import annotations
