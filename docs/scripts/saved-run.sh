@@ -10,5 +10,6 @@ saved_run() {
   if [ ! -f "$run/run.json" ] && [ -f "$saved/run.json" ]; then
     mkdir -p "$run" && cp "$saved"/{run.json,config.yaml,episodes.jsonl} "$run"/
   fi
-  R=""; [ -f "$run/run.json" ] && R=--resume
+  R=""
+  if [ -f "$run/run.json" ]; then R=--resume; fi
 }
