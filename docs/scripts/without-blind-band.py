@@ -1,0 +1,9 @@
+"""``smallobstacle`` with the obstacle memory's blind-band rule switched off (no pixel is the
+sensor's blind band), for checking what the rule changed: ``python
+docs/scripts/without-blind-band.py simulate --scenario outdoor --episodes 1 --seed 37
+--perception ours --backend onnxruntime --out runs/norule-37``."""
+import sys, numpy as np
+from smallobstacle.planning import memory
+memory.unread_edges = lambda depth, obstacle: np.zeros(np.shape(obstacle), bool)
+from smallobstacle.cli import main
+sys.exit(main(sys.argv[1:]))
