@@ -2,8 +2,14 @@
 sensor's blind band), for checking what the rule changed: ``python
 docs/scripts/without-blind-band.py simulate --scenario outdoor --episodes 1 --seed 37
 --perception ours --backend onnxruntime --out runs/norule-37``."""
-import sys, numpy as np
-from smallobstacle.planning import memory
-memory.unread_edges = lambda depth, obstacle: np.zeros(np.shape(obstacle), bool)
+
+import sys
+
+import numpy as np
+
 from smallobstacle.cli import main
-sys.exit(main(sys.argv[1:]))
+from smallobstacle.planning import memory
+
+if __name__ == "__main__":
+    memory.unread_edges = lambda depth, obstacle: np.zeros(np.shape(obstacle), bool)
+    sys.exit(main(sys.argv[1:]))
