@@ -268,8 +268,10 @@ class TrainStep(nn.Module):
                     part.train(trained)
         need1 = train1 or (stage in ("2", "joint") and bool(use_predicted_roi.any()))
         teacher = self.teacher if self.keep > 0 else None
+        far = None  # --keep's pixels beyond the labelled road, both stages
         if teacher is not None:
             teacher.eval()
+            far = beyond_road(batch["label"], ROAD)
 
         skips = t_skips = None  # propagated skips of the net and of --keep's teacher
         if net.flow is not None and (train1 or train_flow or need1):
@@ -316,8 +318,8 @@ class TrainStep(nn.Module):
                             teacher.stage1.encode(batch["rgb"], batch["depth"]),
                             t_skips, size=size,
                             side_outputs=False)[0]
-                    losses["keep"] = keep_loss(outputs1[0], t_out1, (scene == IGNORE)
-                                               & ~not_road & beyond_road(batch["label"], ROAD))
+                    losses["keep"] = keep_loss(outputs1[0], t_out1,
+                                               (scene == IGNORE) & ~not_road & far)
 
         if stage in ("2", "joint"):
             label = batch["label"]
@@ -336,8 +338,7 @@ class TrainStep(nn.Module):
                 with torch.no_grad():
                     t_out2 = teacher.stage2.decode(teacher.stage2.encode(rgb, depth), size=size,
                                                    side_outputs=False)[0]
-                kept = keep_loss(outputs2[0], t_out2,
-                                 roi & (label == IGNORE) & beyond_road(label, ROAD))
+                kept = keep_loss(outputs2[0], t_out2, roi & (label == IGNORE) & far)
                 losses["keep"] = losses.get("keep", 0.0) + kept
         if not losses:
             raise InputError(f"--stage {stage}: nothing to train with this config (no flow net?)")
