@@ -11,7 +11,13 @@ import pytest
 from smallobstacle.frame import CameraIntrinsics, InputError
 from smallobstacle.geometry.ground import GroundModel
 from smallobstacle.planning.apf import Plan
-from smallobstacle.planning.memory import ObstacleMemory, odometry_frame, thin, unread_edges
+from smallobstacle.planning.memory import (
+    ObstacleMemory,
+    odometry_frame,
+    robot_frame,
+    thin,
+    unread_edges,
+)
 from smallobstacle.sim.drive import Driver, Robot, arc, sweep_times
 
 K = CameraIntrinsics(262.5, 262.5, 159.5, 119.5)  # 320x240
@@ -297,44 +303,81 @@ def test_a_pixel_without_a_reading_takes_the_nearest_reading_not_the_ground_behi
         ObstacleMemory(GROUND, behind_m=0.0, window_px=0)
 
 
+def band_depth(z_m: float = 0.0, baseline_m: float = 0.055) -> np.ndarray:
+    """:func:`plane_depth` with a D415's invalid band: the columns left of ``f b / z``."""
+    depth = plane_depth(z_m)
+    with np.errstate(divide="ignore"):
+        depth[np.arange(W)[None, :] < K.fx * baseline_m / depth] = 0.0
+    return depth
+
+
 def test_the_sensors_blind_band_at_the_left_edge_is_no_obstacle_a_dark_box_inside_is():
-    """The floor read everywhere but the D400's invalid band, the 24 leftmost columns, and a
-    dark box (no reading) 2 m ahead: the range detector calls both non-road. The band,
-    unread up to the image's edge, is the sensor's, not a thing seen: nothing is stored
-    from it (placed at their rays' ground points, or at the floor reading beside them,
-    its pixels drew a wall along the left edge of the view) and a point remembered there
-    is not taken as seen again; the box, unread but enclosed by readings, is stored at its
-    rays' ground points."""
-    depth = plane_depth(0.0)
-    depth[:, :24] = 0.0
+    """The floor read everywhere but the D415's invalid band (its ``f b / z`` leftmost
+    columns, 9 at the bottom row, 1.72 m away) and a dark box (no reading) 2 m ahead: the range
+    detector calls both non-road. The band, unread up to the image's edge, is the
+    sensor's, not a thing seen: nothing is stored from it (placed at their rays' ground
+    points, or at the floor reading beside them, its pixels drew a wall along the left
+    edge of the view) and a point remembered there is not taken as seen again; the box,
+    unread but enclosed by readings, is stored at its rays' ground points."""
+    depth = band_depth()
+    band = (depth == 0) & (plane_depth(0.0) > 0)
+    assert band[-1].sum() == 9 and band[-1, :9].all()
     box = road_with_hole(2.0, 0.0) == 0
     depth[box] = 0.0
     road = (depth > 0).astype(np.uint8)
-    blind = unread_edges(depth, road == 0)
-    assert blind[:, :24].all()
+    blind = unread_edges(depth, road == 0, K.fx)
+    assert blind[band].all()
     assert not blind[box].any() and not blind[depth > 0].any()
     memory = ObstacleMemory(GROUND, behind_m=0.0, stride=1, keep_m=3.0)
     memory.update(road, (0.0, 0.0, 0.0), depth=depth)
     assert len(memory.points) > 20
     assert np.abs(memory.points - (2.0, 0.0)).max() < 0.1  # the box alone
     box_points = memory.points.copy()
-    # turned right until the box lies at column 10, in the band; the frame reads floor
-    yaws = np.radians(np.linspace(-40.0, 0.0, 4001))
-    rows, cols = GROUND.ground_to_pixel(2.0 * np.cos(yaws), -2.0 * np.sin(yaws))
-    yaw = float(yaws[np.argmin(np.abs(cols - 10.0))])
-    assert rows[np.argmin(np.abs(cols - 10.0))] < H - 20  # in view
-    floor = plane_depth(0.0)
-    floor[:, :24] = 0.0
-    memory.update((floor > 0).astype(np.uint8), (0.0, 0.0, yaw), t=5.0, depth=floor)
+    # turned right until the box's right end lies at column 6, its left end out of view
+    yaws = np.radians(np.linspace(-60.0, 0.0, 6001))
+    along, across = robot_frame(box_points, np.column_stack([0 * yaws, 0 * yaws, yaws]))
+    rows, cols = GROUND.ground_to_pixel(along, across)  # (yaws, points)
+    at = int(np.argmin(np.abs(cols.max(axis=1) - 6.0)))
+    ri, ci, view = rows[at].round().astype(int), cols[at].round().astype(int), cols[at] > -0.5
+    assert 5 <= view.sum() < len(box_points) and band[ri[view], ci[view]].all()
+    floor = band_depth()
+    memory.update((floor > 0).astype(np.uint8), (0.0, 0.0, float(yaws[at])), t=5.0,
+                  depth=floor)
     np.testing.assert_array_equal(memory.points, box_points)  # unseen: kept, nothing added
     memory.update(np.ones((H, W), np.uint8), (0.0, 0.0, 0.0), t=5.0, depth=plane_depth(0.0))
     assert len(memory.points) == 0  # seen as road at t = 5 s: forgotten
     none, nothing = np.zeros((4, 6), np.float32), np.ones((4, 6), bool)
-    assert unread_edges(none, nothing).all() and not unread_edges(none, ~nothing).any()
-    assert not unread_edges(np.ones((4, 6), np.float32), nothing).any()
+    assert unread_edges(none, nothing, K.fx).all()  # no reading at all: nothing bounds it
+    assert not unread_edges(none, ~nothing, K.fx).any()
+    assert not unread_edges(np.ones((4, 6), np.float32), nothing, K.fx).any()
     road_between = nothing.copy()
     road_between[:, [1, 4]] = False  # unread road between the edges and the middle
-    np.testing.assert_array_equal(unread_edges(none, road_between)[0], [1, 0, 0, 0, 0, 1])
+    np.testing.assert_array_equal(unread_edges(none, road_between, K.fx)[0],
+                                  [1, 0, 0, 0, 0, 1])
+
+
+def test_a_thing_nearer_than_the_minimum_range_at_the_edge_is_no_blind_band():
+    """A lamp post 0.3 m from the camera, nearer than a stereo camera's minimum range,
+    reads nothing over the left 100 columns of the lower rows and the floor is read behind
+    it: a band as wide as that would need a baseline of metres. Only the columns a 10 cm
+    baseline's band could cover next to the floor's depth (plus 8) are taken for the band;
+    the rest of the post stays an obstacle and is remembered."""
+    depth = band_depth()
+    post = np.zeros((H, W), bool)
+    post[140:, :100] = True
+    depth[post] = 0.0
+    road = (depth > 0).astype(np.uint8)
+    blind = unread_edges(depth, road == 0, K.fx)
+    z = plane_depth(0.0)[:, 100]  # the floor read beside the post, rows 140 on
+    with np.errstate(divide="ignore"):
+        width = K.fx * 0.1 / z + 8.0  # the rule's bound, row by row
+    cols = np.arange(W)[None, :]
+    np.testing.assert_array_equal(blind[140:, :100], (cols < width[:, None])[140:, :100])
+    assert blind[-1, :24].all() and not blind[-1, 24:].any()  # 262.5 * 0.1 / 1.72 + 8 = 23.3
+    assert not blind[140:, :100].all() and blind[:140][band_depth()[:140] == 0].all()
+    memory = ObstacleMemory(GROUND, behind_m=0.0, stride=1, keep_m=3.0)
+    memory.update(road, (0.0, 0.0, 0.0), depth=depth)
+    assert len(memory.points) > 100  # the post's columns beyond the band
 
 
 def test_flat_non_road_beside_a_raised_pixel_stays_an_obstacle():

@@ -11,5 +11,5 @@ from smallobstacle.cli import main
 from smallobstacle.planning import memory
 
 if __name__ == "__main__":
-    memory.unread_edges = lambda depth, obstacle: np.zeros(np.shape(obstacle), bool)
+    memory.unread_edges = lambda depth, obstacle, *_, **__: np.zeros(np.shape(obstacle), bool)
     sys.exit(main(sys.argv[1:]))

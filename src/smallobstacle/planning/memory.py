@@ -33,8 +33,13 @@ robot is about to make against it, as a robot's local costmap does:
   second imager does not see; a registered Kinect's depth has empty borders); placed at
   their rays' ground points, or at the floor reading beside them, those columns drew a
   wall along the left edge of every view, and the robot turning left beside a cabinet
-  in the shift world walled itself in. What such a run cuts off elsewhere is a depth
-  edge's sliver or a dark surface's dropouts, whose readings around them are stored. A
+  in the shift world walled itself in. Only as many columns from the edge as a stereo
+  band can cover count: ``f b / z`` with the row's first reading from that edge at
+  ``z``, for a baseline up to :data:`BAND_BASELINE_M`, plus :data:`BAND_SLACK_PX` (a lamp
+  post nearer than the minimum range reads nothing, fills the left of the view with the
+  floor read beyond it, and stays an obstacle past that width). What such a run cuts
+  off elsewhere is a depth edge's sliver or a dark surface's dropouts, whose readings
+  around them are stored. A
   non-road pixel the depth puts within ``flat_m`` of the ground (2.5 cm: half the
   smallest obstacle, about 4 sigma of the structured-light sensor's height noise 2 m
   ahead), with all non-road within the window as flat, lies flat on it: a marking or a
@@ -88,6 +93,8 @@ CELL_M = 0.02   # one remembered point per cell of this size (the newest)
 # drop: an obstacle (one rule with the costmap cloud, smallobstacle.geometry.cloud)
 WINDOW_PX = 9   # a pixel without depth takes the nearest reading this close; flat needs all flat
 BEHIND_M = 0.3  # a measured face point blocks this much behind it (the unseen volume)
+BAND_BASELINE_M = 0.1  # the widest stereo baseline whose band unread_edges allows (D455: 95 mm)
+BAND_SLACK_PX = 8.0    # and this many columns more (the depth edge's own dropouts beside it)
 
 
 def robot_frame(points: np.ndarray, states) -> tuple[np.ndarray, np.ndarray]:
@@ -129,19 +136,36 @@ def footprint_hits(points: np.ndarray, states, length_m: float, width_m: float,
     return bool(in_footprint(points, states, length_m, width_m, margin_m).any())
 
 
-def unread_edges(depth: np.ndarray, obstacle: np.ndarray) -> np.ndarray:
-    """``(H, W)`` bool: the ``obstacle`` ``(H, W)`` (non-road) pixels without a reading in
-    ``depth`` ``(H, W)`` (metres; 0 or NaN: none) that are 4-connected, through such
-    pixels, to the image's left or right column: the sensor's blind band (module
-    docstring). Unread road between them and the edge (the far floor outdoors) keeps an
-    obstacle the segmenter saw on it."""
+def unread_edges(depth: np.ndarray, obstacle: np.ndarray, focal_px: float,
+                 baseline_m: float = BAND_BASELINE_M, slack_px: float = BAND_SLACK_PX
+                 ) -> np.ndarray:
+    """``(H, W)`` bool: the sensor's blind band (module docstring). The ``obstacle``
+    ``(H, W)`` (non-road) pixels without a reading in ``depth`` ``(H, W)`` (metres; 0 or
+    NaN: none) that are 4-connected, through such pixels, to the image's left or right
+    column, and no farther from that column than a stereo pair's band can be: a pair of
+    baseline ``b`` misses the ``f b / z`` columns next to the edge, ``z`` the depth beside
+    the band, so in each row at most ``focal_px baseline_m / z + slack_px``, with ``z`` the
+    row's first reading from that edge (a row without any: the whole row). Unread road
+    between them and the edge (the far floor outdoors) keeps an obstacle the segmenter saw
+    on it; a thing nearer than the sensor's minimum range, unread and reaching the edge
+    with the floor read behind it, stays an obstacle beyond the band's width."""
     d = np.asarray(depth, np.float32)
-    unread = (~(np.isfinite(d) & (d > 0)) & obstacle).astype(np.uint8)
+    read = np.isfinite(d) & (d > 0)
+    unread = (~read & obstacle).astype(np.uint8)
     _, ids = cv2.connectedComponents(unread, connectivity=4)
-    edge = np.zeros(int(ids.max()) + 1, bool)
-    edge[ids[:, 0]] = edge[ids[:, -1]] = True
-    edge[0] = False  # the read pixels and the road
-    return edge[ids]
+    h, w = d.shape
+    cols = np.arange(w)[None, :]
+    blind = np.zeros((h, w), bool)
+    for edge, reach in ((0, cols), (-1, w - 1 - cols)):  # left, right: columns from it
+        touching = np.zeros(int(ids.max()) + 1, bool)
+        touching[ids[:, edge]] = True
+        touching[0] = False  # the read pixels and the road
+        first = np.argmax(read[:, ::1 if edge == 0 else -1], axis=1)
+        z = d[np.arange(h), first if edge == 0 else w - 1 - first]
+        width = np.where(read.any(axis=1), focal_px * baseline_m / np.maximum(z, 1e-6)
+                         + slack_px, w)
+        blind |= touching[ids] & (reach < width[:, None])
+    return blind
 
 
 def thin(points: np.ndarray, seen_s: np.ndarray, cell_m: float = CELL_M):
@@ -262,7 +286,8 @@ class ObstacleMemory:
         x0, y0, yaw = (float(v) for v in pose)
         h, w = road.shape
         obstacle = np.equal(road, 0) if self.borders else predicted_obstacles(road)
-        blind = None if depth is None else unread_edges(depth, obstacle)
+        blind = None if depth is None else unread_edges(depth, obstacle,
+                                                         self.ground.intrinsics.fx)
         if blind is not None:
             obstacle = obstacle & ~blind  # the sensor's blind band: nothing seen there
         stored = np.concatenate([self.points, self.flat_points])
