@@ -635,3 +635,44 @@ def test_the_wedged_test_counts_seconds_not_calls():
         assert first == math.ceil((STUCK_S - 0.25) * hz - 1e-9), hz
         assert not any(passed[:first]) and all(passed[first:])
         assert driver.guard(v, w, np.zeros(3), memory, straight, t=0.0) != (v, w)  # back
+
+
+def test_a_wedged_robot_held_by_points_it_cannot_see_backs_up_until_they_are_in_view():
+    """Shift world seed 13: a false detection remembered from afar, 0.05-0.35 m ahead of
+    the robot's front, where the camera (here 1.2 m up, pitched 15 deg: the ground from
+    1.45 m on) cannot see it again; the robot turned on the spot until the time-out. Once
+    wedged (``STUCK_S`` of guarded steps in one place) with no forward motion clear, the
+    guard backs up straight at ``GUARD_REVERSE_MPS`` until the points are in view (the
+    next frame then shows them again or as road), 1.15 m here (the detour alone backs off
+    until the plan is clear over its horizon, about 0.85 m, and drives back in), and not
+    into a remembered obstacle behind it."""
+    from smallobstacle.planning.control import GUARD_REVERSE_MPS, STUCK_S
+
+    robot = Robot()
+    straight = reached([[1.45, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    grid = np.mgrid[0.3:0.61:0.02, -0.2:0.21:0.02]  # 5 cm ahead of the front, 0.4 m wide
+    bar = np.column_stack([grid[0].ravel(), grid[1].ravel()])
+    for wall_behind in (False, True):
+        memory = ObstacleMemory(GROUND, stride=1)
+        memory.update(np.ones((H, W), np.uint8), (0.0, 0.0, 0.0))  # a frame: its size
+        memory.points = bar.copy()
+        if wall_behind:
+            memory.points = np.concatenate([bar, bar * [-1.0, 1.0] + [0.03, 0.0]])  # 2 cm
+        memory.seen_s = np.zeros(len(memory.points))
+        assert not memory.in_view(bar, (0.0, 0.0, 0.0)).any()
+        driver = Driver(robot, 0.25, 1.45)
+        v, w = driver.command(straight)
+        commands = [driver.guard(v, w, np.zeros(3), memory, straight)
+                    for _ in range(round(STUCK_S / 0.25))]
+        back = (-GUARD_REVERSE_MPS, 0.0)
+        if wall_behind:  # 2 cm behind its back: no room
+            assert commands[-1] != back and commands[-1][0] >= 0.0
+            continue
+        assert commands[-1] == back  # wedged: backs up to look
+        x, path = 0.0, []
+        while (command := driver.guard(v, w, np.array([x, 0.0, 0.0]), memory, straight)) == back:
+            x -= GUARD_REVERSE_MPS * 0.25
+            path.append(x)
+        assert memory.in_view(bar, (x, 0.0, 0.0)).all()  # all of it in view: done
+        assert not memory.in_view(bar, (x + 0.0375, 0.0, 0.0)).all()
+        assert -1.2 < x < -1.1 and command == (v, w)  # 1.45 - 0.3: the plan is clear again

@@ -56,6 +56,8 @@ DETOUR_SPIN_COST = 0.2              # ... and a turn on the spot against its las
 SPIN_DETOUR_TURNS = 8               # this many recovery turns in a row: a detour to the goal
 STUCK_S = 5.0                       # a robot that has moved less than STUCK_M in this long ...
 STUCK_M = 0.15                      # ... is guarded without the margin (wedged: Driver.guard)
+LOOK_AHEAD_M = 0.5                  # a wedged robot blocked by unseen points this far ahead ...
+LOOK_BACK_M = 1.5                   # ... backs up at most this far to look at them
 PARTIAL_RULES = ("follow", "turn")
 CONTROL_HZ = 4.0                    # the robot plans and commands this often (Hz) ...
 LOOKAHEAD_MARGIN_M = 0.5            # ... pure pursuit looks this far past the nearest ground
@@ -183,6 +185,8 @@ class Driver:
         # (t, x, y) of the guarded steps of the last STUCK_S seconds (odometry frame)
         self.recent: deque[tuple[float, float, float]] = deque()
         self.guard_steps = 0  # guarded steps so far: their time when none is given
+        # a back-up to look under way: where it began (x, y) and the points it looks for
+        self.look_back: tuple[float, float, np.ndarray] | None = None
 
     def command(self, plan: Plan, heading: float | None = None) -> tuple[float, float]:
         """``(v m/s, w rad/s, positive = left)`` executing ``plan`` for one step;
@@ -263,12 +267,26 @@ class Driver:
         closed-loop runs ``sim-v5`` and ``sim-v6`` (the range baseline's outdoors aside)
         had such a stretch, and 3 of the 683 episodes of ``sim-v5`` that reached their goal.
 
+        A wedged robot that no forward motion can move, held by remembered points
+        within :data:`LOOK_AHEAD_M` ahead of its front that the camera does not see from
+        where it stands (below the image's bottom row: a point remembered from afar, a
+        false detection as often as a real one, is never seen again from there, and the
+        robot turned on the spot until the time-out: shift world seed 13, a phantom 0.4 m
+        ahead of a 0.5 m camera), first **backs up to look**
+        (:meth:`_look_back`): straight back at :data:`GUARD_REVERSE_MPS`, while that is
+        clear, until those points are in view or forgotten, or :data:`LOOK_BACK_M` on
+        (a robotics stack's back-up recovery, with a reason to stop). In view, the next
+        frame shows them again or as road, and the memory keeps or forgets them.
+
         A ``stop`` plan (a frame that could not be segmented) stands still, detour or not."""
         wedged = self._wedged(state, t)
         if plan is not None and plan.status == "stop":
             return 0.0, 0.0  # a frame that could not be segmented: stand still, whatever
         margin = 0.0 if wedged else GUARD_MARGIN_M
         horizon = self.dt + GUARD_HORIZON_S
+        look = self._look_back(state, memory, wedged, horizon)
+        if look is not None:
+            return look
         held = self._held_goal(state)
         # a detour under way ends only when the plan is clear for DETOUR_RELEASE_S more
         release = horizon if held is None else horizon + DETOUR_RELEASE_S
@@ -300,6 +318,44 @@ class Driver:
                 self.detour_goal = tuple(float(a) for a in odometry_frame(goal, state)[0])
                 return best
         return None
+
+    def _rates(self) -> np.ndarray:
+        """The detour's candidate yaw rates (rad/s): :data:`GUARD_ARC_STEP` apart up to
+        the robot's limit."""
+        n = int(round(self.robot.max_yaw_rate / GUARD_ARC_STEP))
+        return np.linspace(-self.robot.max_yaw_rate, self.robot.max_yaw_rate, 2 * n + 1)
+
+    def _look_back(self, state, memory: ObstacleMemory, wedged: bool,
+                   horizon: float) -> tuple[float, float] | None:
+        """:meth:`guard`'s back-up to look: the command ``(v, w)`` while one is under way
+        or begins (``wedged``, no forward candidate of the detour clear over ``horizon``
+        without the margin, and stored points within :data:`LOOK_AHEAD_M` ahead of the
+        footprint's front, inside its width, out of the camera's view); None otherwise,
+        and once those points are all in view or forgotten, the robot has backed up
+        :data:`LOOK_BACK_M`, or backing up is not clear."""
+        clear = self._clear_test(state, memory, 0.0, horizon)
+        if self.look_back is None:
+            r = self.robot
+            forward = any(clear(s * r.max_speed_mps, float(q), horizon)
+                          for s in DETOUR_SPEEDS if s > 0 for q in self._rates())
+            if not wedged or forward:
+                return None
+            along, across = (a[0] for a in robot_frame(memory.points, state))
+            ahead = ((along > r.length_m / 2) & (along <= r.length_m / 2 + LOOK_AHEAD_M)
+                     & (np.abs(across) <= r.width_m / 2))
+            unseen = memory.points[ahead & ~memory.in_view(memory.points, state)]
+            if not len(unseen):
+                return None
+            self.look_back = (float(state[0]), float(state[1]), unseen)
+        x0, y0, points = self.look_back
+        stored = points[np.isin(points @ [1, 1j], memory.points @ [1, 1j])]
+        if (not (~memory.in_view(stored, state)).any()
+                or math.dist((x0, y0), (float(state[0]), float(state[1]))) >= LOOK_BACK_M
+                or not clear(-GUARD_REVERSE_MPS, 0.0, self.dt)):
+            self.look_back = None
+            return None
+        self.detour_goal, self.detour_spin, self.turn_deg = None, 0.0, 0.0
+        return -GUARD_REVERSE_MPS, 0.0
 
     def _wedged(self, state, t: float | None) -> bool:
         """Record this guarded step at ``state``, time ``t`` (seconds; None: the guarded
@@ -363,10 +419,8 @@ class Driver:
             memory.near(state, 1.5 * DETOUR_EXTENT_M, flat=f), state)]) for f in (False, True))
         field = cost_to_go(points, goal, r.width_m / 2 + margin, DETOUR_EXTENT_M,
                            flat=flat)
-        n = int(round(r.max_yaw_rate / GUARD_ARC_STEP))
-        rates = np.linspace(-r.max_yaw_rate, r.max_yaw_rate, 2 * n + 1)
-        candidates = [(s * r.max_speed_mps, float(q)) for s in DETOUR_SPEEDS for q in rates
-                      if s or q]  # standing still leads nowhere
+        candidates = [(s * r.max_speed_mps, float(q)) for s in DETOUR_SPEEDS
+                      for q in self._rates() if s or q]  # standing still leads nowhere
         candidates.append((-GUARD_REVERSE_MPS, 0.0))
         ends = np.array([arc((0.0, 0.0, 0.0), v_, w_, [horizon])[0] for v_, w_ in candidates])
         ahead = ends[:, :2] + 0.25 * np.column_stack([np.cos(ends[:, 2]), np.sin(ends[:, 2])])

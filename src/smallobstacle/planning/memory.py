@@ -233,6 +233,7 @@ class ObstacleMemory:
         self.seen_s = np.zeros(0, np.float64)  # when each point was last seen as an obstacle
         self.flat_points = np.zeros((0, 2), np.float64)  # flat non-road: crossed at a cost
         self.flat_seen_s = np.zeros(0, np.float64)
+        self.shape: tuple[int, int] | None = None  # the last frame's image (H, W)
 
     def _grid(self, shape: tuple[int, int]):
         """Every ``stride``-th pixel ``(rows, cols)`` of the image, the ground point
@@ -284,7 +285,7 @@ class ObstacleMemory:
         ``(x, y, yaw)`` (metres, radians), ``t`` the time (seconds) when it was taken and
         its ``depth`` ``(H, W)`` (metres; 0 or NaN: no reading), if any."""
         x0, y0, yaw = (float(v) for v in pose)
-        h, w = road.shape
+        h, w = self.shape = road.shape
         obstacle = np.equal(road, 0) if self.borders else predicted_obstacles(road)
         blind = None if depth is None else unread_edges(depth, obstacle,
                                                          self.ground.intrinsics.fx)
@@ -331,8 +332,7 @@ class ObstacleMemory:
         ``blind`` ``(H, W)`` pixel (:func:`unread_edges`) is unseen."""
         h, w = obstacle.shape
         r, q = self.ground.ground_to_pixel(x, y)
-        seen = (np.isfinite(r) & (r > self.ground.horizon_row) & (r > -0.5)
-                & (r < h - 0.5) & (q > -0.5) & (q < w - 0.5))  # on a pixel of the frame
+        seen = self._on_pixel(r, q, (h, w))
         ri = np.clip(np.nan_to_num(r), 0, h - 1).round().astype(int)
         qi = np.clip(np.nan_to_num(q), 0, w - 1).round().astype(int)
         if depth is not None:
@@ -358,6 +358,22 @@ class ObstacleMemory:
         by = (fy + fy / r * steps[:, None]).ravel()
         return (np.concatenate([x, bx]), np.concatenate([y, by]),
                 np.concatenate([flat, np.zeros(len(bx), bool)]))
+
+    def _on_pixel(self, r: np.ndarray, q: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """Whether image points ``(r, q)`` (rows, columns, any shape) fall on a pixel of a
+        ``shape`` ``(H, W)`` image below the horizon."""
+        h, w = shape
+        return (np.isfinite(r) & (r > self.ground.horizon_row) & (r > -0.5)
+                & (r < h - 0.5) & (q > -0.5) & (q < w - 0.5))
+
+    def in_view(self, points: np.ndarray, state) -> np.ndarray:
+        """``(P,)`` bool: which odometry-frame ``points`` ``(P, 2)`` the camera sees from
+        the robot at ``state`` ``(x, y, yaw)``: their ground points project onto a pixel
+        of the last frame's image below the horizon (none before the first frame)."""
+        if self.shape is None or not len(points):
+            return np.zeros(len(points), bool)
+        along, across = (a[0] for a in robot_frame(points, state))
+        return self._on_pixel(*self.ground.ground_to_pixel(along, across), self.shape)
 
     def near(self, state, radius_m: float, flat: bool = False) -> np.ndarray:
         """The stored obstacle points ``(P, 2)`` (with ``flat``, the flat ones) within
