@@ -13,7 +13,8 @@
 # run before them) are kept in docs/data. PERCEPTION=ours (a comma-separated list) runs
 # those modes only: NAME=sim-blind PERCEPTION=ours EPISODES=50 is the check of the
 # sensor's blind band rule (2026-12-25) against docs/data/sim-motion (the same flow,
-# the rule before it).
+# the rule before it); NAME=sim-look the same with the rule bounded by a stereo band's
+# width and the guard's back-up to look (2026-12-25, later).
 set -e
 source .venv/bin/activate
 NAME=${NAME:-sim-v7}
