@@ -333,12 +333,13 @@ class Driver:
         footprint's front, inside its width, out of the camera's view); None otherwise,
         and once those points are all in view or forgotten, the robot has backed up
         :data:`LOOK_BACK_M`, or backing up is not clear."""
+        if self.look_back is None and not wedged:
+            return None
         clear = self._clear_test(state, memory, 0.0, horizon)
         if self.look_back is None:
             r = self.robot
-            forward = any(clear(s * r.max_speed_mps, float(q), horizon)
-                          for s in DETOUR_SPEEDS if s > 0 for q in self._rates())
-            if not wedged or forward:
+            if any(clear(s * r.max_speed_mps, float(q), horizon)
+                   for s in DETOUR_SPEEDS if s > 0 for q in self._rates()):
                 return None
             along, across = (a[0] for a in robot_frame(memory.points, state))
             ahead = ((along > r.length_m / 2) & (along <= r.length_m / 2 + LOOK_AHEAD_M)
