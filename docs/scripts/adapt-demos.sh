@@ -56,3 +56,10 @@ smallobstacle train --config "$OUT/outdoor.adapt/config.yaml" --stage joint \
     --cache "$OUT/outdoor.adapt/train-run/cache" --out "$OUT/outdoor-m06k1" --json
 smallobstacle eval --data data/sim-outdoor-test --model "$OUT/outdoor-m06k1/model.safetensors" \
     --json > "$OUT/eval-outdoor-m06k1.json"
+# the same run again with today's --keep (the far field only, losses.beyond_road)
+smallobstacle train --config "$OUT/outdoor.adapt/config.yaml" --stage joint \
+    --data "$OUT/outdoor.adapt/train" --init src/smallobstacle/weights/compact.safetensors \
+    --mix data/mix-outdoor:0.6 --keep 1 --minutes 30 --threads 2 \
+    --cache "$OUT/outdoor.adapt/train-run/cache" --out "$OUT/outdoor-m06k1ff" --json
+smallobstacle eval --data data/sim-outdoor-test --model "$OUT/outdoor-m06k1ff/model.safetensors" \
+    --json > "$OUT/eval-outdoor-m06k1ff.json"
