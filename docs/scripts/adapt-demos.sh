@@ -49,14 +49,10 @@ smallobstacle train --config "$OUT/outdoor.adapt/config.yaml" --stage joint \
     --mix data/mix-outdoor:0.6 --minutes 30 --threads 2 --out "$OUT/outdoor-m06" --json
 smallobstacle eval --data data/sim-outdoor-test --model "$OUT/outdoor-m06/model.safetensors" \
     --json > "$OUT/eval-outdoor-m06.json"
-# the same with --keep 1: the shipped model's outputs kept where the labels are 255
-smallobstacle train --config "$OUT/outdoor.adapt/config.yaml" --stage joint \
-    --data "$OUT/outdoor.adapt/train" --init src/smallobstacle/weights/compact.safetensors \
-    --mix data/mix-outdoor:0.6 --keep 1 --minutes 30 --threads 2 \
-    --cache "$OUT/outdoor.adapt/train-run/cache" --out "$OUT/outdoor-m06k1" --json
-smallobstacle eval --data data/sim-outdoor-test --model "$OUT/outdoor-m06k1/model.safetensors" \
-    --json > "$OUT/eval-outdoor-m06k1.json"
-# the same run again with today's --keep (the far field only, losses.beyond_road)
+# the same with --keep 1: the shipped model's outputs kept where the labels are 255 and
+# beyond the labelled road (losses.beyond_road). The third run of docs/adapt.md
+# (outdoor-m06k1) was this command before commit 4e9d522, when --keep counted every 255;
+# the fourth (outdoor-m06k1ff) is this command.
 smallobstacle train --config "$OUT/outdoor.adapt/config.yaml" --stage joint \
     --data "$OUT/outdoor.adapt/train" --init src/smallobstacle/weights/compact.safetensors \
     --mix data/mix-outdoor:0.6 --keep 1 --minutes 30 --threads 2 \
