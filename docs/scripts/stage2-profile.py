@@ -9,7 +9,9 @@ setting), the parallel executor with 2 inter-op threads of 1, and 1 thread."""
 import collections
 import json
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
@@ -21,6 +23,8 @@ def session(path: str, intra: int, inter: int = 1, parallel: bool = False,
     opts.intra_op_num_threads, opts.inter_op_num_threads = intra, inter
     opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     opts.enable_profiling = profile
+    if profile:  # the profiler's JSON in the temporary directory, not here
+        opts.profile_file_prefix = str(Path(tempfile.gettempdir()) / "stage2-profile")
     if parallel:
         opts.execution_mode = ort.ExecutionMode.ORT_PARALLEL
     return ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
