@@ -153,19 +153,19 @@ def unread_edges(depth: np.ndarray, obstacle: np.ndarray, focal_px: float,
     read = np.isfinite(d) & (d > 0)
     unread = (~read & obstacle).astype(np.uint8)
     _, ids = cv2.connectedComponents(unread, connectivity=4)
-    h, w = d.shape
-    cols = np.arange(w)[None, :]
-    blind = np.zeros((h, w), bool)
-    for edge, reach in ((0, cols), (-1, w - 1 - cols)):  # left, right: columns from it
+
+    def left_band(ids: np.ndarray, read: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """The band at the left edge (the right one: the same on the mirrored arrays)."""
+        h, w = d.shape
         touching = np.zeros(int(ids.max()) + 1, bool)
-        touching[ids[:, edge]] = True
+        touching[ids[:, 0]] = True
         touching[0] = False  # the read pixels and the road
-        first = np.argmax(read[:, ::1 if edge == 0 else -1], axis=1)
-        z = d[np.arange(h), first if edge == 0 else w - 1 - first]
+        z = d[np.arange(h), np.argmax(read, axis=1)]  # the row's first reading
         width = np.where(read.any(axis=1), focal_px * baseline_m / np.maximum(z, 1e-6)
                          + slack_px, w)
-        blind |= touching[ids] & (reach < width[:, None])
-    return blind
+        return touching[ids] & (np.arange(w)[None, :] < width[:, None])
+
+    return left_band(ids, read, d) | left_band(ids[:, ::-1], read[:, ::-1], d[:, ::-1])[:, ::-1]
 
 
 def thin(points: np.ndarray, seen_s: np.ndarray, cell_m: float = CELL_M):
